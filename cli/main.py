@@ -1,0 +1,166 @@
+"""The ``mocapskin`` command: a click group whose stages chain on one command line.
+
+Each command only parses its options and returns a stage, a function ``Pipeline -> Pipeline``;
+the group's result callback runs the stages in the order given (the model is click's
+``imagepipe`` example). Library errors become one line on stderr and exit status 1.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from cli.pipeline import Pipeline
+from skinning.errors import MocapskinError
+
+EXAMPLES = """
+\b
+Examples:
+  mocapskin info 09.asf 09_12.amc
+  mocapskin parse 09.asf 09_12.amc --frames 1:600:4 export npz out/09_12.npz
+"""
+
+
+class StageCommand(click.Command):
+    """A chained stage whose options may follow its arguments.
+
+    click parses chained sub-commands without interspersed options, so
+    ``parse A.asf A.amc --frames 1:300:4`` would fail. A stage's own arguments end at the first
+    word that names another stage (words after an option that takes a value excepted); the
+    rest goes back to the group.
+    """
+
+    def parse_args(self, ctx, args):
+        stages = set(ctx.parent.command.commands) if ctx.parent is not None else set()
+        takes_value = {
+            opt
+            for param in self.params
+            if isinstance(param, click.Option) and not param.is_flag and not param.count
+            for opt in param.opts
+        }
+        cut, i = len(args), 0
+        while i < len(args):
+            if args[i] in takes_value:
+                i += 2
+                continue
+            if args[i] in stages:
+                cut = i
+                break
+            i += 1
+        ctx.allow_interspersed_args = True
+        super().parse_args(ctx, list(args[:cut]))
+        ctx.args = list(ctx.args) + list(args[cut:])
+        return ctx.args
+
+
+class StageGroup(click.Group):
+    command_class = StageCommand
+
+
+@click.group(cls=StageGroup, chain=True, epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="mocapskin")
+def cli():
+    """Skin motion capture onto a mesh, in batch.
+
+    Stages chain on one command line, in the order parse -> bind -> skin -> export
+    (this release: parse, info, export npz). Run 'mocapskin STAGE --help' for each stage.
+    """
+
+
+@cli.result_callback()
+def run_stages(stages, **_):
+    state = Pipeline()
+    try:
+        for stage in stages:
+            state = stage(state)
+    except MocapskinError as error:
+        raise click.ClickException(str(error)) from None
+
+
+def _frames_option(text: str | None):
+    """'START:STOP:STEP' -> (start, stop, step) with None for empty parts."""
+    if text is None:
+        return None
+    parts = text.split(":")
+    if len(parts) > 3:
+        raise click.BadParameter(f"expected START:STOP:STEP, got {text!r}")
+    try:
+        values = [int(p) if p.strip() else None for p in parts] + [None] * (3 - len(parts))
+    except ValueError:
+        raise click.BadParameter(f"expected integers in START:STOP:STEP, got {text!r}") from None
+    start, stop, step = values
+    if len(parts) == 1 and start is not None:
+        stop = start + 1  # a single frame number selects that frame
+    if step is not None and step < 1:
+        raise click.BadParameter(f"STEP must be at least 1, got {step}")
+    return start, stop, step or 1
+
+
+@cli.command("parse", epilog="\b\nExample:\n  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz")
+@click.argument("asf", type=click.Path(dir_okay=False))
+@click.argument("amc", type=click.Path(dir_okay=False))
+@click.option("--frames", metavar="START:STOP:STEP", default=None,
+              help="AMC frame numbers to keep, Python-slice style (STOP excluded). Default: all.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=120.0, show_default=True,
+              help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
+@click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
+              help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
+def parse_cmd(asf, amc, frames, fps, units):
+    """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
+    selection = _frames_option(frames)
+
+    def stage(state: Pipeline) -> Pipeline:
+        from skinning import asfamc
+
+        skeleton = asfamc.load_asf(asf, length_unit=units)
+        motion = asfamc.load_amc(amc, skeleton, fps=fps)
+        if selection is not None:
+            motion = motion.frames_between(*selection, source=amc)
+        return state.with_motion(skeleton, motion, asf, amc)
+
+    return stage
+
+
+@cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
+@click.argument("asf", type=click.Path(dir_okay=False))
+@click.argument("amc", type=click.Path(dir_okay=False), required=False)
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=120.0, show_default=True,
+              help="Frame rate used for the duration.")
+def info_cmd(asf, amc, fps):
+    """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from cli.summary import describe
+        from skinning import asfamc
+
+        skeleton = asfamc.load_asf(asf)
+        motion = asfamc.load_amc(amc, skeleton, fps=fps) if amc else None
+        click.echo(describe(skeleton, asf, motion, amc))
+        return state
+
+    return stage
+
+
+@cli.command("export", epilog="\b\nExample:\n  mocapskin parse 09.asf 09_12.amc export npz out/09_12.npz")
+@click.argument("fmt", metavar="FORMAT", type=click.Choice(["npz"]))
+@click.argument("path", type=click.Path(dir_okay=False))
+def export_cmd(fmt, path):
+    """Write what the chain has computed. FORMAT npz: one archive of all arrays (see README)."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from cli.exporting import export
+
+        export(state, fmt, path)
+        return state
+
+    return stage
+
+
+def main(argv=None):
+    """Console entry point."""
+    return cli.main(args=argv, prog_name="mocapskin", standalone_mode=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

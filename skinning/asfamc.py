@@ -1,0 +1,633 @@
+"""Acclaim ASF (skeleton) and AMC (motion) text -> :class:`Skeleton`, :class:`Motion`, and back.
+
+Written to the Acclaim spec (v1.10), not just to the CMU files:
+
+* ASF sections in any order; ``#`` comments; commas and parentheses count as white space;
+  CRLF or LF; C-runtime numbers such as ``6.33626e-015``; ``:units`` (``mass``, ``length``,
+  ``angle deg|rad``); ``:root`` (``order``, ``axis``, ``position``, ``orientation``); every
+  ``:bonedata`` block (``id name direction length axis dof limits bodymass cofmass``, ``dof``
+  any subset and order of ``rx ry rz``); ``:hierarchy``; ``:version :name :documentation
+  :skin`` are read and ignored. Translation dofs (``tx ty tz l``) on bones are rejected with a
+  clear message (the root's translation is supported through its ``order`` line).
+* AMC: comments, ``:FULLY-SPECIFIED``, ``:DEGREES`` / ``:RADIANS`` (neither: the ASF's
+  ``angle`` unit), numbered frames (strictly increasing), bone lines in any order within a
+  frame. Angles are not wrapped.
+
+Units: lengths are converted to metres by default (ASF value x 0.0254 / ``:units length``), or
+kept in ASF units with ``length_unit="asf"``. Angles become radians.
+
+Every malformed input raises :class:`ParseError` naming the file, the line and what was
+expected. Parsing an AMC is vectorised: one pass over the lines collects tokens, then numpy
+does conversion, validation and placement.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skinning.errors import ParseError
+from skinning.types import ROTATION_DOFS, Motion, Skeleton
+
+#: Metres per inch: ASF length units are inches / ``:units length``.
+METRES_PER_INCH = 0.0254
+
+_ASF_SECTIONS = ("version", "name", "units", "documentation", "root", "bonedata", "hierarchy", "skin")
+_ROOT_CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz")
+_TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
+_BONE_KEYS = ("begin", "end", "id", "name", "direction", "length", "axis", "dof", "limits", "bodymass", "cofmass")
+_WHITESPACE_TABLE = str.maketrans({",": " ", "(": " ", ")": " "})
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """Read a text file with universal newlines; a missing or unreadable file is a ParseError."""
+    try:
+        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
+            return fh.read()
+    except OSError as error:
+        raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
+
+
+def _number(token: str, source: str, line: int, what: str, allow_inf: bool = False) -> float:
+    try:
+        value = float(token)
+    except ValueError:
+        raise ParseError(source, line, f"expected a number for {what}, got {token!r}") from None
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise ParseError(source, line, f"expected a finite number for {what}, got {token!r}")
+    return value
+
+
+def _numbers(tokens: list, n: int, source: str, line: int, what: str) -> list:
+    if len(tokens) != n:
+        raise ParseError(source, line, f"expected {n} numbers for {what}, got {len(tokens)}")
+    return [_number(t, source, line, what) for t in tokens]
+
+
+def _euler_order(token: str, source: str, line: int) -> str:
+    order = token.upper()
+    if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
+        raise ParseError(source, line, f"expected an axis order such as XYZ, got {token!r}")
+    return order
+
+
+# --------------------------------------------------------------------------------------- ASF
+
+
+@dataclass
+class _Bone:
+    line: int
+    name: str | None = None
+    id: int | None = None
+    direction: list | None = None
+    length: float | None = None
+    axis: list | None = None
+    axis_order: str | None = None
+    dofs: tuple = ()
+    limits: list = field(default_factory=list)
+
+
+def _asf_sections(text: str, source: str) -> dict:
+    """Split ASF text into ``{section: (line, header_tokens, [(line, tokens), ...])}``."""
+    sections: dict = {}
+    current = None
+    for number, raw in enumerate(text.splitlines(), start=1):
+        if current is not None and current[0] == "documentation" and not raw.lstrip().startswith(":"):
+            continue  # free text
+        body = raw.split("#", 1)[0].translate(_WHITESPACE_TABLE)
+        tokens = body.split()
+        if not tokens:
+            continue
+        if tokens[0].startswith(":"):
+            name = tokens[0][1:].lower()
+            if name not in _ASF_SECTIONS:
+                raise ParseError(source, number, f"unknown section {tokens[0]!r} (expected one of "
+                                 + " ".join(":" + s for s in _ASF_SECTIONS) + ")")
+            if name in sections:
+                raise ParseError(source, number, f"section :{name} appears twice "
+                                 f"(first at line {sections[name][0]})")
+            current = (name, [])
+            sections[name] = (number, tokens[1:], current[1])
+        elif current is None:
+            raise ParseError(source, number, f"expected a section keyword such as :version, got {tokens[0]!r}")
+        else:
+            current[1].append((number, tokens))
+    return sections
+
+
+def _parse_units(section, source: str) -> tuple:
+    mass, length, angle = 1.0, 1.0, "deg"
+    if section is None:
+        return mass, length, angle
+    for line, tokens in section[2]:
+        key = tokens[0].lower()
+        if len(tokens) != 2:
+            raise ParseError(source, line, f"expected ':units' entry '{key} VALUE', got {len(tokens) - 1} values")
+        if key == "mass":
+            mass = _number(tokens[1], source, line, "mass")
+        elif key == "length":
+            length = _number(tokens[1], source, line, "length")
+            if length <= 0:
+                raise ParseError(source, line, f"expected a positive length unit, got {tokens[1]!r}")
+        elif key == "angle":
+            angle = tokens[1].lower()
+            if angle not in ("deg", "rad"):
+                raise ParseError(source, line, f"expected 'angle deg' or 'angle rad', got {tokens[1]!r}")
+        else:
+            raise ParseError(source, line, f"unknown :units entry {tokens[0]!r} (expected mass, length, angle)")
+    return mass, length, angle
+
+
+def _parse_root(section, source: str, to_rad: float) -> tuple:
+    if section is None:
+        raise ParseError(source, None, "missing section :root (the skeleton has no root)")
+    order = None
+    axis_order, position, orientation = "XYZ", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    for line, tokens in section[2]:
+        key, args = tokens[0].lower(), tokens[1:]
+        if key == "order":
+            order = tuple(a.lower() for a in args)
+            for channel in order:
+                if channel not in _ROOT_CHANNELS:
+                    raise ParseError(source, line, f"expected root channels among TX TY TZ RX RY RZ, "
+                                     f"got {channel.upper()!r}")
+            if len(set(order)) != len(order):
+                raise ParseError(source, line, "root order repeats a channel")
+        elif key == "axis":
+            if len(args) != 1:
+                raise ParseError(source, line, "expected 'axis ORDER' such as 'axis XYZ'")
+            axis_order = _euler_order(args[0], source, line)
+        elif key == "position":
+            position = _numbers(args, 3, source, line, "root position")
+        elif key == "orientation":
+            orientation = _numbers(args, 3, source, line, "root orientation")
+        else:
+            raise ParseError(source, line, f"unknown :root entry {tokens[0]!r} "
+                             "(expected order, axis, position, orientation)")
+    if order is None:
+        raise ParseError(source, section[0], "the :root section has no 'order' line")
+    orientation = [a * to_rad for a in orientation]
+    return order, axis_order, position, orientation
+
+
+def _parse_bonedata(section, source: str, to_rad: float) -> list:
+    if section is None:
+        raise ParseError(source, None, "missing section :bonedata")
+    bones: list = []
+    bone = None
+    limits_open = 0  # limit pairs still expected on continuation lines
+    for line, tokens in section[2]:
+        key = tokens[0].lower()
+        if limits_open and key not in _BONE_KEYS:
+            numbers = tokens
+        else:
+            numbers = None
+            limits_open = 0
+        if key == "begin":
+            if bone is not None:
+                raise ParseError(source, line, f"expected 'end' of the bone that begins at line {bone.line}, "
+                                 "got 'begin'")
+            bone = _Bone(line=line)
+            continue
+        if bone is None:
+            raise ParseError(source, line, f"expected 'begin' of a bone in :bonedata, got {tokens[0]!r}")
+        if numbers is not None:
+            limits_open = _add_limits(bone, numbers, source, line, to_rad)
+            continue
+        args = tokens[1:]
+        if key == "end":
+            _check_bone(bone, source, line)
+            bones.append(bone)
+            bone = None
+        elif key == "id":
+            if len(args) != 1 or not args[0].lstrip("-").isdigit():
+                raise ParseError(source, line, "expected 'id INTEGER'")
+            bone.id = int(args[0])
+        elif key == "name":
+            if len(args) != 1:
+                raise ParseError(source, line, "expected 'name NAME' (one word)")
+            bone.name = args[0]
+        elif key == "direction":
+            bone.direction = _numbers(args, 3, source, line, "direction")
+            if not any(bone.direction):
+                raise ParseError(source, line, "expected a non-zero direction vector")
+        elif key == "length":
+            (bone.length,) = _numbers(args, 1, source, line, "length")
+            if bone.length < 0:
+                raise ParseError(source, line, f"expected a non-negative length, got {args[0]!r}")
+        elif key == "axis":
+            if len(args) != 4:
+                raise ParseError(source, line, "expected 'axis AX AY AZ ORDER', e.g. 'axis 0 0 20 XYZ'")
+            bone.axis = [a * to_rad for a in _numbers(args[:3], 3, source, line, "axis")]
+            bone.axis_order = _euler_order(args[3], source, line)
+        elif key == "dof":
+            dofs = tuple(a.lower() for a in args)
+            for dof in dofs:
+                if dof in _TRANSLATION_DOFS:
+                    raise ParseError(source, line, f"translation dof {dof!r} on a bone is not supported "
+                                     "(only rx ry rz; the root translates through its order line)")
+                if dof not in ROTATION_DOFS:
+                    raise ParseError(source, line, f"expected dofs among rx ry rz, got {dof!r}")
+            if len(set(dofs)) != len(dofs):
+                raise ParseError(source, line, "dof line repeats a channel")
+            bone.dofs = dofs
+        elif key == "limits":
+            limits_open = _add_limits(bone, args, source, line, to_rad)
+        elif key in ("bodymass", "cofmass"):
+            _numbers(args, 1, source, line, key)
+        else:
+            raise ParseError(source, line, f"unknown bone entry {tokens[0]!r} (expected id, name, direction, "
+                             "length, axis, dof, limits, bodymass, cofmass or end)")
+    if bone is not None:
+        raise ParseError(source, bone.line, "bone block has no 'end' (file truncated?)")
+    return bones
+
+
+def _add_limits(bone: _Bone, tokens: list, source: str, line: int, to_rad: float) -> int:
+    """Add limit pairs from one line; return how many pairs are still expected."""
+    if len(tokens) % 2:
+        raise ParseError(source, line, "expected limits as pairs '(MIN MAX)'")
+    if not bone.dofs:
+        raise ParseError(source, line, "expected a 'dof' line before 'limits'")
+    values = [_number(t, source, line, "limits", allow_inf=True) * to_rad for t in tokens]
+    bone.limits.extend(zip(values[0::2], values[1::2]))
+    expected = len(bone.dofs)
+    if len(bone.limits) > expected:
+        raise ParseError(source, line, f"expected {expected} limit pairs (one per dof), got {len(bone.limits)}")
+    return expected - len(bone.limits)
+
+
+def _check_bone(bone: _Bone, source: str, line: int) -> None:
+    for attribute in ("name", "direction", "length", "axis"):
+        if getattr(bone, attribute) is None:
+            raise ParseError(source, bone.line, f"bone block has no {attribute!r} line")
+    if bone.limits and len(bone.limits) != len(bone.dofs):
+        raise ParseError(source, line, f"bone {bone.name!r}: expected {len(bone.dofs)} limit pairs, "
+                         f"got {len(bone.limits)}")
+
+
+def _parse_hierarchy(section, source: str, names: set) -> dict:
+    """Return ``{child: (parent, line)}``."""
+    if section is None:
+        raise ParseError(source, None, "missing section :hierarchy")
+    parent_of: dict = {}
+    inside, closed = False, False
+    for line, tokens in section[2]:
+        key = tokens[0].lower()
+        if key == "begin" and len(tokens) == 1 and not inside:
+            inside = True
+            continue
+        if key == "end" and len(tokens) == 1 and inside:
+            inside, closed = False, True
+            continue
+        if not inside:
+            raise ParseError(source, line, f"expected 'begin' in :hierarchy, got {tokens[0]!r}")
+        parent = tokens[0]
+        if parent != "root" and parent not in names:
+            raise ParseError(source, line, f"hierarchy names unknown bone {parent!r}")
+        if len(tokens) < 2:
+            raise ParseError(source, line, f"expected 'PARENT CHILD ...', got only {parent!r}")
+        for child in tokens[1:]:
+            if child == "root":
+                raise ParseError(source, line, "the root cannot be a child in the hierarchy")
+            if child not in names:
+                raise ParseError(source, line, f"hierarchy names unknown bone {child!r}")
+            if child in parent_of:
+                raise ParseError(source, line, f"bone {child!r} has two parents "
+                                 f"({parent_of[child][0]!r} at line {parent_of[child][1]} and {parent!r})")
+            parent_of[child] = (parent, line)
+    if not closed:
+        raise ParseError(source, section[0], "the :hierarchy section has no 'end' (file truncated?)")
+    return parent_of
+
+
+def _topological(bones: list, parent_of: dict, source: str) -> list:
+    """Bones in depth-first pre-order from the root, children in file order."""
+    children: dict = {"root": []}
+    for bone in bones:
+        children[bone.name] = []
+    for bone in bones:
+        if bone.name not in parent_of:
+            raise ParseError(source, bone.line, f"bone {bone.name!r} is not attached in :hierarchy")
+        children[parent_of[bone.name][0]].append(bone)
+    order, stack = [], list(reversed(children["root"]))
+    while stack:
+        bone = stack.pop()
+        order.append(bone)
+        stack.extend(reversed(children[bone.name]))
+    if len(order) != len(bones):
+        stuck = next(b for b in bones if b not in order)
+        raise ParseError(source, parent_of[stuck.name][1], f"the hierarchy has a cycle through bone {stuck.name!r}")
+    return order
+
+
+def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skeleton:
+    """Parse ASF text into a :class:`Skeleton`.
+
+    Parameters
+    ----------
+    text : str
+        The whole file.
+    source : str
+        File name used in error messages.
+    length_unit : str
+        ``"m"`` converts lengths to metres; ``"asf"`` keeps the file's units.
+    """
+    if length_unit not in ("m", "asf"):
+        raise ValueError(f"length_unit must be 'm' or 'asf', not {length_unit!r}")
+    sections = _asf_sections(text, source)
+    if not sections:
+        raise ParseError(source, None, "empty file: expected an ASF skeleton")
+    mass, asf_length, angle = _parse_units(sections.get("units"), source)
+    to_rad = math.pi / 180.0 if angle == "deg" else 1.0
+    root_order, root_axis, root_position, root_orientation = _parse_root(sections.get("root"), source, to_rad)
+    bones = _parse_bonedata(sections.get("bonedata"), source, to_rad)
+    seen: dict = {}
+    for bone in bones:
+        if bone.name == "root":
+            raise ParseError(source, bone.line, "a bone may not be named 'root'")
+        if bone.name in seen:
+            raise ParseError(source, bone.line, f"duplicate bone {bone.name!r} (first at line {seen[bone.name]})")
+        seen[bone.name] = bone.line
+    parent_of = _parse_hierarchy(sections.get("hierarchy"), source, set(seen)) if bones else {}
+    ordered = _topological(bones, parent_of, source)
+
+    scale = METRES_PER_INCH / asf_length if length_unit == "m" else 1.0
+    names = ("root",) + tuple(b.name for b in ordered)
+    index = {name: i for i, name in enumerate(names)}
+    parents = np.array([-1] + [index[parent_of[b.name][0]] for b in ordered], dtype=np.int64)
+    directions = np.zeros((len(names), 3))
+    for i, bone in enumerate(ordered, start=1):
+        d = np.asarray(bone.direction, dtype=np.float64)
+        directions[i] = d / np.linalg.norm(d)
+    root_dofs = tuple(c for c in root_order if c in ROTATION_DOFS)
+    limits = (np.zeros((0, 2)),) + tuple(np.asarray(b.limits, dtype=np.float64).reshape(-1, 2) for b in ordered)
+    return Skeleton(
+        names=names,
+        parents=parents,
+        directions=directions,
+        lengths=np.array([0.0] + [b.length * scale for b in ordered]),
+        axis_angles=np.array([root_orientation] + [b.axis for b in ordered], dtype=np.float64),
+        axis_orders=(root_axis,) + tuple(b.axis_order for b in ordered),
+        dofs=(root_dofs,) + tuple(b.dofs for b in ordered),
+        limits=limits,
+        root_order=root_order,
+        root_position=np.asarray(root_position, dtype=np.float64) * scale,
+        length_unit=length_unit,
+        length_scale=scale,
+        mass=mass,
+        angle_unit=angle,
+        ids=np.array([0] + [b.id if b.id is not None else i for i, b in enumerate(ordered, 1)], dtype=np.int64),
+    )
+
+
+def load_asf(path: str | os.PathLike, length_unit: str = "m") -> Skeleton:
+    """Read and parse an ASF file (see :func:`parse_asf`)."""
+    return parse_asf(read_text(path), source=str(path), length_unit=length_unit)
+
+
+# --------------------------------------------------------------------------------------- AMC
+
+
+def _channel_layout(skeleton: Skeleton) -> tuple:
+    """Per joint: number of AMC values and the column of its first value in a frame row."""
+    counts = np.array([len(skeleton.root_order)] + [len(d) for d in skeleton.dofs[1:]], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return counts, starts
+
+
+def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float = 120.0) -> Motion:
+    """Parse AMC text against ``skeleton`` into a :class:`Motion` (vectorised over frames).
+
+    Parameters
+    ----------
+    text : str
+        The whole file.
+    skeleton : Skeleton
+        From :func:`parse_asf`; gives the channels per bone, the angle and length units.
+    source : str
+        File name used in error messages.
+    fps : float
+        Frame rate (AMC files do not store it; CMU captures are 120 fps).
+    """
+    if not fps > 0 or math.isinf(fps):
+        raise ValueError(f"fps must be a positive number, not {fps!r}")
+    lines = text.splitlines()
+    index = {name: j for j, name in enumerate(skeleton.names)}
+    counts, starts = _channel_layout(skeleton)
+
+    degrees = None
+    frame_numbers: list = []
+    frame_lines: list = []
+    rec_joint: list = []
+    rec_frame: list = []
+    rec_line: list = []
+    rec_count: list = []
+    values: list = []
+    frame = -1
+    for number, raw in enumerate(lines, start=1):
+        if "#" in raw:
+            raw = raw.split("#", 1)[0]
+        parts = raw.split()
+        if not parts:
+            continue
+        head = parts[0]
+        joint = index.get(head)
+        if joint is not None and frame >= 0:
+            rec_joint.append(joint)
+            rec_frame.append(frame)
+            rec_line.append(number)
+            rec_count.append(len(parts) - 1)
+            values += parts[1:]
+        elif head.isdigit() and len(parts) == 1:
+            value = int(head)
+            if frame_numbers and value <= frame_numbers[-1]:
+                raise ParseError(source, number, f"expected a frame number above {frame_numbers[-1]}, got {value}")
+            frame_numbers.append(value)
+            frame_lines.append(number)
+            frame += 1
+        elif head.startswith(":") and frame < 0:
+            keyword = head.upper()
+            if keyword == ":DEGREES":
+                degrees = True
+            elif keyword == ":RADIANS":
+                degrees = False
+            elif keyword != ":FULLY-SPECIFIED":
+                raise ParseError(source, number, f"unknown AMC keyword {head!r} "
+                                 "(expected :FULLY-SPECIFIED, :DEGREES or :RADIANS)")
+        elif frame < 0:
+            raise ParseError(source, number, f"expected a frame number before any bone line, got {head!r}")
+        else:
+            raise ParseError(source, number, f"bone {head!r} is not in the skeleton "
+                             f"(expected a bone name or a frame number)")
+    if frame < 0:
+        raise ParseError(source, len(lines) or None, "no frames: expected a frame number followed by bone lines")
+
+    n_frames, n_joints = len(frame_numbers), skeleton.n_joints
+    rec_joint_a = np.asarray(rec_joint, dtype=np.int64)
+    rec_frame_a = np.asarray(rec_frame, dtype=np.int64)
+    rec_count_a = np.asarray(rec_count, dtype=np.int64)
+
+    # Each line carries exactly as many values as its bone has channels.
+    expected = counts[rec_joint_a]
+    wrong = np.flatnonzero(rec_count_a != expected)
+    if wrong.size:
+        r = wrong[0]
+        name = skeleton.names[rec_joint_a[r]]
+        if expected[r] == 0:
+            raise ParseError(source, rec_line[r], f"bone {name!r} has no dof in the skeleton and may not appear")
+        raise ParseError(source, rec_line[r], f"bone {name!r} expects {expected[r]} values, got {rec_count_a[r]}")
+
+    # Each bone with channels exactly once per frame.
+    seen = np.bincount(rec_frame_a * n_joints + rec_joint_a, minlength=n_frames * n_joints).reshape(n_frames, n_joints)
+    if (seen > 1).any():
+        f, j = np.argwhere(seen > 1)[0]
+        lines_of = [rec_line[r] for r in np.flatnonzero((rec_frame_a == f) & (rec_joint_a == j))]
+        raise ParseError(source, lines_of[1], f"bone {skeleton.names[j]!r} appears twice in frame "
+                         f"{frame_numbers[f]} (first at line {lines_of[0]})")
+    missing = (seen == 0) & (counts > 0)[None, :]
+    if missing.any():
+        f, j = np.argwhere(missing)[0]
+        raise ParseError(source, frame_lines[f], f"frame {frame_numbers[f]} has no line for bone "
+                         f"{skeleton.names[j]!r} (file truncated?)")
+
+    flat = _to_floats(values, rec_count_a, rec_line, source)
+    # Place every value at (frame, column) of a dense (F, P) table, P = all channels.
+    line_first = np.cumsum(rec_count_a) - rec_count_a
+    within = np.arange(flat.size) - np.repeat(line_first, rec_count_a)
+    table = np.empty((n_frames, int(counts.sum())))
+    table[np.repeat(rec_frame_a, rec_count_a), np.repeat(starts[rec_joint_a], rec_count_a) + within] = flat
+
+    if degrees is None:
+        degrees = skeleton.angle_unit == "deg"
+    to_rad = math.pi / 180.0 if degrees else 1.0
+    angles = np.zeros((n_frames, n_joints, 3))
+    translation = np.zeros((n_frames, 3))
+    rot = 0
+    for c, channel in enumerate(skeleton.root_order):
+        if channel in ROTATION_DOFS:
+            angles[:, 0, rot] = table[:, c] * to_rad
+            rot += 1
+        else:
+            translation[:, "xyz".index(channel[1])] = table[:, c] * skeleton.length_scale
+    for j in range(1, n_joints):
+        n = counts[j]
+        angles[:, j, :n] = table[:, starts[j]:starts[j] + n] * to_rad
+    return Motion(
+        frame_numbers=np.asarray(frame_numbers, dtype=np.int64),
+        root_translation=translation,
+        angles=angles,
+        fps=float(fps),
+    )
+
+
+def _to_floats(values: list, counts: np.ndarray, lines: list, source: str) -> np.ndarray:
+    """Convert value tokens to float64; a bad or non-finite token raises with its line."""
+    try:
+        flat = np.array(values, dtype=np.float64)
+    except ValueError:
+        flat = None
+    if flat is not None and np.isfinite(flat).all():
+        return flat
+    first = np.cumsum(counts) - counts
+    for k, token in enumerate(values):
+        line = lines[int(np.searchsorted(first, k, side="right") - 1)]
+        _number(token, source, line, "a channel value")
+    raise AssertionError("unreachable: a bad token was not found")  # pragma: no cover
+
+
+def load_amc(path: str | os.PathLike, skeleton: Skeleton, fps: float = 120.0) -> Motion:
+    """Read and parse an AMC file (see :func:`parse_amc`)."""
+    return parse_amc(read_text(path), skeleton, source=str(path), fps=fps)
+
+
+# ----------------------------------------------------------------------------------- writing
+
+
+def _num(x: float) -> str:
+    """Shortest text that reads back to the same float."""
+    return repr(float(x))
+
+
+def _number_formatter(digits: int | None):
+    if digits is None:
+        return _num
+    return lambda x: f"{float(x):.{digits}g}"
+
+
+def format_asf(skeleton: Skeleton, name: str = "mocapskin") -> str:
+    """ASF text for ``skeleton`` (angles in degrees, lengths in ASF units), readable by
+    :func:`parse_asf` and by other Acclaim readers."""
+    deg = 180.0 / math.pi
+    unit_length = METRES_PER_INCH / skeleton.length_scale if skeleton.length_unit == "m" else 1.0
+    to_asf = 1.0 / skeleton.length_scale if skeleton.length_unit == "m" else 1.0
+    out = [
+        "# written by mocapskin",
+        ":version 1.10",
+        f":name {name}",
+        ":units",
+        f"  mass {_num(skeleton.mass)}",
+        f"  length {_num(unit_length)}",
+        "  angle deg",
+        ":documentation",
+        "  Acclaim skeleton written by mocapskin",
+        ":root",
+        "   order " + " ".join(c.upper() for c in skeleton.root_order),
+        f"   axis {skeleton.axis_orders[0]}",
+        "   position " + " ".join(_num(v * to_asf) for v in skeleton.root_position),
+        "   orientation " + " ".join(_num(v * deg) for v in skeleton.axis_angles[0]),
+        ":bonedata",
+    ]
+    for j in range(1, skeleton.n_joints):
+        out += [
+            "  begin",
+            f"     id {int(skeleton.ids[j]) if skeleton.ids is not None else j}",
+            f"     name {skeleton.names[j]}",
+            "     direction " + " ".join(_num(v) for v in skeleton.directions[j]),
+            f"     length {_num(skeleton.lengths[j] * to_asf)}",
+            "     axis " + " ".join(_num(v * deg) for v in skeleton.axis_angles[j]) + f" {skeleton.axis_orders[j]}",
+        ]
+        if skeleton.dofs[j]:
+            out.append("    dof " + " ".join(skeleton.dofs[j]))
+            limits = skeleton.limits[j]
+            for k, (lo, hi) in enumerate(limits):
+                out.append(("    limits " if k == 0 else "           ") + f"({_num(lo * deg)} {_num(hi * deg)})")
+        out.append("  end")
+    out += [":hierarchy", "  begin"]
+    for p in range(skeleton.n_joints):
+        children = [skeleton.names[c] for c in np.flatnonzero(skeleton.parents == p)]
+        if children:
+            out.append(f"    {skeleton.names[p]} " + " ".join(children))
+    out += ["  end", ""]
+    return "\n".join(out)
+
+
+def format_amc(skeleton: Skeleton, motion: Motion, digits: int | None = None) -> str:
+    """AMC text (``:FULLY-SPECIFIED``, ``:DEGREES``) of ``motion`` for ``skeleton``.
+
+    ``digits``: significant digits per value (capture software writes 6); None writes the
+    shortest text that reads back exactly.
+    """
+    _num = _number_formatter(digits)
+    deg = 180.0 / math.pi
+    to_asf = 1.0 / skeleton.length_scale
+    root_columns = []
+    rot = 0
+    for channel in skeleton.root_order:
+        if channel in ROTATION_DOFS:
+            root_columns.append(motion.angles[:, 0, rot] * deg)
+            rot += 1
+        else:
+            root_columns.append(motion.root_translation[:, "xyz".index(channel[1])] * to_asf)
+    out = ["# written by mocapskin", ":FULLY-SPECIFIED", ":DEGREES"]
+    bones = [(j, skeleton.names[j], len(d)) for j, d in enumerate(skeleton.dofs) if j and d]
+    for f, number in enumerate(motion.frame_numbers):
+        out.append(str(int(number)))
+        out.append("root " + " ".join(_num(c[f]) for c in root_columns))
+        for j, name, n in bones:
+            out.append(name + " " + " ".join(_num(v * deg) for v in motion.angles[f, j, :n]))
+    out.append("")
+    return "\n".join(out)

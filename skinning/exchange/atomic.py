@@ -1,0 +1,47 @@
+"""Write-then-rename: an interrupted write never leaves a truncated file under the final name."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+
+from skinning.errors import MocapskinError
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "wb"):
+    """Open a temporary file beside ``path``; on success rename it to ``path``, else delete it.
+
+    The parent directory is created if needed. OS errors (unwritable directory, disk full)
+    become :class:`MocapskinError` naming the path.
+    """
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(directory, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".part", dir=directory)
+    except OSError as error:
+        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
+        with os.fdopen(fd, mode) as handle:
+            yield handle
+        os.replace(tmp, path)
+    except OSError as error:
+        _remove(tmp)
+        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _remove(tmp: str) -> None:
+    with contextlib.suppress(OSError):
+        os.unlink(tmp)

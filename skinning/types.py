@@ -1,0 +1,152 @@
+"""Plain data types: frozen dataclasses of numpy arrays, shapes in the docstrings.
+
+Dimensions: J joints (the root first, then parents before children), F frames.
+Lengths are in the skeleton's ``length_unit`` (metres unless the user kept ASF units);
+angles are radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from skinning.errors import MocapskinError
+from skinning.rotations import matrices_from_euler
+
+#: Rotational degrees of freedom a joint may carry, as written in ASF ``dof`` lines.
+ROTATION_DOFS = ("rx", "ry", "rz")
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """An Acclaim ASF skeleton.
+
+    Attributes
+    ----------
+    names : tuple of J str
+        Joint (bone) names; ``names[0]`` is ``"root"``.
+    parents : (J,) int
+        Index of each joint's parent, -1 for the root; ``parents[j] < j``.
+    directions : (J, 3) float
+        Unit bone direction in world rest coordinates (zero for the root).
+    lengths : (J,) float
+        Bone lengths in ``length_unit`` (zero for the root).
+    axis_angles : (J, 3) float
+        The bone's local frame as Euler angles (radians), from the ASF ``axis`` line
+        (the root's ``orientation``).
+    axis_orders : tuple of J str
+        Euler order of ``axis_angles`` per joint, e.g. ``"XYZ"``.
+    dofs : tuple of J tuple of str
+        Rotational channels per joint in file order, each one of ``rx ry rz``. For the root,
+        the rotation channels of the root ``order`` line, in that order.
+    limits : tuple of J (n_j, 2) float arrays
+        ``limits`` per dof (radians), ``(0, 2)`` when the file gives none; may hold +-inf.
+    root_order : tuple of str
+        The root's AMC channels in file order, each of ``tx ty tz rx ry rz``.
+    root_position : (3,) float
+        The root's rest position (``:root position``), in ``length_unit``.
+    length_unit : str
+        ``"m"`` (metres) or ``"asf"`` (the file's own units).
+    length_scale : float
+        ``length_unit`` per ASF length unit (0.0254 / ``:units length`` for metres).
+    mass : float
+        ``:units mass``.
+    angle_unit : str
+        ``:units angle`` (``"deg"`` or ``"rad"``); an AMC without ``:DEGREES``/``:RADIANS``
+        uses it.
+    ids : (J,) int
+        ASF bone ids (0 for the root).
+    """
+
+    names: tuple
+    parents: np.ndarray
+    directions: np.ndarray
+    lengths: np.ndarray
+    axis_angles: np.ndarray
+    axis_orders: tuple
+    dofs: tuple
+    limits: tuple
+    root_order: tuple
+    root_position: np.ndarray
+    length_unit: str = "m"
+    length_scale: float = 0.0254
+    mass: float = 1.0
+    angle_unit: str = "deg"
+    ids: np.ndarray | None = None
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.names)
+
+    @property
+    def axis_matrices(self) -> np.ndarray:
+        """C per joint: (J, 3, 3) float, world-from-bone-local rotation in the rest pose."""
+        return np.stack([matrices_from_euler(a, o) for a, o in zip(self.axis_angles, self.axis_orders)])
+
+    def index(self, name: str) -> int:
+        """Joint index of ``name`` (KeyError if absent)."""
+        return self.names.index(name)
+
+
+@dataclass(frozen=True)
+class Motion:
+    """An Acclaim AMC motion, read against a :class:`Skeleton`.
+
+    Attributes
+    ----------
+    frame_numbers : (F,) int
+        AMC frame numbers.
+    root_translation : (F, 3) float
+        Root translation channels (TX TY TZ) in the skeleton's ``length_unit``; zero for a
+        channel the root ``order`` lacks. The root's world position is
+        ``root_position + root_translation``.
+    angles : (F, J, 3) float
+        Rotation channels in radians per joint, in that joint's ``dofs`` order, zero-padded
+        (``angles[:, j, :len(dofs[j])]`` are the values). Not wrapped: +-1000 deg stays so.
+    fps : float
+        Frames per second (CMU: 120; the files do not say).
+    """
+
+    frame_numbers: np.ndarray
+    root_translation: np.ndarray
+    angles: np.ndarray
+    fps: float = 120.0
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame_numbers.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first frame to the end of the last (``F / fps``)."""
+        return self.n_frames / self.fps
+
+    def select(self, rows: np.ndarray) -> Motion:
+        """The frames at positions ``rows`` ((n,) int or bool mask)."""
+        return Motion(
+            frame_numbers=self.frame_numbers[rows],
+            root_translation=self.root_translation[rows],
+            angles=self.angles[rows],
+            fps=self.fps,
+        )
+
+    def frames_between(self, start: int | None = None, stop: int | None = None, step: int = 1,
+                       source: str = "motion") -> Motion:
+        """Frames by AMC frame number with Python-slice semantics: ``start <= n < stop``,
+        every ``step``-th frame counted from ``start`` (or from the first frame).
+
+        Raises MocapskinError (naming ``source``) when ``step < 1`` or no frame is selected.
+        """
+        if step < 1:
+            raise MocapskinError(f"{source}: frame step must be at least 1, got {step}")
+        n = self.frame_numbers
+        first = n[0] if start is None else start
+        keep = n >= first
+        if stop is not None:
+            keep &= n < stop
+        keep &= (n - first) % step == 0
+        if not keep.any():
+            raise MocapskinError(f"{source}: no frames in {start}:{stop}:{step} "
+                                 f"(the motion has frames {n[0]}..{n[-1]})")
+        return self.select(np.flatnonzero(keep))
