@@ -78,8 +78,8 @@ def run_stages(stages, **_):
         raise click.ClickException(str(error)) from None
 
 
-def _frames_option(text: str | None):
-    """'START:STOP:STEP' -> (start, stop, step) with None for empty parts."""
+def _frames_option(ctx, param, text: str | None):
+    """click callback: 'START:STOP:STEP' -> (start, stop, step) with None for empty parts."""
     if text is None:
         return None
     parts = text.split(":")
@@ -100,7 +100,7 @@ def _frames_option(text: str | None):
 @cli.command("parse", epilog="\b\nExample:\n  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz")
 @click.argument("asf", type=click.Path(dir_okay=False))
 @click.argument("amc", type=click.Path(dir_okay=False))
-@click.option("--frames", metavar="START:STOP:STEP", default=None,
+@click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
               help="AMC frame numbers to keep, Python-slice style (STOP excluded). Default: all.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=120.0, show_default=True,
               help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
@@ -108,7 +108,7 @@ def _frames_option(text: str | None):
               help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
 def parse_cmd(asf, amc, frames, fps, units):
     """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
-    selection = _frames_option(frames)
+    selection = frames
 
     def stage(state: Pipeline) -> Pipeline:
         from skinning import asfamc

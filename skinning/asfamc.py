@@ -81,6 +81,7 @@ def _euler_order(token: str, source: str, line: int) -> str:
 class _Bone:
     line: int
     name: str | None = None
+    name_line: int | None = None
     id: int | None = None
     direction: list | None = None
     length: float | None = None
@@ -209,7 +210,7 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
         elif key == "name":
             if len(args) != 1:
                 raise ParseError(source, line, "expected 'name NAME' (one word)")
-            bone.name = args[0]
+            bone.name, bone.name_line = args[0], line
         elif key == "direction":
             bone.direction = _numbers(args, 3, source, line, "direction")
             if not any(bone.direction):
@@ -311,7 +312,7 @@ def _topological(bones: list, parent_of: dict, source: str) -> list:
         children[bone.name] = []
     for bone in bones:
         if bone.name not in parent_of:
-            raise ParseError(source, bone.line, f"bone {bone.name!r} is not attached in :hierarchy")
+            raise ParseError(source, bone.name_line, f"bone {bone.name!r} is not attached in :hierarchy")
         children[parent_of[bone.name][0]].append(bone)
     order, stack = [], list(reversed(children["root"]))
     while stack:
@@ -348,10 +349,10 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
     seen: dict = {}
     for bone in bones:
         if bone.name == "root":
-            raise ParseError(source, bone.line, "a bone may not be named 'root'")
+            raise ParseError(source, bone.name_line, "a bone may not be named 'root'")
         if bone.name in seen:
-            raise ParseError(source, bone.line, f"duplicate bone {bone.name!r} (first at line {seen[bone.name]})")
-        seen[bone.name] = bone.line
+            raise ParseError(source, bone.name_line, f"duplicate bone {bone.name!r} (first at line {seen[bone.name]})")
+        seen[bone.name] = bone.name_line
     parent_of = _parse_hierarchy(sections.get("hierarchy"), source, set(seen)) if bones else {}
     ordered = _topological(bones, parent_of, source)
 
@@ -402,6 +403,11 @@ def _channel_layout(skeleton: Skeleton) -> tuple:
 def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float = 120.0) -> Motion:
     """Parse AMC text against ``skeleton`` into a :class:`Motion` (vectorised over frames).
 
+    Files whose frames all list the same bones in the same order (every capture tool writes
+    them so) take a fast path that converts one bone's column of lines at a time; any other
+    layout, and every malformed file, goes through the general line-by-line path, which
+    accepts bone lines in any order and names the offending line in its errors.
+
     Parameters
     ----------
     text : str
@@ -416,10 +422,105 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
     if not fps > 0 or math.isinf(fps):
         raise ValueError(f"fps must be a positive number, not {fps!r}")
     lines = text.splitlines()
-    index = {name: j for j, name in enumerate(skeleton.names)}
+    degrees, body = _amc_header(lines, source)
     counts, starts = _channel_layout(skeleton)
+    parsed = _parse_regular(lines[body:], skeleton, counts, starts)
+    if parsed is None:
+        parsed = _parse_general(lines, body, skeleton, counts, starts, source)
+    frame_numbers, table = parsed
 
+    if degrees is None:
+        degrees = skeleton.angle_unit == "deg"
+    to_rad = math.pi / 180.0 if degrees else 1.0
+    n_frames = frame_numbers.size
+    angles = np.zeros((n_frames, skeleton.n_joints, 3))
+    translation = np.zeros((n_frames, 3))
+    rot = 0
+    for c, channel in enumerate(skeleton.root_order):
+        if channel in ROTATION_DOFS:
+            angles[:, 0, rot] = table[:, c] * to_rad
+            rot += 1
+        else:
+            translation[:, "xyz".index(channel[1])] = table[:, c] * skeleton.length_scale
+    for j in range(1, skeleton.n_joints):
+        n = counts[j]
+        angles[:, j, :n] = table[:, starts[j]:starts[j] + n] * to_rad
+    return Motion(frame_numbers=frame_numbers, root_translation=translation, angles=angles, fps=float(fps))
+
+
+def _amc_header(lines: list, source: str) -> tuple:
+    """Read the keyword lines before the first frame: (degrees or None, index of the first frame line)."""
     degrees = None
+    for i, raw in enumerate(lines):
+        parts = raw.split("#", 1)[0].split()
+        if not parts:
+            continue
+        head = parts[0]
+        if head.isdigit() and len(parts) == 1:
+            return degrees, i
+        if not head.startswith(":"):
+            raise ParseError(source, i + 1, f"expected a frame number before any bone line, got {head!r}")
+        keyword = head.upper()
+        if keyword == ":DEGREES":
+            degrees = True
+        elif keyword == ":RADIANS":
+            degrees = False
+        elif keyword != ":FULLY-SPECIFIED":
+            raise ParseError(source, i + 1, f"unknown AMC keyword {head!r} "
+                             "(expected :FULLY-SPECIFIED, :DEGREES or :RADIANS)")
+    raise ParseError(source, len(lines) or None, "no frames: expected a frame number followed by bone lines")
+
+
+def _parse_regular(lines: list, skeleton: Skeleton, counts: np.ndarray, starts: np.ndarray):
+    """Fast path for frames that all have the same lines in the same order.
+
+    Returns (frame_numbers (F,) int, table (F, P) float) or None when the layout is not
+    regular or anything is off (the general path then parses and reports precisely).
+    """
+    while lines and not lines[-1].strip():
+        lines = lines[:-1]
+    block = 1
+    while block < len(lines) and not lines[block].strip().isdigit():
+        block += 1
+    n_frames, remainder = divmod(len(lines), block)
+    if remainder or any("#" in line or ":" in line for line in lines[:block]):
+        return None
+    columns = []
+    for k in range(1, block):
+        parts = lines[k].split()
+        joint = skeleton.names.index(parts[0]) if parts and parts[0] in skeleton.names else -1
+        if joint < 0 or counts[joint] == 0 or any(joint == c[1] for c in columns):
+            return None
+        columns.append((k, joint, parts[0], int(counts[joint])))
+    if len(columns) != int((counts > 0).sum()):
+        return None
+    numbers = [line.strip() for line in lines[0::block]]
+    if not all(n.isdigit() for n in numbers):
+        return None
+    frame_numbers = np.array([int(n) for n in numbers], dtype=np.int64)
+    if (np.diff(frame_numbers) <= 0).any():
+        return None
+    table = np.empty((n_frames, int(counts.sum())))
+    for k, joint, name, n in columns:
+        tokens = " ".join(lines[k::block]).split()
+        # Exactly n values per line: the name then sits at every (n+1)-th token.
+        if len(tokens) != n_frames * (n + 1) or tokens[:: n + 1].count(name) != n_frames:
+            return None
+        del tokens[:: n + 1]
+        try:
+            values = np.array(tokens, dtype=np.float64)
+        except ValueError:
+            return None
+        table[:, starts[joint]:starts[joint] + n] = values.reshape(n_frames, n)
+    if not np.isfinite(table).all():
+        return None
+    return frame_numbers, table
+
+
+def _parse_general(lines: list, body: int, skeleton: Skeleton, counts: np.ndarray, starts: np.ndarray,
+                   source: str) -> tuple:
+    """Any valid layout (bone lines in any order, comments anywhere); precise errors."""
+    index = {name: j for j, name in enumerate(skeleton.names)}
     frame_numbers: list = []
     frame_lines: list = []
     rec_joint: list = []
@@ -428,7 +529,8 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
     rec_count: list = []
     values: list = []
     frame = -1
-    for number, raw in enumerate(lines, start=1):
+    for number in range(body + 1, len(lines) + 1):
+        raw = lines[number - 1]
         if "#" in raw:
             raw = raw.split("#", 1)[0]
         parts = raw.split()
@@ -436,7 +538,7 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
             continue
         head = parts[0]
         joint = index.get(head)
-        if joint is not None and frame >= 0:
+        if joint is not None:
             rec_joint.append(joint)
             rec_frame.append(frame)
             rec_line.append(number)
@@ -449,23 +551,11 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
             frame_numbers.append(value)
             frame_lines.append(number)
             frame += 1
-        elif head.startswith(":") and frame < 0:
-            keyword = head.upper()
-            if keyword == ":DEGREES":
-                degrees = True
-            elif keyword == ":RADIANS":
-                degrees = False
-            elif keyword != ":FULLY-SPECIFIED":
-                raise ParseError(source, number, f"unknown AMC keyword {head!r} "
-                                 "(expected :FULLY-SPECIFIED, :DEGREES or :RADIANS)")
-        elif frame < 0:
-            raise ParseError(source, number, f"expected a frame number before any bone line, got {head!r}")
+        elif head.startswith(":"):
+            raise ParseError(source, number, f"keyword {head!r} after the first frame")
         else:
             raise ParseError(source, number, f"bone {head!r} is not in the skeleton "
                              f"(expected a bone name or a frame number)")
-    if frame < 0:
-        raise ParseError(source, len(lines) or None, "no frames: expected a frame number followed by bone lines")
-
     n_frames, n_joints = len(frame_numbers), skeleton.n_joints
     rec_joint_a = np.asarray(rec_joint, dtype=np.int64)
     rec_frame_a = np.asarray(rec_frame, dtype=np.int64)
@@ -500,28 +590,7 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
     within = np.arange(flat.size) - np.repeat(line_first, rec_count_a)
     table = np.empty((n_frames, int(counts.sum())))
     table[np.repeat(rec_frame_a, rec_count_a), np.repeat(starts[rec_joint_a], rec_count_a) + within] = flat
-
-    if degrees is None:
-        degrees = skeleton.angle_unit == "deg"
-    to_rad = math.pi / 180.0 if degrees else 1.0
-    angles = np.zeros((n_frames, n_joints, 3))
-    translation = np.zeros((n_frames, 3))
-    rot = 0
-    for c, channel in enumerate(skeleton.root_order):
-        if channel in ROTATION_DOFS:
-            angles[:, 0, rot] = table[:, c] * to_rad
-            rot += 1
-        else:
-            translation[:, "xyz".index(channel[1])] = table[:, c] * skeleton.length_scale
-    for j in range(1, n_joints):
-        n = counts[j]
-        angles[:, j, :n] = table[:, starts[j]:starts[j] + n] * to_rad
-    return Motion(
-        frame_numbers=np.asarray(frame_numbers, dtype=np.int64),
-        root_translation=translation,
-        angles=angles,
-        fps=float(fps),
-    )
+    return np.asarray(frame_numbers, dtype=np.int64), table
 
 
 def _to_floats(values: list, counts: np.ndarray, lines: list, source: str) -> np.ndarray:

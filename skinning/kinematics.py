@@ -20,30 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from skinning.rotations import matrices_from_euler
+from skinning.rotations import matmul_about_axis
 from skinning.types import Motion, Skeleton
-
-
-def local_rotations(skeleton: Skeleton, angles: np.ndarray) -> list:
-    """M per joint from the frame's channel angles.
-
-    Parameters
-    ----------
-    angles : (F, J, 3) float
-        Radians in each joint's ``dofs`` order (see :class:`Motion`).
-
-    Returns
-    -------
-    list of J arrays (F, 3, 3) float, or None for a joint with no rotation channels.
-    """
-    out = []
-    for j, dofs in enumerate(skeleton.dofs):
-        if dofs:
-            order = "".join(d[1] for d in dofs).upper()
-            out.append(matrices_from_euler(angles[:, j, : len(dofs)], order))
-        else:
-            out.append(None)
-    return out
 
 
 def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles: np.ndarray) -> tuple:
@@ -65,27 +43,35 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
         Where each bone ends (the root's end is its start).
     """
     F, J = angles.shape[0], skeleton.n_joints
-    C = skeleton.axis_matrices                          # J x 3 x 3
-    C_inv = np.swapaxes(C, -1, -2)
-    offsets = skeleton.directions * skeleton.lengths[:, None]  # J x 3, world rest frame
-    M = local_rotations(skeleton, angles)
-
-    world = np.zeros((F, J, 4, 4))
-    world[:, :, 3, 3] = 1.0
+    C = skeleton.axis_matrices                                   # J x 3 x 3
+    # With W_j = R_j C_j (the stored rotation) and R_p = W_p C_p^T, the spec's
+    # R_j = R_p C_j M_j C_j^-1 becomes W_j = W_p (C_p^T C_j) M_j: one constant product,
+    # then the Euler factors of M_j applied as column mixes. The bone's offset in its own
+    # frame, C_j^T direction_j length_j, turns with W_j.
+    local_offsets = np.einsum("jki,jk->ji", C, skeleton.directions * skeleton.lengths[:, None])
+    # Each W is kept as a (3, 3, F) array (frames last, contiguous) and handed to the rotation
+    # code as the (F, 3, 3) view W.transpose(2, 0, 1): the column mixes then run on
+    # contiguous rows of F values.
+    Ws: list = [None] * J
+    starts = np.empty((F, J, 3))
     ends = np.empty((F, J, 3))
-    R = np.empty((F, J, 3, 3))                          # R_b per joint, world rest -> world pose
     for j in range(J):
         p = skeleton.parents[j]
-        local = C[j] @ M[j] @ C_inv[j] if M[j] is not None else np.broadcast_to(np.eye(3), (F, 3, 3))
         if p < 0:
-            R[:, j] = local
-            start = skeleton.root_position[None, :] + root_translation
+            W = np.ascontiguousarray(np.broadcast_to(C[j][:, :, None], (3, 3, F)))
+            starts[:, j] = skeleton.root_position[None, :] + root_translation
         else:
-            R[:, j] = R[:, p] @ local
-            start = ends[:, p]
-        world[:, j, :3, :3] = R[:, j] @ C[j]
-        world[:, j, :3, 3] = start
-        ends[:, j] = start + R[:, j] @ offsets[j]
+            W = np.matmul((C[p].T @ C[j]).T, Ws[p])             # (W_p K)^T per row block
+            starts[:, j] = ends[:, p]
+        dofs = skeleton.dofs[j]
+        for k in reversed(range(len(dofs))):                     # M = R(a_n) ... R(a_1)
+            W = matmul_about_axis(W.transpose(2, 0, 1), angles[:, j, k], dofs[k][1]).transpose(1, 2, 0)
+        Ws[j] = W
+        ends[:, j] = starts[:, j] + np.matmul(local_offsets[j], W).T
+    world = np.zeros((F, J, 4, 4))
+    world[:, :, :3, :3] = np.stack(Ws).transpose(3, 0, 1, 2)     # J x 3 x 3 x F -> F x J x 3 x 3
+    world[:, :, :3, 3] = starts
+    world[:, :, 3, 3] = 1.0
     return world, ends
 
 

@@ -72,3 +72,29 @@ def matrices_from_euler(angles: np.ndarray, order: str) -> np.ndarray:
         # Left-multiply: the later angle acts after the earlier ones.
         R = matrices_about_axis(angles[..., n], axis) @ R
     return R
+
+
+def matmul_about_axis(A: np.ndarray, angle: np.ndarray, axis: str) -> np.ndarray:
+    """``A @ R_axis(angle)`` without forming R: a right product with an elementary rotation
+    only mixes two columns of A.
+
+    Parameters
+    ----------
+    A : (..., 3, 3) float
+    angle : (...) float
+        Radians.
+    axis : str
+        ``"X"``, ``"Y"`` or ``"Z"``.
+
+    Returns
+    -------
+    (..., 3, 3) float, a new array with A's memory layout (so a frames-last view stays fast).
+    """
+    i = _AXIS_INDEX[axis.upper()]
+    j, k = (i + 1) % 3, (i + 2) % 3
+    c = np.cos(angle)[..., None]
+    s = np.sin(angle)[..., None]
+    out = A.copy(order="K")
+    out[..., :, j] = A[..., :, j] * c + A[..., :, k] * s
+    out[..., :, k] = A[..., :, k] * c - A[..., :, j] * s
+    return out

@@ -1,0 +1,15 @@
+"""Run every benchmark (make bench). Each prints its figures and whether it meets its target."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import bench_parse  # noqa: E402
+
+if __name__ == "__main__":
+    for bench in (bench_parse,):
+        bench.main([])
+        print()

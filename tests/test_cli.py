@@ -1,0 +1,101 @@
+"""The mocapskin command line: chaining, info, export npz, one-line errors with exit 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+from skinning.asfamc import load_amc, load_asf
+from skinning.kinematics import bind_pose, motion_world
+
+from conftest import SAMPLES, cmu_path
+
+ASF, WALK = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc")
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_parse_and_export_npz(tmp_path):
+    out = tmp_path / "sub" / "walk.npz"
+    result = run("parse", ASF, WALK, "--frames", "10:100:5", "export", "npz", out)
+    assert result.exit_code == 0, result.output
+    data = np.load(out, allow_pickle=False)
+    assert set(data.files) == {"joint_names", "parents", "joint_world", "bind_world", "frame_numbers", "fps",
+                               "length_unit"}
+    sk = load_asf(ASF)
+    motion = load_amc(WALK, sk).frames_between(10, 100, 5)
+    assert data["frame_numbers"].tolist() == list(range(10, 100, 5))
+    assert data["joint_names"].tolist() == list(sk.names)
+    assert data["parents"].dtype == np.int64 and data["parents"][0] == -1
+    assert data["joint_world"].shape == (18, 31, 4, 4) and data["joint_world"].dtype == np.float64
+    np.testing.assert_array_equal(data["joint_world"], motion_world(sk, motion)[0])
+    np.testing.assert_array_equal(data["bind_world"], bind_pose(sk)[0])
+    assert float(data["fps"]) == 120.0 and str(data["length_unit"]) == "m"
+    assert [p.name for p in out.parent.iterdir()] == ["walk.npz"]  # no temporary left behind
+
+
+def test_options_before_arguments_and_units(tmp_path):
+    out = tmp_path / "a.npz"
+    result = run("parse", "--units", "asf", "--fps", "60", ASF, WALK, "export", "npz", out)
+    assert result.exit_code == 0, result.output
+    data = np.load(out)
+    assert str(data["length_unit"]) == "asf" and float(data["fps"]) == 60.0
+
+
+def test_info_prints_a_summary():
+    result = run("info", ASF, WALK)
+    assert result.exit_code == 0
+    for text in ("31", "62 dof", "120 fps", "3.00 s", "lwrist", "ry", "height"):
+        assert text in result.output
+
+
+def test_info_on_cmu():
+    result = run("info", cmu_path("09.asf"), cmu_path("09_12.amc"))
+    assert result.exit_code == 0
+    assert "1918" in result.output and "15.98 s" in result.output
+
+
+ERRORS = [
+    (["export", "npz", "{tmp}/x.npz"], "put 'parse ASF AMC' before it"),
+    (["parse", "{tmp}/missing.asf", WALK], "missing.asf: cannot read file"),
+    (["parse", ASF, "{tmp}/bad.amc"], "bad.amc:4: bone 'nosuchbone' is not in the skeleton"),
+    (["parse", ASF, WALK, "--frames", "5000:6000"], "no frames in 5000:6000"),
+    (["info", "{tmp}/bad.amc"], "bad.amc:1: unknown section ':DEGREES'"),
+]
+
+
+@pytest.mark.parametrize("args,message", ERRORS)
+def test_errors_are_one_line_with_exit_1(tmp_path, args, message):
+    (tmp_path / "bad.amc").write_text(":DEGREES\n1\nroot 0 0 0 0 0 0\nnosuchbone 1\n")
+    result = CliRunner().invoke(cli, [a.format(tmp=tmp_path) for a in args])
+    assert result.exit_code == 1, result.output
+    assert message in result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.output
+    assert not list(tmp_path.glob("*.npz")) and not list(tmp_path.glob(".*part"))
+
+
+@pytest.mark.parametrize("frames", ["a:b", "1:2:0", "1:2:3:4"])
+def test_bad_frames_option_is_a_usage_error(frames):
+    result = CliRunner().invoke(cli, ["parse", ASF, WALK, "--frames", frames])
+    assert result.exit_code == 2 and "--frames" in result.output
+
+
+def test_help_explains_with_examples():
+    result = run("--help")
+    assert "parse -> bind -> skin -> export" in result.output and "Examples" in result.output
+    for stage in ("parse", "info", "export"):
+        assert "Example" in run(stage, "--help").output
+
+
+def test_cli_import_does_not_import_heavy_modules():
+    import subprocess
+    import sys
+
+    code = "import sys, cli.main; print(any(m.startswith(('OpenGL', 'pyrender', 'numpy')) for m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
