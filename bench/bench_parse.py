@@ -98,12 +98,16 @@ def main(argv=None):
         return motion_world(skeleton, motion)[0]
 
     t_fast, world = best_of(fast, 7)
+    t_parse, motion = best_of(lambda: load_amc(amc, skeleton), 7)
+    t_fk, _ = best_of(lambda: motion_world(skeleton, motion), 7)
     t_base, world_base = best_of(lambda: baseline(skeleton, amc), 1)
     np.testing.assert_allclose(world, world_base, atol=1e-9)  # the two agree
     n = world.shape[0]
     ratio = t_base / t_fast
     print(f"parse+FK  {os.path.basename(amc)}: {n} frames, {skeleton.n_joints} joints")
     print(f"  mocapskin  {t_fast * 1e3:8.1f} ms  {n / t_fast:10.0f} frames/s   (whole file: read, parse, FK)")
+    print(f"    parse    {t_parse * 1e3:8.1f} ms  {n / t_parse:10.0f} frames/s")
+    print(f"    FK       {t_fk * 1e3:8.1f} ms  {n / t_fk:10.0f} frames/s")
     print(f"  baseline   {t_base * 1e3:8.1f} ms  {n / t_base:10.0f} frames/s   (per-line parser, per-frame FK)")
     print(f"  speed-up   {ratio:8.1f}x   target >= 20x: {'PASS' if ratio >= 20 else 'FAIL'};"
           f"  target < 0.2 s: {'PASS' if t_fast < 0.2 else 'FAIL'}")

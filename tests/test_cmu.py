@@ -76,3 +76,19 @@ def test_vectorised_fk_equals_per_frame_loop(subject, clip, step):
         ref_world, ref_ends = fk_frame(skeleton, root, bones)
         np.testing.assert_allclose(world[f], ref_world, atol=1e-9, rtol=0)
         np.testing.assert_allclose(ends[f], ref_ends, atol=1e-9, rtol=0)
+
+
+def test_reordered_frame_takes_the_general_path_and_parses_the_same(tmp_path):
+    path = cmu_path("07_01.amc")
+    skeleton = load_asf(cmu_path("07.asf"))
+    lines = path.read_text().splitlines()
+    start = lines.index("5")
+    block = lines[start + 1:start + 30]
+    lines[start + 1:start + 30] = block[::-1]          # frame 5's bone lines in reverse order
+    lines.insert(start, "# a comment between frames")
+    shuffled = tmp_path / "shuffled.amc"
+    shuffled.write_text("\n".join(lines) + "\n")
+    a, b = load_amc(path, skeleton), load_amc(shuffled, skeleton)
+    np.testing.assert_array_equal(a.angles, b.angles)
+    np.testing.assert_array_equal(a.root_translation, b.root_translation)
+    np.testing.assert_array_equal(a.frame_numbers, b.frame_numbers)
