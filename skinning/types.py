@@ -150,3 +150,57 @@ class Motion:
             raise MocapskinError(f"{source}: no frames in {start}:{stop}:{step} "
                                  f"(the motion has frames {n[0]}..{n[-1]})")
         return self.select(np.flatnonzero(keep))
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """A polygon mesh as a modelling tool wrote it: vertex order and count kept, faces of any size.
+
+    Faces are stored CSR-style: face i uses ``face_vertices[face_offsets[i]:face_offsets[i+1]]``.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64
+        Positions, in file order.
+    face_offsets : (n_faces + 1,) int64
+        Start of each face in the corner arrays; ``face_offsets[-1] == N`` corners.
+    face_vertices : (N,) int64
+        0-based vertex index per face corner.
+    uvs : (T, 2) float64 or None
+        Texture coordinates (OBJ ``vt``), None when the file has none.
+    face_uvs : (N,) int64 or None
+        0-based ``vt`` index per corner, -1 where a corner has none.
+    normals : (Nn, 3) float64 or None
+        Normals as stored (OBJ ``vn``), None when the file has none.
+    face_normals : (N,) int64 or None
+        0-based ``vn`` index per corner, -1 where a corner has none.
+    obj_segments : tuple or None
+        For meshes read from OBJ: the file as a sequence of ``("text", str)`` pieces kept
+        verbatim and ``("v", start, stop)`` / ``("vn", start, stop)`` runs of vertex / normal
+        lines, so a writer can re-emit everything else exactly as the input had it.
+    source : str
+        Where the mesh came from (for messages).
+    """
+
+    vertices: np.ndarray
+    face_offsets: np.ndarray
+    face_vertices: np.ndarray
+    uvs: np.ndarray | None = None
+    face_uvs: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    face_normals: np.ndarray | None = None
+    obj_segments: tuple | None = None
+    source: str = "<mesh>"
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.face_offsets.shape[0] - 1)
+
+    @property
+    def face_sizes(self) -> np.ndarray:
+        """(n_faces,) int64: corners per face."""
+        return np.diff(self.face_offsets)
