@@ -204,3 +204,27 @@ class Mesh:
     def face_sizes(self) -> np.ndarray:
         """(n_faces,) int64: corners per face."""
         return np.diff(self.face_offsets)
+
+
+@dataclass(frozen=True)
+class SkinWeights:
+    """Sparse skin weights: per vertex K (joint, weight) pairs.
+
+    Attributes
+    ----------
+    joints : (V, K) int64
+        Joint index per influence (into ``joint_names``), sorted by decreasing weight; an
+        unused slot has weight 0 (and any valid joint index).
+    weights : (V, K) float64
+        Non-negative, each row summing to 1.
+    joint_names : tuple of J str
+        The skeleton's joint names the indices refer to.
+    """
+
+    joints: np.ndarray
+    weights: np.ndarray
+    joint_names: tuple
+
+    @property
+    def n_influences(self) -> int:
+        return int(self.joints.shape[1])

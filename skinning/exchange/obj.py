@@ -1,0 +1,460 @@
+"""Wavefront OBJ text <-> :class:`Mesh`, keeping the file as the modelling tool wrote it.
+
+Unlike trimesh, the reader never splits vertices at UV seams, merges them or drops unused ones:
+``v`` line i is vertex i. It reads faces of any size (``f v``, ``f v/vt``, ``f v//vn``,
+``f v/vt/vn``, negative relative indices, forms mixed freely), ``vt`` (u v, a third w
+ignored), ``vn``, ``v`` lines with extra values (``x y z w``, ``x y z r g b``: x y z kept), ``#``
+comments (also after data), a trailing backslash continuing any line, CRLF or LF.
+``o g s mtllib usemtl l`` and every other line are kept verbatim in ``Mesh.obj_segments``, so
+:func:`format_obj` re-emits the file with only the ``v`` / ``vn`` numbers changed.
+
+Glossary (V vertices, T texture coordinates, Nn normals, N face corners):
+
+=============  ==========================================================================
+segments       ``("text", str)`` verbatim lines, ``("v", start, stop)`` / ``("vn", start,
+               stop)`` runs of consecutive vertex / normal lines (indices start..stop-1)
+=============  ==========================================================================
+
+Parsing is vectorised: one loop over the lines classifies them and collects tokens, then
+numpy converts all numbers of a kind at once; face corners are split on ``/`` in one pass.
+Malformed input raises :class:`ParseError` with the file, the 1-based line and what was
+expected. Newlines are normalised to LF (the segments hold LF text).
+"""
+
+from __future__ import annotations
+
+import operator
+import os
+
+import numpy as np
+
+from skinning.asfamc import read_text
+from skinning.errors import MocapskinError, ParseError
+from skinning.exchange.atomic import atomic_open
+from skinning.types import Mesh
+
+#: How :func:`format_obj` writes a coordinate (the ``%`` operator).
+COORDINATE_FORMAT = "%.6f"
+
+# corner code (1 if it has a vt, + 2 if it has a vn) -> ``%`` format of an ``f`` corner
+_CORNER_FORMATS = ("%d", "%d/%d", "%d//%d", "%d/%d/%d")
+
+
+# --------------------------------------------------------------------------------------- reading
+
+
+def read_obj(path: str | os.PathLike) -> Mesh:
+    """Read an OBJ file (see :func:`parse_obj`); a missing or unreadable file is a ParseError."""
+    return parse_obj(read_text(path), source=str(path))
+
+
+def parse_obj(text: str, source: str = "<obj>") -> Mesh:
+    """OBJ text -> :class:`Mesh` with vertex order and count exactly as in the file.
+
+    Parameters
+    ----------
+    text : str
+        The file's content (CRLF or LF).
+    source : str
+        File name for messages and ``Mesh.source``.
+    """
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    physical = text.split("\n")
+    final_newline = physical[-1] == ""
+    if final_newline:
+        physical.pop()
+    if "\\" in text:
+        logical, first_line = _join_continuations(physical)
+    else:
+        logical, first_line = physical, None
+
+    v_tokens, v_counts, v_lines = [], [], []  # v_lines etc.: 0-based logical line of each
+    vt_tokens, vt_counts, vt_lines = [], [], []
+    vn_tokens, vn_counts, vn_lines = [], [], []
+    corners, face_sizes, face_lines, face_nv, face_nvt, face_nvn = [], [], [], [], [], []
+    boundaries = []  # (kind, logical line, vertices before, normals before) where a piece starts
+    kind = None
+    for j, line in enumerate(logical):
+        parts = line.split()
+        key = parts[0] if parts else ""
+        if key == "v":
+            if "#" in line:
+                parts = line.split("#", 1)[0].split()
+            if len(parts) < 4:
+                raise ParseError(source, _line(j, first_line),
+                                 f"expected 'v x y z' with 3 numbers, got {len(parts) - 1}")
+            if kind != "v":
+                kind = "v"
+                boundaries.append(("v", j, len(v_lines), len(vn_lines)))
+            v_tokens += parts[1:]
+            v_counts.append(len(parts) - 1)
+            v_lines.append(j)
+            continue
+        if key == "vt":
+            if "#" in line:
+                parts = line.split("#", 1)[0].split()
+            if len(parts) < 2:
+                raise ParseError(source, _line(j, first_line), "expected 'vt u v' with 1 to 3 numbers, got none")
+            vt_tokens += parts[1:]
+            vt_counts.append(len(parts) - 1)
+            vt_lines.append(j)
+        elif key == "f":
+            if "#" in line:
+                parts = line.split("#", 1)[0].split()
+            if len(parts) < 4:
+                raise ParseError(source, _line(j, first_line),
+                                 f"expected a face with at least 3 corners, got {len(parts) - 1}")
+            corners += parts[1:]
+            face_sizes.append(len(parts) - 1)
+            face_lines.append(j)
+            face_nv.append(len(v_lines))
+            face_nvt.append(len(vt_lines))
+            face_nvn.append(len(vn_lines))
+        elif key == "vn":
+            if "#" in line:
+                parts = line.split("#", 1)[0].split()
+            if len(parts) < 4:
+                raise ParseError(source, _line(j, first_line),
+                                 f"expected 'vn x y z' with 3 numbers, got {len(parts) - 1}")
+            if kind != "vn":
+                kind = "vn"
+                boundaries.append(("vn", j, len(v_lines), len(vn_lines)))
+            vn_tokens += parts[1:]
+            vn_counts.append(len(parts) - 1)
+            vn_lines.append(j)
+            continue
+        if kind != "text":
+            kind = "text"
+            boundaries.append(("text", j, len(v_lines), len(vn_lines)))
+
+    # 1-based physical line numbers, for messages
+    v_lines, vt_lines, vn_lines, face_lines = (_lines(x, first_line) for x in (v_lines, vt_lines, vn_lines, face_lines))
+    if first_line is not None:
+        boundaries = [(k, first_line[j], nv, nvn) for k, j, nv, nvn in boundaries]
+
+    if len(v_lines) == 0:
+        raise ParseError(source, None, "expected vertices ('v' lines), found none")
+    if len(face_sizes) == 0:
+        raise ParseError(source, None, "expected faces ('f' lines), found none")
+
+    vertices = _coordinates(v_tokens, v_counts, v_lines, 3, "vertex coordinate", source)
+    uvs = _coordinates(vt_tokens, vt_counts, vt_lines, 2, "texture coordinate", source) if len(vt_lines) else None
+    normals = _coordinates(vn_tokens, vn_counts, vn_lines, 3, "normal", source) if len(vn_lines) else None
+
+    sizes = np.asarray(face_sizes, dtype=np.int64)
+    face_offsets = np.zeros(sizes.shape[0] + 1, dtype=np.int64)
+    np.cumsum(sizes, out=face_offsets[1:])
+    face_vertices, face_uvs, face_normals = _corner_indices(
+        corners, sizes, face_lines, (face_nv, face_nvt, face_nvn),
+        (len(v_lines), len(vt_lines), len(vn_lines)), source)
+    if uvs is None:
+        face_uvs = None
+    if normals is None:
+        face_normals = None
+
+    segments = _segments(boundaries, physical, final_newline, len(v_lines), len(vn_lines))
+    return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
+                face_uvs=face_uvs, normals=normals, face_normals=face_normals, obj_segments=segments,
+                source=source)
+
+
+def _line(j: int, first_line: list | None) -> int:
+    """1-based physical line number of logical line ``j``."""
+    return j + 1 if first_line is None else first_line[j] + 1
+
+
+def _lines(logical: list, first_line: list | None) -> np.ndarray:
+    """(n,) int64: 1-based physical line numbers of logical lines."""
+    logical = np.asarray(logical, dtype=np.int64)
+    return logical + 1 if first_line is None else np.asarray(first_line, dtype=np.int64)[logical] + 1
+
+
+def _join_continuations(physical: list) -> tuple[list, list]:
+    """Logical lines (a trailing backslash joins the next line) and the 0-based physical line
+    where each starts."""
+    logical, first_line = [], []
+    pending, start = None, 0
+    for i, line in enumerate(physical):
+        if pending is None:
+            start = i
+            pending = line
+        else:
+            pending = pending + " " + line
+        stripped = pending.rstrip()
+        if stripped.endswith("\\"):
+            pending = stripped[:-1]
+            continue
+        logical.append(pending)
+        first_line.append(start)
+        pending = None
+    if pending is not None:  # a backslash on the last line continues nothing
+        logical.append(pending)
+        first_line.append(start)
+    return logical, first_line
+
+
+def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what: str, source: str) -> np.ndarray:
+    """Flat number tokens of lines with ``counts`` numbers each -> (n, width) float64, the first
+    ``width`` numbers per line (zero-padded: a ``vt`` may give only u); x y z must be finite."""
+    try:
+        values = np.array(tokens, dtype=np.float64)
+    except ValueError:
+        _raise_first_non_number(tokens, counts, lines, what, source)
+    counts = np.asarray(counts, dtype=np.int64)
+    n = counts.shape[0]
+    if values.shape[0] == n * width and (counts == width).all():
+        table = values.reshape(n, width)
+    else:
+        starts = np.cumsum(counts) - counts
+        column = np.arange(width)
+        take = np.minimum(column, counts[:, None] - 1)  # (n, width) positions inside each line
+        table = values[starts[:, None] + take]
+        table[column >= counts[:, None]] = 0.0
+    finite = np.isfinite(table).all(axis=1)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        raise ParseError(source, int(lines[row]), f"expected a finite {what}, got {table[row].tolist()}")
+    return table
+
+
+def _raise_first_non_number(tokens: list, counts: list, lines: np.ndarray, what: str, source: str):
+    position = 0
+    for count, lineno in zip(counts, lines):
+        for token in tokens[position:position + count]:
+            try:
+                float(token)
+            except ValueError:
+                raise ParseError(source, int(lineno), f"expected a number for {what}, got {token!r}") from None
+        position += count
+    raise AssertionError("unreachable: numpy rejected a token that float() accepts")
+
+
+def _corner_indices(corners: list, sizes: np.ndarray, face_lines: np.ndarray, defined_before: tuple,
+                    totals: tuple, source: str) -> tuple:
+    """Corner tokens ``v[/vt][/vn]`` -> three (N,) int64 0-based index arrays, -1 where absent.
+
+    ``defined_before`` holds, per face, how many v / vt / vn lines precede it (negative indices
+    count back from there); ``totals`` the counts in the whole file.
+    """
+    n = len(corners)
+    joined = " ".join(corners)
+    tokens = joined.replace(" ", "/").split("/")
+    # slashes per corner without a Python loop: corners hold no white space, so the spaces
+    # of ``joined`` number the corners
+    chars = np.frombuffer(joined.encode(), dtype=np.uint8)
+    corner_of_char = np.cumsum(chars == ord(" "))
+    slashes = np.bincount(corner_of_char[chars == ord("/")], minlength=n)
+    corner_lines = np.repeat(np.asarray(face_lines, dtype=np.int64), sizes)
+    if slashes.max(initial=0) > 2:
+        bad = int(np.flatnonzero(slashes > 2)[0])
+        raise ParseError(source, int(corner_lines[bad]),
+                         f"expected a face corner v, v/vt, v//vn or v/vt/vn, got {corners[bad]!r}")
+    uniform = slashes[0] if (slashes == slashes[0]).all() else None
+    starts = np.arange(n) + np.cumsum(slashes) - slashes  # token position of each corner's v
+    results = []
+    for part, (what, before, total) in enumerate(zip(("vertex", "texture", "normal"), defined_before, totals)):
+        index = np.full(n, -1, dtype=np.int64)
+        if uniform is not None:
+            if part > uniform:
+                results.append(index)
+                continue
+            rows = None
+            texts = tokens[part::uniform + 1]
+        else:
+            rows = np.flatnonzero(slashes >= part)
+            if rows.shape[0] == 0:
+                results.append(index)
+                continue
+            texts = operator.itemgetter(*(starts[rows] + part).tolist())(tokens)
+            texts = list(texts) if rows.shape[0] > 1 else [texts]
+        if part > 0 and "" in texts:  # "v//vn" or a trailing "/": the corner has no such index
+            present = np.fromiter((t != "" for t in texts), dtype=bool, count=len(texts))
+            rows = np.flatnonzero(present) if rows is None else rows[present]
+            texts = [t for t in texts if t]
+        if rows is None:
+            rows = slice(None)
+        index[rows] = _resolve(texts, np.arange(n)[rows], corners, corner_lines, np.repeat(before, sizes)[rows],
+                               total, what, source)
+        results.append(index)
+    return tuple(results)
+
+
+def _resolve(texts: list, rows: np.ndarray, corners: list, corner_lines: np.ndarray, before: np.ndarray,
+             total: int, what: str, source: str) -> np.ndarray:
+    """1-based or negative (relative) index texts -> 0-based indices, range-checked."""
+    try:
+        index = np.array(texts, dtype=np.int64)
+    except (ValueError, OverflowError):
+        index = np.zeros(len(texts), dtype=np.int64)
+        for k, text in enumerate(texts):
+            try:
+                value = int(text)
+            except ValueError:
+                row = int(rows[k])
+                raise ParseError(source, int(corner_lines[row]),
+                                 f"expected an integer {what} index in face corner {corners[row]!r}, "
+                                 f"got {text!r}") from None
+            index[k] = value if abs(value) <= total else total + 1  # beyond int64: out of range anyway
+    resolved = np.where(index > 0, index - 1, before + index)
+    bad = (index == 0) | (index > total) | (resolved < 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        row = int(rows[k])
+        shown = corners[row].split("/")[{"vertex": 0, "texture": 1, "normal": 2}[what]]
+        keyword = {"vertex": "v", "texture": "vt", "normal": "vn"}[what]
+        if total == 0:
+            expected = f"the file has no '{keyword}' lines"
+        else:
+            expected = f"expected 1..{total}"
+            if before[k] > 0:
+                expected += f" or -{before[k]}..-1 (relative to the {before[k]} '{keyword}' lines above)"
+        zero = " (OBJ indices start at 1)" if index[k] == 0 else ""
+        raise ParseError(source, int(corner_lines[row]),
+                         f"{what} index {shown} out of range{zero} in face corner {corners[row]!r}: {expected}")
+    return resolved
+
+
+def _segments(boundaries: list, physical: list, final_newline: bool, n_vertices: int, n_normals: int) -> tuple:
+    """Boundaries (kind, physical line, v before, vn before) -> the ``Mesh.obj_segments`` tuple."""
+    segments = []
+    for i, (kind, line, v_before, vn_before) in enumerate(boundaries):
+        if i + 1 < len(boundaries):
+            _, next_line, v_next, vn_next = boundaries[i + 1]
+        else:
+            next_line, v_next, vn_next = len(physical), n_vertices, n_normals
+        if kind == "text":
+            piece = "\n".join(physical[line:next_line])
+            if next_line < len(physical) or final_newline:
+                piece += "\n"
+            segments.append(("text", piece))
+        elif kind == "v":
+            segments.append(("v", v_before, v_next))
+        else:
+            segments.append(("vn", vn_before, vn_next))
+    return tuple(segments)
+
+
+# --------------------------------------------------------------------------------------- writing
+
+
+def write_obj(path: str | os.PathLike, mesh: Mesh, vertices: np.ndarray | None = None,
+              normals: np.ndarray | None = None) -> None:
+    """Write :func:`format_obj` of the arguments to ``path``, atomically."""
+    text = format_obj(mesh, vertices, normals)
+    with atomic_open(path, "w") as handle:
+        handle.write(text)
+
+
+def format_obj(mesh: Mesh, vertices: np.ndarray | None = None, normals: np.ndarray | None = None) -> str:
+    """OBJ text of ``mesh`` with new vertex positions (and normals).
+
+    With ``mesh.obj_segments`` every text piece comes back exactly and each ``v`` / ``vn`` run
+    is rewritten from the new arrays; otherwise ``v vt vn f`` lines are written in that order.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Topology, texture coordinates and (for meshes read from OBJ) the file's other lines.
+    vertices : (V, 3) float or None
+        New positions, in the mesh's vertex order; None keeps ``mesh.vertices``.
+    normals : (Nn, 3) float or None
+        New normals, in the order of ``mesh.normals``; None keeps ``mesh.normals``. A mesh
+        without normals takes (V, 3) per-vertex normals, except one read from OBJ (its ``f``
+        lines are kept as they are and name no normals).
+    """
+    vertices = _rows(mesh.vertices if vertices is None else vertices, mesh.n_vertices, "vertices")
+    face_normals = mesh.face_normals
+    if normals is None:
+        normals = mesh.normals
+    elif mesh.normals is not None:
+        normals = _rows(normals, mesh.normals.shape[0], "normals")
+    elif mesh.obj_segments is not None:
+        raise ValueError(f"{mesh.source}: the OBJ has no 'vn' lines; new normals have no place in it")
+    else:
+        normals = _rows(normals, mesh.n_vertices, "per-vertex normals")
+        face_normals = mesh.face_vertices
+
+    if mesh.obj_segments is not None:
+        pieces = []
+        for segment in mesh.obj_segments:
+            if segment[0] == "text":
+                pieces.append(segment[1])
+            elif segment[0] == "v":
+                pieces.append(_format_rows("v", vertices[segment[1]:segment[2]]))
+            else:
+                pieces.append(_format_rows("vn", normals[segment[1]:segment[2]]))
+        return "".join(pieces)
+
+    pieces = [_format_rows("v", vertices)]
+    if mesh.uvs is not None:
+        pieces.append(_format_rows("vt", mesh.uvs))
+    if normals is not None:
+        pieces.append(_format_rows("vn", normals))
+    pieces.append(_format_faces(mesh.face_offsets, mesh.face_vertices,
+                                mesh.face_uvs if mesh.uvs is not None else None,
+                                face_normals if normals is not None else None))
+    return "".join(pieces)
+
+
+def _rows(values, n: int, what: str) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    if values.shape != (n, 3):
+        raise ValueError(f"expected {what} of shape ({n}, 3), got {values.shape}")
+    if not np.isfinite(values).all():
+        row = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
+        raise MocapskinError(f"cannot write OBJ: {what} row {row} is not finite ({values[row].tolist()})")
+    return values
+
+
+def _format_rows(keyword: str, rows: np.ndarray) -> str:
+    """(n, k) float -> n lines ``keyword x y ...``, one ``%`` format for the whole block."""
+    n, k = rows.shape
+    line = keyword + (" " + COORDINATE_FORMAT) * k + "\n"
+    return (line * n) % tuple(rows.ravel().tolist())
+
+
+def _format_faces(face_offsets: np.ndarray, face_vertices: np.ndarray, face_uvs: np.ndarray | None,
+                  face_normals: np.ndarray | None) -> str:
+    """CSR faces -> ``f`` lines with 1-based ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` corners."""
+    n = face_vertices.shape[0]
+    absent = np.full(n, -1, dtype=np.int64)
+    uv = absent if face_uvs is None else np.asarray(face_uvs, dtype=np.int64)
+    normal = absent if face_normals is None else np.asarray(face_normals, dtype=np.int64)
+    present = np.stack([np.ones(n, dtype=bool), uv >= 0, normal >= 0], axis=1)  # N x 3
+    code = present[:, 1] + 2 * present[:, 2]
+    pieces = np.array(_CORNER_FORMATS, dtype=object)[code]
+    prefix = np.full(n, " ", dtype=object)
+    prefix[face_offsets[:-1]] = "f "
+    suffix = np.full(n, "", dtype=object)
+    suffix[face_offsets[1:] - 1] = "\n"
+    template = "".join((prefix + pieces + suffix).tolist())
+    numbers = np.stack([face_vertices, uv, normal], axis=1) + 1  # N x 3, 1-based
+    return template % tuple(numbers[present].tolist())
+
+
+# --------------------------------------------------------------------------------------- topology
+
+
+def triangulate(face_offsets: np.ndarray, face_vertices: np.ndarray) -> np.ndarray:
+    """Fan triangulation of CSR faces: face ``(a, b, c, d, ...)`` -> ``(a, b, c), (a, c, d), ...``.
+
+    Parameters
+    ----------
+    face_offsets : (n_faces + 1,) int
+        Start of each face in ``face_vertices``.
+    face_vertices : (N,) int
+        Vertex index per corner.
+
+    Returns
+    -------
+    triangles : (T, 3) int64
+        ``sizes - 2`` triangles per face, in face order (none for a face under 3 corners).
+    """
+    face_offsets = np.asarray(face_offsets, dtype=np.int64)
+    face_vertices = np.asarray(face_vertices, dtype=np.int64)
+    per_face = np.maximum(np.diff(face_offsets) - 2, 0)
+    first = np.repeat(face_offsets[:-1], per_face)  # T: the fan's apex corner
+    fan = np.arange(first.shape[0]) - np.repeat(np.cumsum(per_face) - per_face, per_face)  # T: 0, 1, ... per face
+    corners = np.stack([first, first + fan + 1, first + fan + 2], axis=1)  # T x 3
+    return face_vertices[corners]

@@ -1,0 +1,354 @@
+"""OBJ reading and writing, triangulation, load_mesh through trimesh, and the real meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skinning.errors import MocapskinError, ParseError
+from skinning.exchange.meshes import load_mesh
+from skinning.exchange.obj import format_obj, parse_obj, read_obj, triangulate, write_obj
+from skinning.types import Mesh
+
+from conftest import MESHES
+
+# Every feature at once: comments, mtllib/o/g/s/usemtl, v with w and with colours, vt with w,
+# vn, every corner form, a quad, a pentagon, negative indices, an inline comment, a continued line.
+OBJ = """\
+# a test mesh
+mtllib test.mtl
+o thing
+v 0 0 0
+v 1 0 0 1.0
+v 1 1 0 0.5 0.25 0.125
+v 0 1 0
+v 0.5 1.5 0 # the roof
+vt 0 0
+vt 1 0 0
+vt 1 1
+vt 0 1
+vn 0 0 1
+vn 0 0 -1
+g front
+usemtl skin
+s 1
+f 1/1/1 2/2/1 3/3/1 4/4/1
+f 4//2 3//2 \\
+  5//2
+s off
+g back
+usemtl cloth
+f -5/-4 -2/-1 -1/-2
+l 1 2
+f 1 2 3 5 4
+"""
+
+SQUARE = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+def vertex_lines(text):
+    return [line for line in text.splitlines() if line.split()[:1] in (["v"], ["vn"])]
+
+
+def other_lines(text):
+    return [line for line in text.splitlines() if line.split()[:1] not in (["v"], ["vn"])]
+
+
+def test_features_of_the_test_mesh():
+    mesh = parse_obj(OBJ, source="test.obj")
+    assert mesh.n_vertices == 5 and mesh.source == "test.obj"
+    np.testing.assert_array_equal(mesh.vertices[2], [1, 1, 0])  # colours dropped
+    np.testing.assert_array_equal(mesh.vertices[4], [0.5, 1.5, 0])  # inline comment ignored
+    assert mesh.face_sizes.tolist() == [4, 3, 3, 5]
+    assert mesh.face_vertices.tolist() == [0, 1, 2, 3, 3, 2, 4, 0, 3, 4, 0, 1, 2, 4, 3]
+    assert mesh.face_uvs.tolist() == [0, 1, 2, 3, -1, -1, -1, 0, 3, 2, -1, -1, -1, -1, -1]
+    assert mesh.face_normals.tolist() == [0, 0, 0, 0, 1, 1, 1] + [-1] * 8
+    np.testing.assert_array_equal(mesh.uvs, [[0, 0], [1, 0], [1, 1], [0, 1]])
+    np.testing.assert_array_equal(mesh.normals, [[0, 0, 1], [0, 0, -1]])
+    assert [s[0] for s in mesh.obj_segments] == ["text", "v", "text", "vn", "text"]
+    assert mesh.obj_segments[1] == ("v", 0, 5) and mesh.obj_segments[3] == ("vn", 0, 2)
+    assert mesh.vertices.dtype == np.float64 and mesh.face_offsets.dtype == np.int64
+    assert mesh.face_vertices.dtype == np.int64
+
+
+def test_segments_with_the_original_lines_recreate_the_file():
+    mesh = parse_obj(OBJ)
+    lines = OBJ.splitlines(keepends=True)
+    v = [line for line in lines if line.startswith("v ")]
+    vn = [line for line in lines if line.startswith("vn ")]
+    pieces = []
+    for segment in mesh.obj_segments:
+        if segment[0] == "text":
+            pieces.append(segment[1])
+        else:
+            pieces.extend((v if segment[0] == "v" else vn)[segment[1]:segment[2]])
+    assert "".join(pieces) == OBJ
+
+
+def test_round_trip_keeps_everything_but_number_formatting():
+    first = parse_obj(OBJ)
+    text = format_obj(first)
+    second = parse_obj(text)
+    assert second.n_vertices == first.n_vertices
+    np.testing.assert_array_equal(second.face_sizes, first.face_sizes)
+    for name in ("face_vertices", "face_uvs", "face_normals", "uvs"):
+        np.testing.assert_array_equal(getattr(second, name), getattr(first, name), err_msg=name)
+    np.testing.assert_allclose(second.vertices, first.vertices, atol=5e-7)
+    np.testing.assert_allclose(second.normals, first.normals, atol=5e-7)
+    assert other_lines(text) == other_lines(OBJ)
+    assert [line for line in text.splitlines() if line.split()[0] in ("g", "usemtl", "o", "s", "mtllib")] == [
+        "mtllib test.mtl", "o thing", "g front", "usemtl skin", "s 1", "s off", "g back", "usemtl cloth"]
+    assert vertex_lines(text)[:3] == ["v 0.000000 0.000000 0.000000", "v 1.000000 0.000000 0.000000",
+                                      "v 1.000000 1.000000 0.000000"]
+    assert second.obj_segments == first.obj_segments  # the same text pieces and v / vn runs
+
+
+def test_new_vertices_and_normals_replace_only_the_numbers():
+    mesh = parse_obj(OBJ)
+    moved = mesh.vertices * 2 + [0.1234567, 0, -1]
+    flipped = -mesh.normals
+    text = format_obj(mesh, moved, flipped)
+    again = parse_obj(text)
+    np.testing.assert_allclose(again.vertices, moved, atol=5e-7)
+    np.testing.assert_allclose(again.normals, flipped, atol=5e-7)
+    assert "v 0.123457 0.000000 -1.000000" in text.splitlines()
+    assert other_lines(text) == other_lines(OBJ)
+    with pytest.raises(ValueError, match=r"\(5, 3\)"):
+        format_obj(mesh, moved[:4])
+    with pytest.raises(MocapskinError, match="not finite"):
+        format_obj(mesh, np.full((5, 3), np.nan))
+
+
+def test_write_obj_is_atomic_and_reads_back(tmp_path):
+    mesh = parse_obj(OBJ)
+    path = tmp_path / "out" / "moved.obj"
+    write_obj(path, mesh, mesh.vertices + 1)
+    assert [p.name for p in path.parent.iterdir()] == ["moved.obj"]
+    np.testing.assert_allclose(read_obj(path).vertices, mesh.vertices + 1, atol=5e-7)
+
+
+def test_negative_indices_count_back_from_the_face():
+    text = SQUARE + "f -4 -3 -2\nv 2 2 0\nf -1 -2 -3\nf 5 -5 -4\n"
+    mesh = parse_obj(text)
+    assert mesh.face_vertices.tolist() == [0, 1, 2, 4, 3, 2, 4, 0, 1]
+
+
+def test_ngons_and_their_triangles():
+    text = "".join(f"v {np.cos(a)} {np.sin(a)} 0\n" for a in np.linspace(0, 6, 7)) + "f 1 2 3 4 5 6 7\nf 1 2 3\n"
+    mesh = parse_obj(text)
+    assert mesh.face_sizes.tolist() == [7, 3]
+    triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
+    assert triangles.dtype == np.int64
+    assert triangles.tolist() == [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [0, 5, 6], [0, 1, 2]]
+
+
+def test_vertex_double_slash_normal_corners():
+    mesh = parse_obj(SQUARE + "vn 0 0 1\nf 1//1 2//1 3//1 4//1\n")
+    assert mesh.uvs is None and mesh.face_uvs is None
+    assert mesh.face_normals.tolist() == [0, 0, 0, 0]
+    assert "f 1//1 2//1 3//1 4//1" in format_obj(mesh)
+
+
+def test_crlf_equals_lf():
+    crlf = parse_obj(OBJ.replace("\n", "\r\n"))
+    lf = parse_obj(OBJ)
+    np.testing.assert_array_equal(crlf.vertices, lf.vertices)
+    np.testing.assert_array_equal(crlf.face_vertices, lf.face_vertices)
+    assert crlf.obj_segments == lf.obj_segments
+
+
+def test_continued_lines_and_degenerate_input_are_fine():
+    text = "v 0 \\\n  0 0\nv 1 0 0\nv 0 1 0\nv 9 9 9\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 1 1 2\nf 5 6 7\n"
+    mesh = parse_obj(text)  # continued v, a degenerate face, an unused vertex, two components
+    assert mesh.n_vertices == 7 and mesh.n_faces == 3
+    np.testing.assert_array_equal(mesh.vertices[0], [0, 0, 0])
+    assert mesh.obj_segments[0] == ("v", 0, 7)
+
+
+def _line_of(text, fragment):
+    return next(i for i, line in enumerate(text.splitlines(), 1) if fragment in line)
+
+
+OBJ_ERRORS = [
+    # (case, text, fragment on the offending line or None, message)
+    ("word for a number", SQUARE.replace("1 1 0", "1 one 0") + "f 1 2 3\n", "one",
+     "expected a number for vertex coordinate, got 'one'"),
+    ("NaN coordinate", SQUARE.replace("1 1 0", "1 nan 0") + "f 1 2 3\n", "nan",
+     "expected a finite vertex coordinate"),
+    ("inf coordinate", SQUARE.replace("0 1 0", "0 1 inf") + "f 1 2 3\n", "inf",
+     "expected a finite vertex coordinate"),
+    ("two numbers", SQUARE.replace("1 1 0", "1 1") + "f 1 2 3\n", "v 1 1", "expected 'v x y z' with 3 numbers, got 2"),
+    ("bad uv", SQUARE + "vt 0 x\nf 1/1 2/1 3/1\n", "vt 0 x", "expected a number for texture coordinate, got 'x'"),
+    ("short normal", SQUARE + "vn 0 1\nf 1//1 2//1 3//1\n", "vn 0 1", "expected 'vn x y z' with 3 numbers, got 2"),
+    ("index zero", SQUARE + "f 1 2 3\nf 0 1 2\n", "f 0", "vertex index 0 out of range (OBJ indices start at 1)"),
+    ("index past the end", SQUARE + "f 1 2 5\n", "f 1 2 5", "vertex index 5 out of range in face corner '5': "
+     "expected 1..4 or -4..-1"),
+    ("relative index too far back", SQUARE + "f -1 -2 -5\n", "f -1", "vertex index -5 out of range"),
+    ("uv index past the end", SQUARE + "vt 0 0\nf 1/1 2/2 3/1\n", "f 1/1", "texture index 2 out of range in face "
+     "corner '2/2': expected 1..1"),
+    ("uv index without vt", SQUARE + "f 1/1 2/1 3/1\n", "f 1/1", "the file has no 'vt' lines"),
+    ("normal index past the end", SQUARE + "vn 0 0 1\nf 1//1 2//1 3//9\n", "f 1//", "normal index 9 out of range"),
+    ("index beyond int64", SQUARE + "f 1 2 -99999999999999999999\n", "f 1 2", "vertex index -99999999999999999999 out "
+     "of range in face corner '-99999999999999999999': expected 1..4 or -4..-1"),
+    ("non-integer index", SQUARE + "f 1 2 3.0\n", "f 1 2 3.0", "expected an integer vertex index in face corner '3.0'"),
+    ("empty vertex index", SQUARE + "f 1 2 /3\n", "f 1 2", "expected an integer vertex index in face corner '/3'"),
+    ("too many slashes", SQUARE + "f 1 2 3/1/1/1\n", "f 1 2", "expected a face corner v, v/vt, v//vn or v/vt/vn"),
+    ("two corners", SQUARE + "f 1 2 3\nf 1 2\n", "f 1 2\n", "expected a face with at least 3 corners, got 2"),
+    ("error after a continued line", "v 0 0 \\\n 0\n" + SQUARE + "f 1 2 x\n", "f 1 2 x",
+     "expected an integer vertex index"),
+    ("no vertices", "# nothing\nf 1 2 3\n", None, "expected vertices ('v' lines), found none"),
+    ("no faces", SQUARE, None, "expected faces ('f' lines), found none"),
+    ("empty file", "", None, "expected vertices"),
+]
+
+
+@pytest.mark.parametrize("case,text,fragment,message", OBJ_ERRORS, ids=[c[0] for c in OBJ_ERRORS])
+def test_obj_errors_name_file_line_and_expectation(case, text, fragment, message):
+    with pytest.raises(ParseError) as info:
+        parse_obj(text, source="bad.obj")
+    error = info.value
+    assert error.source == "bad.obj"
+    assert message in error.message, str(error)
+    if fragment is None:
+        assert error.line is None
+    elif fragment.endswith("\n"):
+        assert error.line == text.splitlines().index(fragment[:-1]) + 1, str(error)
+    else:
+        assert error.line == _line_of(text, fragment), str(error)
+    assert str(error).startswith("bad.obj") and "\n" not in str(error)
+
+
+def test_missing_file_is_a_parse_error(tmp_path):
+    with pytest.raises(ParseError, match="cannot read file"):
+        read_obj(tmp_path / "absent.obj")
+
+
+@st.composite
+def meshes(draw):
+    n_vertices = draw(st.integers(3, 12))
+    sizes = draw(st.lists(st.integers(3, 6), min_size=1, max_size=6))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    vertices = rng.uniform(-10, 10, (n_vertices, 3))
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    corners = int(offsets[-1])
+    face_vertices = rng.integers(0, n_vertices, corners)
+    uvs = rng.uniform(0, 1, (5, 2)) if draw(st.booleans()) else None
+    normals = rng.normal(size=(4, 3)) if draw(st.booleans()) else None
+    # some corners without a uv / normal, as OBJ allows
+    face_uvs = None if uvs is None else np.where(rng.random(corners) < 0.2, -1, rng.integers(0, 5, corners))
+    face_normals = None if normals is None else np.where(rng.random(corners) < 0.2, -1, rng.integers(0, 4, corners))
+    return Mesh(vertices=vertices, face_offsets=offsets, face_vertices=face_vertices, uvs=uvs, face_uvs=face_uvs,
+                normals=normals, face_normals=face_normals)
+
+
+@settings(max_examples=60, deadline=None)
+@given(meshes())
+def test_a_mesh_without_segments_survives_format_and_parse(mesh):
+    again = parse_obj(format_obj(mesh))
+    np.testing.assert_allclose(again.vertices, mesh.vertices, atol=5e-7)
+    np.testing.assert_array_equal(again.face_offsets, mesh.face_offsets)
+    np.testing.assert_array_equal(again.face_vertices, mesh.face_vertices)
+    for values, index in (("uvs", "face_uvs"), ("normals", "face_normals")):
+        if getattr(mesh, values) is None:
+            assert getattr(again, values) is None and getattr(again, index) is None
+        else:
+            np.testing.assert_allclose(getattr(again, values), getattr(mesh, values), atol=5e-7)
+            np.testing.assert_array_equal(getattr(again, index), getattr(mesh, index))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 7), min_size=0, max_size=10), st.integers(0, 2**32 - 1))
+def test_fan_triangulation_gives_n_minus_2_triangles_on_the_same_vertices(sizes, seed):
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    face_vertices = np.random.default_rng(seed).permutation(int(offsets[-1]))  # distinct: corners traceable
+    triangles = triangulate(offsets, face_vertices)
+    assert triangles.shape == (sum(max(n - 2, 0) for n in sizes), 3)
+    row = 0
+    for start, stop in zip(offsets[:-1], offsets[1:]):
+        n = stop - start
+        if n < 3:
+            continue
+        fan = triangles[row:row + n - 2]
+        assert set(fan.ravel().tolist()) == set(face_vertices[start:stop].tolist())
+        assert (fan[:, 0] == face_vertices[start]).all()
+        row += n - 2
+
+
+# --------------------------------------------------------------------------------------- load_mesh
+
+
+def test_load_mesh_ply_keeps_order_duplicates_and_unused_vertices(tmp_path):
+    rng = np.random.default_rng(7)
+    vertices = rng.uniform(-1, 1, (30, 3))
+    vertices[10] = vertices[3]  # a duplicate trimesh would merge when processing
+    faces = rng.permutation(25)[:24].reshape(8, 3)  # vertices 25..29 unused
+    path = tmp_path / "shuffled.ply"
+    trimesh.Trimesh(vertices, faces, process=False).export(path)
+    mesh = load_mesh(path)
+    assert mesh.n_vertices == 30 and mesh.source == str(path)
+    np.testing.assert_allclose(mesh.vertices, vertices, atol=1e-6)  # float32 in the file
+    np.testing.assert_array_equal(mesh.face_vertices, faces.ravel())
+    np.testing.assert_array_equal(mesh.face_sizes, 3)
+    again = parse_obj(format_obj(mesh))  # a mesh without segments writes plain OBJ
+    np.testing.assert_array_equal(again.face_vertices, faces.ravel())
+
+
+def test_load_mesh_errors_name_the_file(tmp_path):
+    for name, content in (("a.fbx", b"x"), ("noext", b"x"), ("broken.ply", b"ply\nnonsense\n")):
+        path = tmp_path / name
+        path.write_bytes(content)
+        with pytest.raises(MocapskinError) as info:
+            load_mesh(path)
+        assert str(path) in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(MocapskinError, match="no such file"):
+        load_mesh(tmp_path / "absent.stl")
+    vertices = np.eye(3)
+    vertices[1, 1] = np.nan
+    trimesh.Trimesh(vertices, [[0, 1, 2]], process=False).export(tmp_path / "nan.ply")
+    with pytest.raises(MocapskinError, match="not all finite"):
+        load_mesh(tmp_path / "nan.ply")
+    (tmp_path / "nan.obj").write_text("v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(ParseError, match=r"nan\.obj:1: expected a finite"):
+        load_mesh(tmp_path / "nan.obj")
+
+
+# --------------------------------------------------------------------------------------- real meshes
+
+
+def mesh_path(name):
+    path = MESHES / name
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    return path
+
+
+@pytest.mark.parametrize("name,vertices,faces,size,uvs,normals", [
+    ("makehuman_body.obj", 13380, 13378, 4, 14517, None),
+    ("quaternius_superhero_male_body.obj", 6285, 12566, 3, 7281, 7281),
+])
+def test_real_obj_meshes(name, vertices, faces, size, uvs, normals):
+    path = mesh_path(name)
+    mesh = load_mesh(path)
+    assert mesh.n_vertices == vertices and mesh.n_faces == faces
+    assert (mesh.face_sizes == size).all()
+    assert mesh.uvs.shape == (uvs, 2) and (mesh.face_uvs >= 0).all()
+    assert (mesh.normals is None) if normals is None else mesh.normals.shape == (normals, 3)
+    assert np.isfinite(mesh.vertices).all()
+    text = path.read_text()
+    again = format_obj(mesh)
+    assert other_lines(again) == other_lines(text)
+    np.testing.assert_allclose(parse_obj(again).vertices, mesh.vertices, atol=5e-7)
+    assert len(triangulate(mesh.face_offsets, mesh.face_vertices)) == faces * (size - 2)
+
+
+def test_real_glb_loads_as_one_mesh():
+    mesh = load_mesh(mesh_path("quaternius_superhero_male.glb"))
+    assert mesh.n_vertices > 0 and mesh.n_faces > 0 and np.isfinite(mesh.vertices).all()
+    assert (mesh.face_sizes == 3).all() and mesh.face_vertices.max() < mesh.n_vertices
+    height = np.ptp(mesh.vertices[:, 1])
+    assert 1.7 < height < 1.9
+    assert mesh.uvs.shape == (mesh.n_vertices, 2) and mesh.normals.shape == (mesh.n_vertices, 3)
+    np.testing.assert_allclose(np.linalg.norm(mesh.normals, axis=1), 1, atol=1e-5)
