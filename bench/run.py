@@ -8,8 +8,9 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import bench_parse  # noqa: E402
+import bench_skin  # noqa: E402
 
 if __name__ == "__main__":
-    for bench in (bench_parse,):
+    for bench in (bench_parse, bench_skin):
         bench.main([])
         print()

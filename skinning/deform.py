@@ -131,23 +131,23 @@ def _split_scale(transforms):
 # ------------------------------------------------------------------------- compiled kernels
 
 
-def _lbs_numba(rest, normals, joints, weights, transforms):
+def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
     from skinning import _kernels
 
     F, V = transforms.shape[0], rest.shape[0]
     mats = _frames_last(transforms[..., :3, :].reshape(F, -1, 12))
     args = _kernel_inputs(rest, joints, weights)
-    out = np.empty((F, V, 3), dtype=np.float32)
+    out = _buffer(out, F, V)
     if normals is None:
         _kernels.lbs_points(args[0], args[1], args[2], mats, out)
         return out, None
-    out_n = np.empty((F, V, 3), dtype=np.float32)
+    out_n = _buffer(out_n, F, V)
     _kernels.lbs_points_normals(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2],
                                 mats, out, out_n)
     return out, out_n
 
 
-def _dqbs_numba(rest, normals, joints, weights, transforms):
+def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
     from skinning import _kernels
 
     if has_scale(transforms):
@@ -165,14 +165,23 @@ def _dqbs_numba(rest, normals, joints, weights, transforms):
     F, V = transforms.shape[0], rest.shape[0]
     dqs = _frames_last(dual_quats_from_transforms(transforms))
     args = _kernel_inputs(rest, joints, weights)
-    out = np.empty((F, V, 3), dtype=np.float32)
+    out = _buffer(out, F, V)
     if normals is None:
         _kernels.dqbs_points(args[0], args[1], args[2], dqs, out)
         return out, None
-    out_n = np.empty((F, V, 3), dtype=np.float32)
+    out_n = _buffer(out_n, F, V)
     _kernels.dqbs_points_normals(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2],
                                  dqs, out, out_n)
     return out, out_n
+
+
+def _buffer(out, F, V):
+    """A caller's (F, V, 3) float32 buffer (reused across chunks: no page faults), or a new one."""
+    if out is None:
+        return np.empty((F, V, 3), dtype=np.float32)
+    if out.shape != (F, V, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float32 array of shape {(F, V, 3)}")
+    return out
 
 
 def _frames_last(table):
@@ -203,7 +212,7 @@ def available_backend() -> str:
 
 
 def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray, transforms: np.ndarray,
-         normals: np.ndarray | None = None, backend: str = "auto") -> tuple:
+         normals: np.ndarray | None = None, backend: str = "auto", out: tuple | None = None) -> tuple:
     """Skin a mesh for a batch of frames.
 
     Parameters
@@ -222,6 +231,9 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
         Rest normals to deform as well.
     backend : str
         ``"numba"`` (compiled, float32), ``"numpy"`` (reference, float64) or ``"auto"``.
+    out : (points, normals) of (F, V, 3) float32 buffers, optional
+        Written in place by the compiled backend (``normals`` may be None); saves the page
+        faults of a fresh allocation per chunk, which cost as much as the skinning itself.
 
     Returns
     -------
@@ -233,9 +245,12 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     backend = available_backend() if backend == "auto" else backend
     transforms = np.asarray(transforms, dtype=np.float64)
     rest = np.asarray(rest, dtype=np.float64)
-    points, out_normals = _IMPLEMENTATIONS[(method, backend)](
-        rest, None if normals is None else np.asarray(normals, dtype=np.float64),
-        np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
+    args = (rest, None if normals is None else np.asarray(normals, dtype=np.float64),
+            np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
+    if backend == "numba" and out is not None and not has_scale(transforms):
+        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, out=out[0], out_n=out[1])
+    else:
+        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args)
     return (points.astype(np.float32, copy=False),
             None if out_normals is None else out_normals.astype(np.float32, copy=False))
 
@@ -244,7 +259,22 @@ def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, we
                 transform_chunks: Iterable[np.ndarray], normals: np.ndarray | None = None,
                 backend: str = "auto") -> Iterator[dict]:
     """Skin chunk after chunk: for each (F_c, J, 4, 4) chunk of skinning transforms, yield
-    ``{method: (points (F_c, V, 3) float32, normals or None)}``. Memory holds one chunk."""
+    ``{method: (points (F_c, V, 3) float32, normals or None)}``.
+
+    Memory holds one chunk per method: the arrays yielded are views of buffers reused for the
+    next chunk, so a consumer that keeps them must copy.
+    """
     methods = tuple(methods)
+    V = len(rest)
+    buffers: dict = {}
     for chunk in transform_chunks:
-        yield {m: skin(m, rest, joints, weights, chunk, normals=normals, backend=backend) for m in methods}
+        F = len(chunk)
+        result = {}
+        for m in methods:
+            held = buffers.get(m)
+            if held is None or held[0].shape[0] < F:
+                held = (np.empty((F, V, 3), np.float32), None if normals is None else np.empty((F, V, 3), np.float32))
+                buffers[m] = held
+            views = (held[0][:F], None if held[1] is None else held[1][:F])
+            result[m] = skin(m, rest, joints, weights, chunk, normals=normals, backend=backend, out=views)
+        yield result
