@@ -36,10 +36,10 @@ osmesa:  ## install libosmesa6 with apt-get when it is missing (needs root or su
 	  || echo "warning: could not install libosmesa6; rendering will be unavailable" >&2; \
 	fi
 
-demo: setup  ## the main job on the bundled sample (parse the walk and stress clips, write npz)
-	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/walk.amc export npz $(OUT)/demo_walk.npz
-	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/stress.amc export npz $(OUT)/demo_stress.npz
-	$(VENV)/bin/mocapskin info $(SAMPLE_ASF) samples/walk.amc | head -8
+demo: setup  ## the main job on the bundled sample: parse -> bind -> skin (LBS, DQBS) -> npz
+	$(VENV)/bin/mocapskin info $(SAMPLE_ASF) samples/walk.amc | head -6
+	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/walk.amc bind samples/body.obj skin export npz $(OUT)/demo_walk.npz
+	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/stress.amc bind samples/body.obj skin export npz $(OUT)/demo_stress.npz
 
 test: setup  ## the whole test suite (fast and slow)
 	$(PY) -m pytest -q $(PYTEST_ARGS)

@@ -62,7 +62,7 @@ def main(argv=None):
         stream = list(skin_stream([method], rest, joints, w, chunks))  # warm the buffers' pages
         del stream
 
-        def streamed():
+        def streamed(method=method, chunks=chunks):
             for _ in skin_stream([method], rest, joints, w, chunks):
                 pass
 
@@ -70,13 +70,13 @@ def main(argv=None):
         held = (np.empty((chunk, V, 3), np.float32), None)
         held[0].fill(0)
 
-        def steady():
+        def steady(method=method, chunks=chunks, held=held):
             for c in chunks:
                 skin(method, rest, joints, w, c, out=(held[0][: len(c)], None))
 
         t_steady = best(steady)
         t_stream = best(streamed)
-        t_cold = best(lambda: skin(method, rest, joints, w, T), 2)
+        t_cold = best(lambda method=method: skin(method, rest, joints, w, T), 2)
         rates[method] = V * F / t_steady
         print(f"  {method:5s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s   "
               f"stream (allocating per stream) {V * F / t_stream / 1e6:6.1f} M/s   "

@@ -19,6 +19,7 @@ EXAMPLES = """
 Examples:
   mocapskin info 09.asf 09_12.amc
   mocapskin parse 09.asf 09_12.amc --frames 1:600:4 export npz out/09_12.npz
+  mocapskin parse 07.asf 07_01.amc bind body.obj skin export npz out/walk.npz
 """
 
 
@@ -64,7 +65,8 @@ def cli():
     """Skin motion capture onto a mesh, in batch.
 
     Stages chain on one command line, in the order parse -> bind -> skin -> export
-    (this release: parse, info, export npz). Run 'mocapskin STAGE --help' for each stage.
+    (this release: parse, info, bind, skin, export npz). Run 'mocapskin STAGE --help' for
+    each stage.
     """
 
 
@@ -142,11 +144,92 @@ def info_cmd(asf, amc, fps):
     return stage
 
 
+def _offset_option(ctx, param, text):
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise click.BadParameter(f"expected X,Y,Z numbers, got {text!r}")
+    return values
+
+
+@cli.command("bind", epilog="""\b
+Examples:
+  mocapskin parse 07.asf 07_01.amc bind body.obj skin export npz walk.npz
+  mocapskin parse 07.asf 07_01.amc bind body.obj --save-weights w.npz
+  mocapskin parse 07.asf 07_05.amc bind body.obj --weights w.npz skin export npz b.npz""")
+@click.argument("mesh", type=click.Path(dir_okay=False))
+@click.option("--align", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
+              help="auto: find up axis, facing, scale, offset, arm and leg angles; none: use the skeleton's "
+                   "rest pose with only --up/--scale/--offset.")
+@click.option("--up", type=click.Choice(["y", "z"]), default=None, help="The mesh's up axis (default: measured).")
+@click.option("--scale", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Mesh units per skeleton unit (default: mesh height against skeleton height).")
+@click.option("--offset", metavar="X,Y,Z", default=None, callback=_offset_option,
+              help="Where the skeleton's origin lands, in mesh coordinates (default: measured).")
+@click.option("--arm-angle", type=float, default=None, metavar="DEG",
+              help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
+@click.option("--leg-angle", type=float, default=None, metavar="DEG",
+              help="Legs in the bind pose, degrees outward from vertical (default: measured; CMU rest 20).")
+@click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
+              help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
+                   "or a weight file written by --save-weights.")
+@click.option("--smooth", type=click.IntRange(min=0), default=2, show_default=True,
+              help="Rounds of weight smoothing over mesh edges.")
+@click.option("--influences", type=click.IntRange(1, 8), default=4, show_default=True,
+              help="Most influences (bones) per vertex.")
+@click.option("--save-weights", type=click.Path(dir_okay=False), default=None, help="Write the weights to an npz.")
+def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, weights, smooth, influences, save_weights):
+    """Load a skin mesh (OBJ, PLY, OFF, STL, GLB/GLTF), align it to the skeleton, weight it."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from skinning.bind import WEIGHT_METHODS, bind
+        from skinning.exchange.meshes import load_mesh
+        from skinning.weights import save_weights as write_weights
+
+        state.require_motion("bind")
+        loaded = load_mesh(mesh)
+        method, weights_file = (weights, None) if weights in WEIGHT_METHODS else ("projection", weights)
+        binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
+                       arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
+                       max_influences=influences, weights_file=weights_file)
+        click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
+                   err=True)
+        if save_weights:
+            write_weights(save_weights, binding.weights)
+        return state.with_binding(binding, mesh)
+
+    return stage
+
+
+@cli.command("skin", epilog="""\b
+Examples:
+  ... bind body.obj skin export npz out.npz                 (LBS and DQBS)
+  ... bind body.obj skin --method dqbs --normals export npz out.npz""")
+@click.option("--method", "methods", type=click.Choice(["lbs", "dqbs"]), multiple=True,
+              help="Skinning method; repeat for several (default: lbs and dqbs).")
+@click.option("--normals/--no-normals", default=False, show_default=True, help="Also skin vertex normals.")
+@click.option("--chunk-frames", type=click.IntRange(min=1), default=None,
+              help="Frames per chunk of the stream (default: about 64 MB of vertices per method).")
+def skin_cmd(methods, normals, chunk_frames):
+    """Deform the bound mesh for every frame: linear blend (lbs) and dual quaternion (dqbs) skinning."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        state.require_binding("skin")
+        return state.with_skinning(methods or ("lbs", "dqbs"), normals, chunk_frames)
+
+    return stage
+
+
 @cli.command("export", epilog="\b\nExample:\n  mocapskin parse 09.asf 09_12.amc export npz out/09_12.npz")
 @click.argument("fmt", metavar="FORMAT", type=click.Choice(["npz"]))
 @click.argument("path", type=click.Path(dir_okay=False))
 def export_cmd(fmt, path):
-    """Write what the chain has computed. FORMAT npz: one archive of all arrays (see README)."""
+    """Write what the chain has computed. FORMAT npz: one archive of all arrays (see README):
+    the skeleton's transforms, and with 'bind ... skin' the mesh, weights and skinned vertices."""
 
     def stage(state: Pipeline) -> Pipeline:
         from cli.exporting import export

@@ -21,9 +21,26 @@ class Pipeline:
     motion: object = None
     asf_path: str | None = None
     amc_path: str | None = None
+    binding: object = None
+    mesh_path: str | None = None
+    methods: tuple = ()
+    normals: bool = False
+    chunk_frames: int | None = None
 
     def with_motion(self, skeleton, motion, asf_path, amc_path) -> Pipeline:
         return replace(self, skeleton=skeleton, motion=motion, asf_path=asf_path, amc_path=amc_path)
+
+    def with_binding(self, binding, mesh_path) -> Pipeline:
+        return replace(self, binding=binding, mesh_path=mesh_path)
+
+    def with_skinning(self, methods, normals, chunk_frames) -> Pipeline:
+        return replace(self, methods=tuple(methods), normals=normals, chunk_frames=chunk_frames)
+
+    def require_binding(self, stage: str) -> None:
+        self.require_motion(stage)
+        if self.binding is None:
+            raise StageOrderError(f"'{stage}' needs a bound mesh: put 'bind MESH' after 'parse' "
+                                  f"(stages run in the order {ORDER})")
 
     def require_motion(self, stage: str) -> None:
         if self.motion is None:

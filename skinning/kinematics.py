@@ -97,3 +97,25 @@ def rest_height(skeleton: Skeleton, up: int = 1) -> float:
     world, ends = bind_pose(skeleton)
     points = np.concatenate([world[:, :3, 3], ends])
     return float(points[:, up].max() - points[:, up].min())
+
+
+def bone_ends(skeleton: Skeleton, world_from_joint: np.ndarray) -> np.ndarray:
+    """Bone end points of any pose: (..., J, 4, 4) world transforms -> (..., J, 3).
+
+    The bone's offset in its own frame is ``C_j^T direction_j length_j``; the transform carries
+    it (this also holds for a bind pose adapted to a mesh, or one mapped to mesh space).
+    """
+    C = skeleton.axis_matrices
+    local = np.einsum("jki,jk->ji", C, skeleton.directions * skeleton.lengths[:, None])
+    W = np.asarray(world_from_joint)
+    return np.einsum("...jik,jk->...ji", W[..., :3, :3], local) + W[..., :3, 3]
+
+
+def subtree(skeleton: Skeleton, joint: int) -> np.ndarray:
+    """(n,) int: ``joint`` and all its descendants (parents precede children)."""
+    inside = np.zeros(skeleton.n_joints, dtype=bool)
+    inside[joint] = True
+    for j in range(joint + 1, skeleton.n_joints):
+        if skeleton.parents[j] >= 0 and inside[skeleton.parents[j]]:
+            inside[j] = True
+    return np.flatnonzero(inside)

@@ -228,3 +228,27 @@ class SkinWeights:
     @property
     def n_influences(self) -> int:
         return int(self.joints.shape[1])
+
+
+@dataclass(frozen=True)
+class Binding:
+    """A mesh bound to a skeleton: everything the skin stage needs besides the motion.
+
+    Attributes
+    ----------
+    mesh : Mesh
+        The skin, as loaded (its vertices are the rest positions).
+    bind_world : (J, 4, 4) float64
+        The bind pose in mesh coordinates (the npz's ``bind_world`` once a mesh is bound).
+    mesh_from_skeleton : (4, 4) float64
+        Similarity from the skeleton's world (FK output) into mesh coordinates.
+    weights : SkinWeights
+    summary : str
+        What the alignment found, for messages.
+    """
+
+    mesh: Mesh
+    bind_world: np.ndarray
+    mesh_from_skeleton: np.ndarray
+    weights: SkinWeights
+    summary: str = ""

@@ -13,11 +13,23 @@ frame_numbers      (F,) int64             AMC frame numbers
 fps                () float64             frames per second
 length_unit        () str                 ``"m"`` or ``"asf"``
 =================  =====================  =============================================
+
+With a bound mesh (see the README): ``rest_vertices`` (V, 3), ``faces`` (T, 3) triangulated,
+``influence_joints`` (V, K) int64, ``influence_weights`` (V, K) float64, and per skinning
+method ``vertices_<method>`` (F, V, 3) float32 (``normals_<method>`` with normals); then
+``joint_world`` and ``bind_world`` are in the mesh's coordinates.
+
+Per-frame arrays are streamed: each is spooled to a temporary file chunk by chunk and copied
+into the archive, so memory does not grow with the number of frames.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
+import zipfile
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -37,10 +49,49 @@ def skeleton_arrays(names, parents, joint_world, bind_world, frame_numbers, fps,
     }
 
 
-def write_npz(path: str | os.PathLike, arrays: dict) -> None:
-    """Write ``arrays`` to ``path`` (uncompressed ``np.savez``), atomically."""
+def write_npz(path: str | os.PathLike, arrays: dict, chunked: dict | None = None,
+              chunks: Iterable[dict] = ()) -> None:
+    """Write an uncompressed npz (what ``np.savez`` writes, readable by ``np.load``), atomically.
+
+    Parameters
+    ----------
+    arrays : dict name -> array
+        Written as they are, after ``chunks`` is exhausted (so a caller may fill it while the
+        chunks stream).
+    chunked : dict name -> (dtype, trailing shape), optional
+        Arrays that arrive in pieces along their first axis ...
+    chunks : iterable of dict name -> (n_i, *trailing) array
+        ... one dict per piece, covering every name of ``chunked``; the first axis of each
+        array is the sum of its pieces.
+    """
     for key, value in arrays.items():
         if np.asarray(value).dtype == object:
             raise TypeError(f"npz array {key!r} has dtype object; it would need pickle")
-    with atomic_open(path, "wb") as handle:
-        np.savez(handle, **arrays)
+    chunked = chunked or {}
+    directory = os.path.dirname(os.path.abspath(os.fspath(path)))
+    os.makedirs(directory, exist_ok=True)
+    spools = {name: tempfile.TemporaryFile(dir=directory, prefix=".spool-") for name in chunked}
+    try:
+        counts = dict.fromkeys(chunked, 0)
+        for piece in chunks:
+            for name, (dtype, trailing) in chunked.items():
+                block = np.ascontiguousarray(piece[name], dtype=dtype)
+                if block.shape[1:] != tuple(trailing):
+                    raise ValueError(f"{name}: chunk of shape {block.shape}, expected (n, {trailing})")
+                spools[name].write(block.tobytes())
+                counts[name] += block.shape[0]
+        with atomic_open(path, "wb") as handle, zipfile.ZipFile(handle, "w", zipfile.ZIP_STORED,
+                                                                 allowZip64=True) as archive:
+            for name, value in arrays.items():
+                with archive.open(name + ".npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+            for name, (dtype, trailing) in chunked.items():
+                header = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
+                          "shape": (counts[name], *trailing)}
+                with archive.open(name + ".npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array_header_1_0(member, header)
+                    spools[name].seek(0)
+                    shutil.copyfileobj(spools[name], member, 1 << 22)
+    finally:
+        for spool in spools.values():
+            spool.close()

@@ -1,0 +1,325 @@
+"""Align a skin mesh and a skeleton: up axis, facing, scale, offset, and the bind pose's limbs.
+
+Real meshes come in any unit, up axis and rest pose; the CMU rest pose (all angles zero) has the
+arms horizontal and each femur 20 degrees outward. :func:`estimate_alignment` measures the mesh
+and returns an :class:`Alignment`; :func:`aligned_bind_pose` turns it into the bind pose, in the
+mesh's own coordinates, that the skin weights and the skinning transforms use.
+
+The output stays in the mesh's space (its units and axes), so a skinned frame overlays the input
+mesh and point caches apply to it unchanged: ``mesh_from_skeleton`` (a similarity: rotation for
+the up axis and facing, uniform scale, offset) maps the skeleton's world into the mesh's, and
+per-frame joint transforms are ``mesh_from_skeleton @ joint_world``.
+
+Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
+
+* up axis: the larger of the mesh's Y and Z extents (a standing figure is taller than deep);
+* facing: the toes point forward: the lowest vertices lie in front of the shins;
+* scale: mesh height over the skeleton's joint height in the bind pose, divided by
+  :data:`HEIGHT_FACTOR` (the skin reaches above the head joint and below the toes);
+* offset: feet on the mesh's floor (:data:`SOLE`), root centred on the mesh's pelvis;
+* arm angle: from each shoulder joint to the centroid of the far end of that arm's vertices,
+  degrees below horizontal; leg angle: from each hip joint to the centroid of that leg's ankle
+  region, degrees outward from vertical. The bind pose rotates each arm and leg subtree about
+  its shoulder or hip to those angles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skinning.errors import MocapskinError
+from skinning.kinematics import bind_pose, bone_ends, subtree
+from skinning.rotations import matrix_rotating
+from skinning.types import Skeleton
+
+#: Mesh height / skeleton joint height for a standing figure: the head's skin reaches above
+#: the head joint, the sole below the toe joint (both shared meshes and the sample: 1.03-1.06).
+HEIGHT_FACTOR = 1.05
+#: Height of the lowest joint above the mesh's floor, as a fraction of the mesh height.
+SOLE = 0.015
+#: Limb roots of a CMU skeleton: (left, right).
+ARMS = ("lhumerus", "rhumerus")
+LEGS = ("lfemur", "rfemur")
+
+_CANONICAL = {  # canonical (Y up) from mesh coordinates
+    "y": np.eye(3),
+    "z": np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]),     # Z up, facing -Y -> Y up, facing +Z
+}
+_TURN = np.diag([-1.0, 1.0, -1.0])                                 # 180 degrees about Y
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """How a skeleton sits in a mesh.
+
+    Attributes
+    ----------
+    up : str
+        The mesh's up axis, ``"y"`` or ``"z"``.
+    facing : int
+        +1 when the mesh faces +Z in the canonical frame (as CMU skeletons do), -1 when it
+        faces -Z (it is turned 180 degrees about the up axis).
+    scale : float
+        Mesh units per skeleton unit.
+    offset : (3,) float
+        Where the skeleton's origin lands, in mesh coordinates.
+    arm_angle : float or None
+        Degrees below horizontal of both arms in the bind pose (None: left as the skeleton has it).
+    leg_angle : float or None
+        Degrees outward from vertical of both legs in the bind pose (None: as the skeleton has it).
+    aims : tuple of (joint name, (3,) float)
+        Limb bones re-aimed, after the arm and leg angles, at the centroid of the mesh's
+        cross-section at their far end (skeleton frame, Y up): (bone, direction) pairs applied
+        in order, each turning the bone's subtree about the bone's start.
+    """
+
+    up: str = "y"
+    facing: int = 1
+    scale: float = 1.0
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    arm_angle: float | None = None
+    leg_angle: float | None = None
+    aims: tuple = ()
+
+    @property
+    def mesh_from_skeleton(self) -> np.ndarray:
+        """(4, 4) similarity: skeleton world -> mesh coordinates."""
+        R = _CANONICAL[self.up].T @ (_TURN if self.facing < 0 else np.eye(3))
+        M = np.eye(4)
+        M[:3, :3] = self.scale * R
+        M[:3, 3] = self.offset
+        return M
+
+    def describe(self) -> str:
+        arm = "as rest" if self.arm_angle is None else f"{self.arm_angle:.1f} deg below horizontal"
+        leg = "as rest" if self.leg_angle is None else f"{self.leg_angle:.1f} deg from vertical"
+        offset = ",".join(f"{v:.4g}" for v in self.offset)
+        return (f"up {self.up.upper()}, facing {'+' if self.facing > 0 else '-'}Z, scale {self.scale:.4g}, "
+                f"offset {offset}, arms {arm}, legs {leg}")
+
+
+def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None):
+    """The skeleton's rest pose with the arm and leg subtrees turned about their root joints so
+    that each arm points ``arm_angle`` degrees below horizontal and each leg ``leg_angle`` degrees
+    outward from vertical (in the skeleton's own frame: Y up, facing +Z, left +X).
+
+    Returns (J, 4, 4) float64 world transforms.
+    """
+    world, _ = bind_pose(skeleton)
+    for names, angle, vertical in ((ARMS, arm_angle, False), (LEGS, leg_angle, True)):
+        if angle is None:
+            continue
+        for side, name in zip((1.0, -1.0), names):
+            if name not in skeleton.names:
+                continue
+            j = skeleton.index(name)
+            current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
+            a = np.radians(angle)
+            if vertical:
+                target = np.array([side * np.sin(a), -np.cos(a), 0.0])
+            else:
+                target = np.array([side * np.cos(a), -np.sin(a), 0.0])
+            # Keep the bone's forward (Z) lean; change only its angle in the frontal plane.
+            target = target * np.linalg.norm(current[:2]) + np.array([0.0, 0.0, current[2]])
+            world = _turn_subtree(skeleton, world, j, target)
+    return world
+
+
+def _turn_subtree(skeleton: Skeleton, world: np.ndarray, joint: int, direction: np.ndarray) -> np.ndarray:
+    """Turn ``joint``'s subtree about the joint's start so that the bone points along ``direction``."""
+    start = world[joint, :3, 3]
+    R = matrix_rotating(bone_ends(skeleton, world)[joint] - start, direction)
+    pivot = np.eye(4)
+    pivot[:3, :3] = R
+    pivot[:3, 3] = start - R @ start
+    idx = subtree(skeleton, joint)
+    world = world.copy()
+    world[idx] = pivot @ world[idx]
+    return world
+
+
+def aligned_bind_pose(skeleton: Skeleton, alignment: Alignment) -> np.ndarray:
+    """(J, 4, 4) bind pose in mesh coordinates: ``mesh_from_skeleton @ adapted_bind_pose``, then
+    the limb bones re-aimed (``alignment.aims``)."""
+    world = adapted_bind_pose(skeleton, alignment.arm_angle, alignment.leg_angle)
+    for name, direction in alignment.aims:
+        world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
+    return alignment.mesh_from_skeleton @ world
+
+
+def _joint_extent(points: np.ndarray) -> tuple:
+    return points[:, 1].min(), points[:, 1].max()
+
+
+def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None = None,
+                       scale: float | None = None, offset: np.ndarray | None = None,
+                       arm_angle: float | None = None, leg_angle: float | None = None,
+                       facing: int | None = None, aim: bool = True) -> Alignment:
+    """Measure how ``skeleton`` fits the mesh ``vertices`` (V, 3); given values are kept as they
+    are (the CLI's ``--up --scale --offset --arm-angle --leg-angle``), the rest measured.
+    ``aim`` re-aims the limb bones at the mesh's limb cross-sections (see :class:`Alignment`).
+
+    Raises MocapskinError when the mesh is too small or degenerate to measure.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if len(v) < 8 or not np.isfinite(v).all():
+        raise MocapskinError("the mesh has too few or non-finite vertices to align")
+    extent = v.max(0) - v.min(0)
+    if up is None:
+        up = "y" if extent[1] >= extent[2] else "z"
+    P = v @ _CANONICAL[up].T                                       # canonical: Y up
+    if facing is None:
+        facing = _facing(P)
+    if facing < 0:
+        P = P @ _TURN.T
+    height = P[:, 1].max() - P[:, 1].min()
+    if height <= 0:
+        raise MocapskinError("the mesh has no height along its up axis")
+    has_limbs = all(n in skeleton.names for n in ARMS + LEGS)
+    auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
+    arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
+    leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
+    for _ in range(3):                                   # scale <-> limb angles settle in 2-3 rounds
+        world = adapted_bind_pose(skeleton, arm, leg)
+        joints = np.concatenate([world[:, :3, 3], bone_ends(skeleton, world)])
+        low, high = _joint_extent(joints)
+        s = scale if scale is not None else height / ((high - low) * HEIGHT_FACTOR)
+        if offset is None:
+            o = _offset(P, joints, s, skeleton, world, height)
+        else:
+            o = (np.asarray(offset, dtype=np.float64) @ _CANONICAL[up].T) @ (_TURN.T if facing < 0 else np.eye(3))
+        canon = s * world[:, :3, 3] + o                                  # joints in canonical mesh frame
+        if auto_arm:
+            arm = _measure_arm(P, canon, skeleton, s, height)
+        if auto_leg:
+            leg = _measure_leg(P, canon, skeleton, height)
+    o_mesh = o @ (_TURN if facing < 0 else np.eye(3)) @ _CANONICAL[up] if offset is None else np.asarray(offset, float)
+    chains = tuple(c for c in _CHAINS if (auto_leg or "femur" not in c[0] and "tibia" not in c[0])
+                   and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
+    aims = _aim_limbs(P, skeleton, adapted_bind_pose(skeleton, arm, leg), s, o, height, chains) if aim else ()
+    if aims:   # report the angles the limbs ended with
+        final = adapted_bind_pose(skeleton, arm, leg)
+        for name, direction in aims:
+            final = _turn_subtree(skeleton, final, skeleton.index(name), np.asarray(direction))
+        arm = _limb_angles(skeleton, final, ARMS, ("lwrist", "rwrist"), vertical=False) if auto_arm else arm
+        leg = _limb_angles(skeleton, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
+    return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
+                     arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
+                     aims=aims)
+
+
+#: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
+_CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)),
+           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")),
+           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")))
+#: The shoulder joint sits this far (fraction of the height) below the top of the skin above it.
+SHOULDER_DEPTH = 0.035
+
+
+def _limb_angles(skeleton, world, roots, tips, vertical) -> float:
+    """Mean angle of root-start -> tip-end over both sides: below horizontal or from vertical."""
+    ends = bone_ends(skeleton, world)
+    angles = []
+    for root, tip in zip(roots, tips):
+        d = ends[skeleton.index(tip)] - world[skeleton.index(root), :3, 3]
+        angles.append(np.arctan2(abs(d[0]), -d[1]) if vertical else np.arctan2(-d[1], abs(d[0])))
+    return float(np.degrees(np.mean(angles)))
+
+
+def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS) -> tuple:
+    """Aim each limb bone (in order down the chain) at the centroid of the mesh vertices on a
+    sphere around its start, at the radius of the far end: the limb's cross-section there."""
+    aims = []
+    centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
+    for name, reach_bones in chains:
+        if name not in skeleton.names:
+            continue
+        j = skeleton.index(name)
+        side = 1.0 if name.startswith("l") else -1.0
+        start = s * world[j, :3, 3] + o
+        if reach_bones is None:                        # clavicle: put the shoulder inside the arm's root
+            end = s * bone_ends(skeleton, world)[j] + o
+            column = P[np.abs(P[:, 0] - end[0]) < 0.01 * height]
+            column = column[column[:, 1] < end[1] + 0.1 * height]
+            if len(column) < 8:
+                continue
+            top = column[:, 1].max()
+            cap = column[column[:, 1] > top - 2 * SHOULDER_DEPTH * height]
+            target = np.array([end[0], top - SHOULDER_DEPTH * height, cap[:, 2].mean()])
+            direction = target - start
+            aims.append((name, direction / np.linalg.norm(direction)))
+            world = _turn_subtree(skeleton, world, j, direction)
+            continue
+        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
+        current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
+        current = current / np.linalg.norm(current)
+        dist = np.linalg.norm(P - start, axis=1)
+        ahead = (P - start) @ current
+        # Legs: this side of the midline; arms: beyond the shoulder (not the chest beside it).
+        reference = start[0] if "femur" not in name and "tibia" not in name else centre_x
+        shell = ((np.abs(dist - radius) < 0.015 * height) & (ahead > 0.7 * radius)
+                 & (side * (P[:, 0] - reference) > 0.02 * height))
+        if shell.sum() < 8:
+            continue
+        direction = P[shell].mean(0) - start
+        aims.append((name, direction / np.linalg.norm(direction)))
+        world = _turn_subtree(skeleton, world, j, direction)
+    return tuple(aims)
+
+
+def _facing(P: np.ndarray) -> int:
+    """+1 when the toes (the lowest vertices) lie in front (+Z) of the shins."""
+    y0, h = P[:, 1].min(), np.ptp(P[:, 1])
+    feet = P[P[:, 1] < y0 + 0.03 * h]
+    shins = P[(P[:, 1] > y0 + 0.1 * h) & (P[:, 1] < y0 + 0.25 * h)]
+    if len(feet) == 0 or len(shins) == 0:
+        return 1
+    return 1 if feet[:, 2].mean() >= shins[:, 2].mean() else -1
+
+
+def _offset(P, joints, s, skeleton, world, height) -> np.ndarray:
+    """Feet on the floor, root centred left-right on the mesh and front-back on its pelvis."""
+    low = joints[:, 1].min()
+    root = world[0, :3, 3]
+    y = P[:, 1].min() + SOLE * height - s * low
+    centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
+    pelvis_y = s * root[1] + y
+    # The torso only: hands often hang at pelvis height (A-pose) and would pull the centre forward.
+    band = (np.abs(P[:, 1] - pelvis_y) < 0.03 * height) & (np.abs(P[:, 0] - centre_x) < 0.1 * height)
+    centre_z = P[band, 2].mean() if band.any() else P[:, 2].mean()
+    return np.array([centre_x - s * root[0], y, centre_z - s * root[2]])
+
+
+def _measure_arm(P, canon, skeleton, s, height) -> float:
+    """Shoulder joint to the centroid of the arm's vertices at wrist reach (the skeleton's upper
+    arm + forearm length), degrees below horizontal, averaged over both arms."""
+    angles = []
+    for side, name in zip((1.0, -1.0), ARMS):
+        j = skeleton.index(name)
+        shoulder = canon[j]
+        reach_wrist = s * (skeleton.lengths[j] + skeleton.lengths[j + 1])
+        lateral = side * (P[:, 0] - shoulder[0])
+        reach = np.linalg.norm(P - shoulder, axis=1)
+        ring = (lateral > 0.03 * height) & (np.abs(reach - reach_wrist) < 0.02 * height) & (P[:, 1] < shoulder[1] + 0.05 * height)
+        if ring.sum() < 5:
+            continue
+        d = P[ring].mean(0) - shoulder
+        angles.append(np.degrees(np.arctan2(-d[1], abs(d[0]))))
+    return float(np.mean(angles)) if angles else 0.0
+
+
+def _measure_leg(P, canon, skeleton, height) -> float:
+    angles = []
+    floor = P[:, 1].min()
+    for side, name in zip((1.0, -1.0), LEGS):
+        hip = canon[skeleton.index(name)]
+        centre = canon[0, 0]
+        band = (P[:, 1] > floor + 0.05 * height) & (P[:, 1] < floor + 0.12 * height) & (side * (P[:, 0] - centre) > 0)
+        if band.sum() < 5:
+            continue
+        ankle = P[band].mean(0)
+        d = ankle - hip
+        angles.append(np.degrees(np.arctan2(side * d[0], -d[1])))
+    return float(np.mean(angles)) if angles else 5.0

@@ -1,0 +1,69 @@
+"""Mesh geometry as free functions of arrays: volumes, edges, inside tests, segment distances.
+
+Shapes: V vertices, T triangles, E edges, P query points, B segments.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float | np.ndarray:
+    """Signed volume enclosed by triangles (divergence theorem); exact for closed, outward-
+    oriented surfaces. ``vertices`` (V, 3) or (F, V, 3) -> float or (F,) float."""
+    v = np.asarray(vertices, dtype=np.float64)
+    a, b, c = v[..., triangles[:, 0], :], v[..., triangles[:, 1], :], v[..., triangles[:, 2], :]
+    return np.einsum("...ti,...ti->...", a, np.cross(b, c)) / 6.0
+
+
+def unique_edges(triangles: np.ndarray) -> np.ndarray:
+    """(E, 2) int64 undirected edges of (T, 3) triangles, each once, smaller index first."""
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0)
+
+
+def winding_numbers(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray,
+                    chunk: int = 256) -> np.ndarray:
+    """Generalised winding number of each point (P,) with respect to the triangle soup:
+    about 1 inside a closed outward surface, 0 outside (robust to small holes). Van Oosterom-
+    Strackee solid angles, summed; O(P T), chunked over points."""
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = v[triangles]                                             # T x 3 x 3
+    out = np.empty(len(points))
+    for s in range(0, len(points), chunk):
+        p = np.asarray(points[s:s + chunk], dtype=np.float64)
+        a, b, c = (tri[None, :, k, :] - p[:, None, :] for k in range(3))      # P x T x 3
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc + np.einsum("ptk,ptk->pt", b, c) * la
+               + np.einsum("ptk,ptk->pt", c, a) * lb)
+        out[s:s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
+    return out
+
+
+def points_inside(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(P,) bool: winding number above 1/2."""
+    return winding_numbers(vertices, triangles, points) > 0.5
+
+
+def segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple:
+    """Distance from every point to every segment, and the position along it.
+
+    Parameters
+    ----------
+    points : (P, 3) float
+    starts, ends : (B, 3) float
+
+    Returns
+    -------
+    distance : (P, B) float
+    t : (P, B) float
+        Unclamped projection parameter: 0 at the start, 1 at the end.
+    """
+    d = ends - starts                                              # B x 3
+    length2 = np.maximum(np.einsum("bi,bi->b", d, d), 1e-300)
+    rel = points[:, None, :] - starts[None, :, :]                   # P x B x 3
+    t = np.einsum("pbi,bi->pb", rel, d) / length2
+    closest = np.clip(t, 0.0, 1.0)[..., None] * d[None] - rel
+    return np.linalg.norm(closest, axis=-1), t

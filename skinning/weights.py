@@ -1,0 +1,210 @@
+"""Skin weights: the paper's "linear gradient of bone projection direction", nearest bone,
+smoothing over mesh edges, truncation to K influences, and weight files.
+
+Shapes: V vertices, J joints, B bones (joints with a non-zero length), K influences.
+
+The paper's method (its section 2.3), made precise:
+
+* each bone's influence region is its **bounding box** in the bone's own frame: along the bone
+  from ``-blend`` to ``1 + blend`` of its length, across it out to ``radius_b * (1 + margin)``,
+  where ``radius_b`` is the bone's limb radius measured on the mesh (the 90th percentile of the
+  distances to the bone of the vertices nearest to it);
+* inside the box the weight is a **linear gradient of the projection** ``t`` of
+  ``(vertex - joint)`` on the bone direction: rising from 0 to 1 over ``t in [-blend, blend]``
+  around the bone's start and falling back over ``[1 - blend, 1 + blend]`` around its end, so at
+  every joint the parent's weight fades into the child's; across the bone, it fades out linearly
+  over the outer ``margin`` part of the box so that the box's wall does not cut the skin;
+* a vertex outside every box goes wholly to its **nearest bone**;
+* at most K influences per vertex (the largest), rows normalised to 1, sorted by decreasing
+  weight.
+
+Defaults (:data:`BLEND`, :data:`MARGIN`) were chosen on the two shared meshes and the sample body
+by the edge-stretch measure of the bind tests.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from skinning.errors import MocapskinError
+from skinning.exchange.atomic import atomic_open
+from skinning.geometry import segment_distances, unique_edges
+from skinning.types import SkinWeights
+
+#: Half-width of the cross-fade at each joint, as a fraction of the bone's length.
+BLEND = 0.2
+#: How far the box reaches beyond the limb radius (fraction of the radius); the weight fades
+#: out linearly over that outer part.
+MARGIN = 0.5
+#: Limb radius per bone: this quantile of its nearest vertices' distances.
+RADIUS_QUANTILE = 0.9
+#: Influences per vertex by default, and the most allowed.
+MAX_INFLUENCES = 4
+INFLUENCE_LIMIT = 8
+#: Bones shorter than this (fraction of the longest) carry no region of their own.
+MIN_BONE = 1e-6
+
+
+def bone_segments(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(B,) int: the joints whose bones have a length (the root and zero bones carry none)."""
+    length = np.linalg.norm(ends - starts, axis=1)
+    return np.flatnonzero(length > MIN_BONE * max(length.max(initial=0.0), 1e-300))
+
+
+def truncate(dense: np.ndarray, k: int) -> tuple:
+    """Keep the k largest weights per row of (V, J) ``dense``, renormalised; (V, k) joints, weights.
+
+    Rows with no positive weight are returned with weight 0 (callers fill them)."""
+    k = min(k, dense.shape[1])
+    idx = np.argpartition(-dense, k - 1, axis=1)[:, :k]
+    w = np.take_along_axis(dense, idx, axis=1)
+    order = np.argsort(-w, axis=1, kind="stable")
+    idx, w = np.take_along_axis(idx, order, 1), np.take_along_axis(w, order, 1)
+    w = np.maximum(w, 0.0)
+    total = w.sum(1, keepdims=True)
+    w = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
+    return idx.astype(np.int64), w
+
+
+def _check_k(k: int) -> None:
+    if not 1 <= k <= INFLUENCE_LIMIT:
+        raise MocapskinError(f"influences per vertex must be 1..{INFLUENCE_LIMIT}, got {k}")
+
+
+def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, joint_names: tuple,
+                       max_influences: int = MAX_INFLUENCES, blend: float = BLEND,
+                       margin: float = MARGIN) -> SkinWeights:
+    """The paper's weights (see the module docstring).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+        Rest positions, in the same space as the bones.
+    starts, ends : (J, 3) float
+        Each joint's bone in the bind pose.
+    joint_names : tuple of J str
+    """
+    _check_k(max_influences)
+    bones = bone_segments(starts, ends)
+    dist, t = segment_distances(vertices, starts[bones], ends[bones])           # V x B
+    nearest = np.argmin(dist, axis=1)
+    radius = np.array([np.quantile(dist[nearest == b, b], RADIUS_QUANTILE) if (nearest == b).any()
+                       else np.quantile(dist[:, b], 0.01) for b in range(len(bones))])
+    radius = np.maximum(radius, 1e-9)
+    length = np.linalg.norm(ends[bones] - starts[bones], axis=1)
+    # Distance across the bone (to its line), for the box's cross-section.
+    rel = vertices[:, None, :] - starts[bones][None]
+    across = np.sqrt(np.maximum(np.einsum("vbi,vbi->vb", rel, rel) - (t * length) ** 2, 0.0))
+    along = np.clip((t + blend) / (2 * blend), 0, 1) * np.clip((1 + blend - t) / (2 * blend), 0, 1)
+    box = radius * (1 + margin)
+    radial = np.clip((box - across) / (radius * margin), 0, 1)
+    dense_b = along * radial                                                     # V x B
+    dense = np.zeros((len(vertices), len(joint_names)))
+    dense[:, bones] = dense_b
+    joints, weights = truncate(dense, max_influences)
+    empty = weights[:, 0] <= 0
+    joints[empty, 0] = bones[nearest[empty]]
+    weights[empty] = 0.0
+    weights[empty, 0] = 1.0
+    return SkinWeights(joints=joints, weights=weights, joint_names=tuple(joint_names))
+
+
+def nearest_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, joint_names: tuple,
+                    max_influences: int = MAX_INFLUENCES) -> SkinWeights:
+    """Rigid binding: each vertex wholly to its nearest bone (a baseline)."""
+    _check_k(max_influences)
+    bones = bone_segments(starts, ends)
+    dist, _ = segment_distances(vertices, starts[bones], ends[bones])
+    joints = np.zeros((len(vertices), max_influences), dtype=np.int64)
+    joints[:, 0] = bones[np.argmin(dist, axis=1)]
+    weights = np.zeros((len(vertices), max_influences))
+    weights[:, 0] = 1.0
+    return SkinWeights(joints=joints, weights=weights, joint_names=tuple(joint_names))
+
+
+def dense_weights(weights: SkinWeights) -> np.ndarray:
+    """(V, J) float64 matrix of the sparse weights."""
+    V = weights.joints.shape[0]
+    dense = np.zeros((V, len(weights.joint_names)))
+    np.add.at(dense, (np.repeat(np.arange(V), weights.n_influences), weights.joints.ravel()), weights.weights.ravel())
+    return dense
+
+
+def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
+                   max_influences: int | None = None) -> SkinWeights:
+    """``rounds`` of averaging each vertex's weights with its edge neighbours' (half each), then
+    truncated to K and renormalised. Vertices on no edge keep theirs."""
+    from scipy import sparse
+
+    if rounds <= 0:
+        return weights
+    k = max_influences or weights.n_influences
+    _check_k(k)
+    V = weights.joints.shape[0]
+    e = unique_edges(np.asarray(triangles))
+    adjacency = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                                  shape=(V, V)).tocsr()
+    degree = np.asarray(adjacency.sum(1)).ravel()
+    mean = sparse.diags(np.divide(1.0, degree, out=np.zeros(V), where=degree > 0)) @ adjacency
+    dense = dense_weights(weights)
+    lonely = degree == 0
+    for _ in range(rounds):
+        averaged = mean @ dense
+        averaged[lonely] = dense[lonely]
+        dense = 0.5 * dense + 0.5 * averaged
+    joints, w = truncate(dense, k)
+    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names)
+
+
+def with_influences(weights: SkinWeights, k: int) -> SkinWeights:
+    """Pad (with zero weights) or truncate (renormalising) to exactly k influences."""
+    _check_k(k)
+    if weights.n_influences == k:
+        return weights
+    joints, w = truncate(dense_weights(weights), k)
+    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names)
+
+
+# ---------------------------------------------------------------------------------- files
+
+
+def save_weights(path: str | os.PathLike, weights: SkinWeights) -> None:
+    """npz with ``joint_names`` (J,) str, ``influence_joints`` (V, K) int64, ``influence_weights``
+    (V, K) float64; written atomically."""
+    with atomic_open(path, "wb") as handle:
+        np.savez(handle, joint_names=np.asarray(weights.joint_names, dtype=str),
+                 influence_joints=weights.joints.astype(np.int64), influence_weights=weights.weights)
+
+
+def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int) -> SkinWeights:
+    """Read a weight file and check it against the skeleton and mesh; joint indices are mapped by
+    name, so a file written for the same joints in another order still applies."""
+    path = os.fspath(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            names = tuple(str(n) for n in data["joint_names"])
+            joints = np.asarray(data["influence_joints"], dtype=np.int64)
+            w = np.asarray(data["influence_weights"], dtype=np.float64)
+    except (OSError, KeyError, ValueError) as error:
+        raise MocapskinError(f"{path}: not a mocapskin weight file "
+                             f"(needs joint_names, influence_joints, influence_weights): {error}") from None
+    if joints.ndim != 2 or joints.shape != w.shape:
+        raise MocapskinError(f"{path}: influence_joints {joints.shape} and influence_weights {w.shape} "
+                             "must both be (V, K)")
+    if joints.shape[0] != n_vertices:
+        raise MocapskinError(f"{path}: weights for {joints.shape[0]} vertices, the mesh has {n_vertices}")
+    missing = [n for n in names if n not in joint_names]
+    if missing:
+        raise MocapskinError(f"{path}: joints not in the skeleton: {', '.join(missing[:8])}"
+                             + (" ..." if len(missing) > 8 else ""))
+    if joints.size and (joints.min() < 0 or joints.max() >= len(names)):
+        raise MocapskinError(f"{path}: joint indices outside 0..{len(names) - 1}")
+    if not np.isfinite(w).all() or (w < 0).any():
+        raise MocapskinError(f"{path}: weights must be finite and non-negative")
+    mapping = np.array([joint_names.index(n) for n in names], dtype=np.int64)
+    joints, w = truncate(dense_weights(SkinWeights(mapping[joints], w, tuple(joint_names))), joints.shape[1])
+    if (w.sum(1) <= 0).any():
+        raise MocapskinError(f"{path}: vertex {int(np.flatnonzero(w.sum(1) <= 0)[0])} has no weight")
+    return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names))
