@@ -199,11 +199,11 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     chains = tuple(c for c in _CHAINS if (auto_leg or "femur" not in c[0] and "tibia" not in c[0])
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
     aims = _aim_limbs(P, skeleton, adapted_bind_pose(skeleton, arm, leg), s, o, height, chains) if aim else ()
-    if aims:   # report the angles the limbs ended with
+    if aims:   # report the angles the limbs ended with: the upper arm's, and hip to ankle
         final = adapted_bind_pose(skeleton, arm, leg)
         for name, direction in aims:
             final = _turn_subtree(skeleton, final, skeleton.index(name), np.asarray(direction))
-        arm = _limb_angles(skeleton, final, ARMS, ("lwrist", "rwrist"), vertical=False) if auto_arm else arm
+        arm = _limb_angles(skeleton, final, ARMS, ARMS, vertical=False) if auto_arm else arm
         leg = _limb_angles(skeleton, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
@@ -302,7 +302,8 @@ def _measure_arm(P, canon, skeleton, s, height) -> float:
         reach_wrist = s * (skeleton.lengths[j] + skeleton.lengths[j + 1])
         lateral = side * (P[:, 0] - shoulder[0])
         reach = np.linalg.norm(P - shoulder, axis=1)
-        ring = (lateral > 0.03 * height) & (np.abs(reach - reach_wrist) < 0.02 * height) & (P[:, 1] < shoulder[1] + 0.05 * height)
+        ring = ((lateral > 0.03 * height) & (np.abs(reach - reach_wrist) < 0.02 * height)
+                & (P[:, 1] < shoulder[1] + 0.05 * height))
         if ring.sum() < 5:
             continue
         d = P[ring].mean(0) - shoulder

@@ -1,0 +1,168 @@
+"""Alignment and binding quality on the sample body and the two shared meshes (made by others)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import MESHES, SAMPLES, cmu_path
+from skinning.align import aligned_bind_pose, estimate_alignment
+from skinning.asfamc import load_amc, load_asf
+from skinning.bind import bind
+from skinning.deform import skin, skinning_transforms
+from skinning.exchange.meshes import load_mesh
+from skinning.exchange.obj import triangulate
+from skinning.geometry import points_inside, unique_edges
+from skinning.kinematics import bone_ends, motion_world
+
+LEGS = ["lfemur", "ltibia", "rfemur", "rtibia"]
+SPINE = ["lowerback", "upperback", "thorax", "lowerneck", "upperneck"]
+ARMS = ["lhumerus", "lradius", "rhumerus", "rradius"]
+
+
+def mesh_path(name):
+    path = MESHES / name
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    return path
+
+
+def outside_bones(skeleton, mesh, bind_world, names, samples=7):
+    """Bones of ``names`` with a sample point (5%..95% along the bone) outside the mesh."""
+    ends = bone_ends(skeleton, bind_world)
+    tri = triangulate(mesh.face_offsets, mesh.face_vertices)
+    bad = []
+    for name in names:
+        j = skeleton.index(name)
+        start = bind_world[j, :3, 3]
+        pts = start + np.linspace(0.05, 0.95, samples)[:, None] * (ends[j] - start)
+        inside = points_inside(mesh.vertices, tri, pts)
+        if not inside.all():
+            bad.append((name, int(inside.sum())))
+    return bad
+
+
+def test_sample_body_aligns_to_its_own_skeleton():
+    sk = load_asf(SAMPLES / "sample.asf")
+    mesh = load_mesh(SAMPLES / "body.obj")
+    a = estimate_alignment(sk, mesh.vertices)
+    print(a.describe())
+    # The body was built around this skeleton's rest pose: identity, T-pose, CMU leg spread.
+    assert a.up == "y" and a.facing == 1
+    assert abs(a.scale - 1.0) < 0.02
+    assert np.abs(a.offset).max() < 0.01
+    assert abs(a.arm_angle) < 3 and abs(a.leg_angle - 20) < 2
+    world = aligned_bind_pose(sk, a)
+    assert outside_bones(sk, mesh, world, LEGS + SPINE + ARMS) == []
+
+
+@pytest.mark.parametrize("name,truth_height_units,unit_scale", [
+    ("makehuman_body.obj", 16.66, 10.0),                 # decimetres (SOURCES.md)
+    ("quaternius_superhero_male_body.obj", 1.82, 1.0),   # metres
+])
+def test_shared_meshes_scale_and_up_axis(name, truth_height_units, unit_scale):
+    sk = load_asf(cmu_path("07.asf"))
+    mesh = load_mesh(mesh_path(name))
+    a = estimate_alignment(sk, mesh.vertices)
+    print(name, a.describe())
+    assert a.up == "y" and a.facing == 1
+    # Scale = mesh units per skeleton metre; the figures differ from CMU subject 07 by their
+    # heights (1.67 m and 1.82 m against about 1.6 m), so allow 20 % around the unit factor.
+    assert 0.9 * unit_scale < a.scale < 1.25 * unit_scale
+    np.testing.assert_allclose(np.ptp(mesh.vertices[:, 1]), truth_height_units, rtol=0.01)
+
+
+def test_arm_angle_of_the_a_pose_mesh():
+    sk = load_asf(cmu_path("07.asf"))
+    a = estimate_alignment(sk, load_mesh(mesh_path("makehuman_body.obj")).vertices)
+    print(a.describe())
+    assert abs(a.arm_angle - 47) < 5                   # SOURCES.md: upper arm -> wrist 47 deg down
+    assert a.leg_angle < 12                            # legs nearly parallel, not CMU's 20 deg
+
+
+def test_t_pose_mesh_arm_angle():
+    sk = load_asf(cmu_path("09.asf"))
+    a = estimate_alignment(sk, load_mesh(mesh_path("quaternius_superhero_male_body.obj")).vertices)
+    assert abs(a.arm_angle) < 8 and a.leg_angle < 5
+
+
+def test_z_up_and_turned_meshes_are_recognised():
+    sk = load_asf(cmu_path("09.asf"))
+    mesh = load_mesh(mesh_path("quaternius_superhero_male_body.obj"))
+    ref = estimate_alignment(sk, mesh.vertices)
+    z_up = mesh.vertices @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T      # Y up -> Z up
+    a = estimate_alignment(sk, z_up)
+    assert a.up == "z" and a.facing == 1 and abs(a.scale - ref.scale) < 1e-9
+    turned = mesh.vertices * [-1.0, 1.0, -1.0]                                      # faces -Z
+    b = estimate_alignment(sk, turned)
+    assert b.facing == -1 and abs(b.scale - ref.scale) < 1e-9
+    # The bind pose follows the mesh: the same joints, rotated with it.
+    world = aligned_bind_pose(sk, a)[:, :3, 3]
+    expected = aligned_bind_pose(sk, ref)[:, :3, 3] @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T
+    np.testing.assert_allclose(world, expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("name,subject", [("makehuman_body.obj", "07"), ("quaternius_superhero_male_body.obj", "09")])
+def test_legs_and_spine_lie_inside_the_shared_meshes(name, subject):
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    mesh = load_mesh(mesh_path(name))
+    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
+    assert outside_bones(sk, mesh, world, LEGS + SPINE) == []
+
+
+def test_arms_lie_inside_the_t_pose_mesh():
+    sk = load_asf(cmu_path("09.asf"))
+    mesh = load_mesh(mesh_path("quaternius_superhero_male_body.obj"))
+    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
+    assert outside_bones(sk, mesh, world, ARMS) == []
+
+
+@pytest.mark.xfail(strict=True, reason="makehuman's arms are shorter than CMU subject 07's at the height-based "
+                   "scale, so the humerus and radius cross the elbow's bend and leave the skin (open: issue 4 note)")
+def test_arms_lie_inside_the_a_pose_mesh():
+    sk = load_asf(cmu_path("07.asf"))
+    mesh = load_mesh(mesh_path("makehuman_body.obj"))
+    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
+    assert outside_bones(sk, mesh, world, ARMS) == []
+
+
+def edge_stretch(mesh, points):
+    """|len / len_rest - 1| over all frames and the mesh's edges longer than 10 % of the median
+    edge (marching-cubes slivers of micrometres would dominate a relative measure)."""
+    edges = unique_edges(triangulate(mesh.face_offsets, mesh.face_vertices))
+    rest = np.linalg.norm(mesh.vertices[edges[:, 0]] - mesh.vertices[edges[:, 1]], axis=1)
+    keep = rest > 0.1 * np.median(rest)
+    edges, rest = edges[keep], rest[keep]
+    length = np.linalg.norm(points[:, edges[:, 0]] - points[:, edges[:, 1]], axis=2)
+    return np.abs(length / rest - 1)
+
+
+STRETCH_BOUND = 2.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,subject,clip", [("makehuman_body.obj", "07", "07_01"),
+                                               ("makehuman_body.obj", "09", "09_06"),
+                                               ("quaternius_superhero_male_body.obj", "07", "07_01"),
+                                               ("quaternius_superhero_male_body.obj", "09", "09_06")])
+def test_binding_quality_edge_stretch(name, subject, clip):
+    """99.9th percentile of edge stretch with LBS over a walk and a run.
+
+    The bound, 2.5, separates a working binding from a broken one by measurement: rigid
+    nearest-bone binding (skin torn at every joint, visibly broken) gives 3.8-6.5 on these clips
+    and meshes; the default binding gives 1.2-2.1, its worst edges being at the hands and
+    armpits, where the mesh's proportions differ most from the CMU skeleton's.
+    """
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    motion = load_amc(cmu_path(f"{clip}.amc"), sk).frames_between(step=2)
+    mesh = load_mesh(mesh_path(name))
+    scores = {}
+    for weights in ("projection", "nearest"):
+        b = bind(sk, mesh, weights=weights)
+        world = b.mesh_from_skeleton @ motion_world(sk, motion)[0]
+        points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights,
+                         skinning_transforms(world, b.bind_world))
+        scores[weights] = float(np.quantile(edge_stretch(mesh, points), 0.999))
+    print(f"{name} {clip}: p99.9 edge stretch projection {scores['projection']:.2f}, "
+          f"nearest {scores['nearest']:.2f}")
+    assert scores["projection"] < STRETCH_BOUND < scores["nearest"]
