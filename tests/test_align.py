@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import MESHES, SAMPLES, cmu_path
 from skinning.align import aligned_bind_pose, estimate_alignment
 from skinning.asfamc import load_amc, load_asf
 from skinning.bind import bind
@@ -14,6 +13,8 @@ from skinning.exchange.meshes import load_mesh
 from skinning.exchange.obj import triangulate
 from skinning.geometry import points_inside, unique_edges
 from skinning.kinematics import bone_ends, motion_world
+
+from conftest import MESHES, SAMPLES, cmu_path
 
 LEGS = ["lfemur", "ltibia", "rfemur", "rtibia"]
 SPINE = ["lowerback", "upperback", "thorax", "lowerneck", "upperneck"]
