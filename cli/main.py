@@ -61,7 +61,10 @@ class StageGroup(click.Group):
 
 @click.group(cls=StageGroup, chain=True, epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mocapskin")
-def cli():
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars or summaries (errors still go to stderr).")
+@click.option("--progress/--no-progress", default=None,
+              help="Force progress bars on or off (default: on when stderr is a terminal).")
+def cli(quiet, progress):
     """Skin motion capture onto a mesh, in batch.
 
     Stages chain on one command line, in the order parse -> bind -> skin -> export
@@ -71,8 +74,8 @@ def cli():
 
 
 @cli.result_callback()
-def run_stages(stages, **_):
-    state = Pipeline()
+def run_stages(stages, quiet, progress):
+    state = Pipeline(quiet=quiet, progress=False if quiet else progress)
     try:
         for stage in stages:
             state = stage(state)
@@ -196,8 +199,9 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, weights, smoo
         binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
                        arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
                        max_influences=influences, weights_file=weights_file)
-        click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
-                   err=True)
+        if not state.quiet:
+            click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
+                       err=True)
         if save_weights:
             write_weights(save_weights, binding.weights)
         return state.with_binding(binding, mesh)
@@ -224,17 +228,31 @@ def skin_cmd(methods, normals, chunk_frames):
     return stage
 
 
-@cli.command("export", epilog="\b\nExample:\n  mocapskin parse 09.asf 09_12.amc export npz out/09_12.npz")
-@click.argument("fmt", metavar="FORMAT", type=click.Choice(["npz"]))
-@click.argument("path", type=click.Path(dir_okay=False))
-def export_cmd(fmt, path):
-    """Write what the chain has computed. FORMAT npz: one archive of all arrays (see README):
-    the skeleton's transforms, and with 'bind ... skin' the mesh, weights and skinned vertices."""
+@cli.command("export", epilog="""\b
+Examples:
+  ... skin export obj out/frames/            one OBJ per frame and method
+  ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
+  ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
+  ... skin export npz out/walk.npz export ply out/ply/""")
+@click.argument("fmt", metavar="FORMAT", type=click.Choice(["obj", "ply", "pc2", "npz"]))
+@click.argument("path", type=click.Path())
+@click.option("--pattern", default=None,
+              help="File names of obj/ply frames; fields {stem} {method} {frame} {ext}. "
+                   "Default: {stem}_{method}_{frame:05d}.{ext}")
+@click.option("--resume", is_flag=True, help="Keep files that are already complete; write the rest.")
+@click.option("--force", is_flag=True, help="Overwrite existing output.")
+@click.option("--normals/--no-normals", default=None,
+              help="Write skinned normals (obj: default when the input OBJ has vn lines; ply/npz: default off).")
+def export_cmd(fmt, path, pattern, resume, force, normals):
+    """Write the chain's frames. FORMAT: obj or ply (a DIRECTORY of files, one per frame and
+    method), pc2 (a point cache FILE per method, for Blender's Mesh Cache), npz (one archive of
+    all arrays, see README). Output is written atomically; existing output needs --force or
+    --resume."""
 
     def stage(state: Pipeline) -> Pipeline:
         from cli.exporting import export
 
-        export(state, fmt, path)
+        export(state, fmt, path, pattern=pattern, resume=resume, force=force, normals=normals)
         return state
 
     return stage

@@ -26,6 +26,8 @@ class Pipeline:
     methods: tuple = ()
     normals: bool = False
     chunk_frames: int | None = None
+    quiet: bool = False
+    progress: bool | None = None
 
     def with_motion(self, skeleton, motion, asf_path, amc_path) -> Pipeline:
         return replace(self, skeleton=skeleton, motion=motion, asf_path=asf_path, amc_path=amc_path)

@@ -24,7 +24,7 @@ class Chunk:
     frame_numbers : (F_c,) int64
     joint_world : (F_c, J, 4, 4) float64
         In mesh coordinates when a mesh is bound, else the skeleton's world.
-    skinned : dict method -> (points (F_c, V, 3) float32, normals (F_c, V, 3) float32 or None)
+    skinned : dict method -> (points (F_c, V, 3) float32, normals (F_c, N, 3) float32 or None)
         Empty without a binding. The arrays are reused for the next chunk: copy to keep.
     """
 
@@ -34,8 +34,13 @@ class Chunk:
 
 
 def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, methods: tuple = (),
-           normals: bool = False, chunk_frames: int | None = None, backend: str = "auto") -> Iterator[Chunk]:
-    """Yield :class:`Chunk` after chunk over the whole motion."""
+           normals=None, chunk_frames: int | None = None, backend: str = "auto") -> Iterator[Chunk]:
+    """Yield :class:`Chunk` after chunk over the whole motion.
+
+    ``normals``: None; True for per-vertex normals (:func:`vertex_normals`); or a pair
+    ``(vertex_index (N,) int, rest_normals (N, 3))`` of normals each skinned with the influences
+    of its vertex (an OBJ's ``vn`` list; index -1 for a normal no corner uses).
+    """
     F = motion.n_frames
     if chunk_frames is None:
         chunk_frames = frames_per_chunk(binding.mesh.n_vertices) if binding is not None else 1024
@@ -54,18 +59,36 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
             yield Chunk(motion.frame_numbers[sl], world, {})
         return
     mesh, w = binding.mesh, binding.weights
-    rest_normals = vertex_normals(mesh) if normals else None
+    if normals is True:
+        normals = (np.arange(mesh.n_vertices), vertex_normals(mesh))
     pending = []
+    transforms = []
 
-    def transforms():
+    def transform_chunks():
         for sl, world in worlds():
             pending.append((sl, world))
-            yield skinning_transforms(world, binding.bind_world)
+            transforms.append(skinning_transforms(world, binding.bind_world))
+            yield transforms[-1]
 
-    for skinned in skin_stream(methods, mesh.vertices, w.joints, w.weights, transforms(), normals=rest_normals,
-                               backend=backend):
+    def normal_transform_chunks():
+        while transforms:
+            yield transforms.pop(0)
+
+    points = skin_stream(methods, mesh.vertices, w.joints, w.weights, transform_chunks(), backend=backend)
+    if normals is None:
+        for skinned in points:
+            sl, world = pending.pop(0)
+            transforms.clear()
+            yield Chunk(motion.frame_numbers[sl], world, skinned)
+        return
+    index = np.maximum(np.asarray(normals[0], dtype=np.int64), 0)
+    normal_stream = skin_stream(methods, mesh.vertices[index], w.joints[index], w.weights[index],
+                                normal_transform_chunks(), normals=np.asarray(normals[1], dtype=np.float64),
+                                backend=backend)
+    for skinned in points:
         sl, world = pending.pop(0)
-        yield Chunk(motion.frame_numbers[sl], world, skinned)
+        turned = next(normal_stream)
+        yield Chunk(motion.frame_numbers[sl], world, {m: (skinned[m][0], turned[m][1]) for m in methods})
 
 
 def vertex_normals(mesh) -> np.ndarray:

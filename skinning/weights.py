@@ -90,7 +90,12 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
     bones = bone_segments(starts, ends)
     dist, t = segment_distances(vertices, starts[bones], ends[bones])           # V x B
     nearest = np.argmin(dist, axis=1)
-    radius = np.array([np.quantile(dist[nearest == b, b], RADIUS_QUANTILE) if (nearest == b).any()
+    # A bone's own vertices: those nearest to it, ties included on both sides (vertices between
+    # a bone's end and the next bone's start are equidistant; argmin alone would hand them to
+    # one side by rounding noise and break the symmetry of a symmetric body).
+    tie = 1e-7 * float(np.ptp(vertices, axis=0).max())
+    own = dist <= dist.min(axis=1, keepdims=True) + tie
+    radius = np.array([np.quantile(dist[own[:, b], b], RADIUS_QUANTILE) if own[:, b].any()
                        else np.quantile(dist[:, b], 0.01) for b in range(len(bones))])
     radius = np.maximum(radius, 1e-9)
     length = np.linalg.norm(ends[bones] - starts[bones], axis=1)
@@ -183,11 +188,14 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int) -
     name, so a file written for the same joints in another order still applies."""
     path = os.fspath(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            names = tuple(str(n) for n in data["joint_names"])
+        data = np.load(path, allow_pickle=False)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("an .npy array, not an .npz archive")
+        with data:
+            names = tuple(str(n) for n in np.atleast_1d(data["joint_names"]))
             joints = np.asarray(data["influence_joints"], dtype=np.int64)
             w = np.asarray(data["influence_weights"], dtype=np.float64)
-    except (OSError, KeyError, ValueError) as error:
+    except (OSError, KeyError, ValueError, TypeError) as error:
         raise MocapskinError(f"{path}: not a mocapskin weight file "
                              f"(needs joint_names, influence_joints, influence_weights): {error}") from None
     if joints.ndim != 2 or joints.shape != w.shape:
@@ -204,7 +212,10 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int) -
     if not np.isfinite(w).all() or (w < 0).any():
         raise MocapskinError(f"{path}: weights must be finite and non-negative")
     mapping = np.array([joint_names.index(n) for n in names], dtype=np.int64)
-    joints, w = truncate(dense_weights(SkinWeights(mapping[joints], w, tuple(joint_names))), joints.shape[1])
+    joints = mapping[joints]
+    well_formed = (np.allclose(w.sum(1), 1.0, atol=1e-9) and (np.diff(w, axis=1) <= 0).all())
+    if not well_formed:          # another tool's file: sort, renormalise
+        joints, w = truncate(dense_weights(SkinWeights(joints, w, tuple(joint_names))), joints.shape[1])
     if (w.sum(1) <= 0).any():
         raise MocapskinError(f"{path}: vertex {int(np.flatnonzero(w.sum(1) <= 0)[0])} has no weight")
     return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names))

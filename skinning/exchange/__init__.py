@@ -1,16 +1,6 @@
-"""File formats the export stage writes, one module per format, registered in :data:`WRITERS`.
+"""File formats, one module per format: obj, ply, pc2, npz (and the sequence/atomic helpers).
 
-Every writer takes a path and plain arrays and writes through :func:`atomic.atomic_open`, the
-one place that touches the file system: a file appears under its final name only complete.
+Every writer goes through :func:`atomic.atomic_open`, the one place that creates output files:
+a file appears under its final name only complete. :mod:`skinning.export` dispatches the
+export stage to them.
 """
-
-from __future__ import annotations
-
-from skinning.exchange import npz
-
-#: format name -> writer(path, arrays)
-WRITERS = {
-    "npz": npz.write_npz,
-}
-
-__all__ = ["WRITERS"]

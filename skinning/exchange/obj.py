@@ -31,10 +31,11 @@ import numpy as np
 from skinning.asfamc import read_text
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.atomic import atomic_open
+from skinning.exchange.text import DECIMALS, format_rows
 from skinning.types import Mesh
 
-#: How :func:`format_obj` writes a coordinate (the ``%`` operator).
-COORDINATE_FORMAT = "%.6f"
+#: How :func:`format_obj` writes a coordinate: fixed point with this many decimals.
+COORDINATE_DECIMALS = DECIMALS
 
 # corner code (1 if it has a vt, + 2 if it has a vn) -> ``%`` format of an ``f`` corner
 _CORNER_FORMATS = ("%d", "%d/%d", "%d//%d", "%d/%d/%d")
@@ -408,10 +409,8 @@ def _rows(values, n: int, what: str) -> np.ndarray:
 
 
 def _format_rows(keyword: str, rows: np.ndarray) -> str:
-    """(n, k) float -> n lines ``keyword x y ...``, one ``%`` format for the whole block."""
-    n, k = rows.shape
-    line = keyword + (" " + COORDINATE_FORMAT) * k + "\n"
-    return (line * n) % tuple(rows.ravel().tolist())
+    """(n, k) float -> n lines ``keyword x y ...`` in ``%.6f`` fixed point."""
+    return format_rows(rows, (keyword + " ").encode()).decode("ascii")
 
 
 def _format_faces(face_offsets: np.ndarray, face_vertices: np.ndarray, face_uvs: np.ndarray | None,
@@ -431,6 +430,62 @@ def _format_faces(face_offsets: np.ndarray, face_vertices: np.ndarray, face_uvs:
     template = "".join((prefix + pieces + suffix).tolist())
     numbers = np.stack([face_vertices, uv, normal], axis=1) + 1  # N x 3, 1-based
     return template % tuple(numbers[present].tolist())
+
+
+class ObjFrames:
+    """Per-frame OBJ bytes for one mesh: the fixed part (every line but ``v`` / ``vn``) is
+    encoded once; a frame formats only its coordinates.
+
+    ``normals`` of a frame: (Nn, 3) in the order of the file's ``vn`` lines when the mesh has
+    them (see :func:`normal_vertices`), else (V, 3) per vertex, in which case the mesh is written
+    without its template (v, vt, vn, f; OBJ groups and materials are then not kept) since its
+    ``f`` lines name no normals.
+    """
+
+    def __init__(self, mesh: Mesh, with_normals: bool = False):
+        self.mesh = mesh
+        self.with_normals = with_normals
+        keep_template = mesh.obj_segments is not None and (mesh.normals is not None or not with_normals)
+        if keep_template:
+            self.pieces = [(s[0], s[1].encode()) if s[0] == "text" else s for s in mesh.obj_segments]
+        else:
+            n_normals = mesh.n_vertices if with_normals else 0
+            self.pieces = [("v", 0, mesh.n_vertices)]
+            if mesh.uvs is not None:
+                self.pieces.append(("text", format_rows(mesh.uvs, b"vt ")))
+            if with_normals:
+                self.pieces.append(("vn", 0, n_normals))
+            faces = _format_faces(mesh.face_offsets, mesh.face_vertices,
+                                  mesh.face_uvs if mesh.uvs is not None else None,
+                                  mesh.face_vertices if with_normals else None)
+            self.pieces.append(("text", faces.encode()))
+        self.keeps_file_normals = keep_template and mesh.normals is not None
+
+    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> bytes:
+        """The whole file for one frame: (V, 3) positions, normals as described above."""
+        vertices = _rows(vertices, self.mesh.n_vertices, "vertices")
+        if normals is None and self.keeps_file_normals:
+            normals = self.mesh.normals
+        out = []
+        for piece in self.pieces:
+            if piece[0] == "text":
+                out.append(piece[1])
+            elif piece[0] == "v":
+                out.append(format_rows(vertices[piece[1]:piece[2]], b"v "))
+            else:
+                out.append(format_rows(np.asarray(normals)[piece[1]:piece[2]], b"vn "))
+        return b"".join(out)
+
+
+def normal_vertices(mesh: Mesh) -> np.ndarray | None:
+    """(Nn,) int64: for each of the file's normals a vertex whose corner uses it (-1 if none), so
+    a normal can be skinned with its vertex's influences; None when the mesh has no normals."""
+    if mesh.normals is None or mesh.face_normals is None:
+        return None
+    index = np.full(mesh.normals.shape[0], -1, dtype=np.int64)
+    used = mesh.face_normals >= 0
+    index[mesh.face_normals[used]] = mesh.face_vertices[used]
+    return index
 
 
 # --------------------------------------------------------------------------------------- topology

@@ -1,0 +1,52 @@
+"""Binary little-endian PLY frames: vertices (+ normals) and the mesh's original faces.
+
+The header and the face block are built once per mesh; a frame only packs its vertex block, so
+writing runs at disk speed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from skinning.types import Mesh
+
+
+class PlyFrames:
+    """Per-frame PLY bytes for one mesh (faces of any size, as ``list uchar int``)."""
+
+    def __init__(self, mesh: Mesh, with_normals: bool = False, comment: str = "mocapskin"):
+        self.n_vertices = mesh.n_vertices
+        self.with_normals = with_normals
+        sizes = mesh.face_sizes
+        if sizes.size and sizes.max() > 255:
+            raise ValueError(f"{mesh.source}: a face with {sizes.max()} corners does not fit PLY's uchar count")
+        header = ["ply", "format binary_little_endian 1.0", f"comment {comment}",
+                  f"element vertex {mesh.n_vertices}", "property float x", "property float y", "property float z"]
+        if with_normals:
+            header += ["property float nx", "property float ny", "property float nz"]
+        header += [f"element face {mesh.n_faces}", "property list uchar int vertex_indices", "end_header", ""]
+        self.header = "\n".join(header).encode("ascii")
+        self.faces = _face_block(mesh.face_offsets, mesh.face_vertices)
+        self.columns = 6 if with_normals else 3
+
+    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> bytes:
+        """The whole file for one frame: (V, 3) positions (and (V, 3) normals)."""
+        block = np.empty((self.n_vertices, self.columns), dtype="<f4")
+        block[:, :3] = vertices
+        if self.with_normals:
+            block[:, 3:] = normals
+        return b"".join((self.header, block.tobytes(), self.faces))
+
+
+def _face_block(face_offsets: np.ndarray, face_vertices: np.ndarray) -> bytes:
+    """Faces as PLY records: a uchar count then int32 indices, packed without a Python loop."""
+    sizes = np.diff(face_offsets)
+    n_faces, n_corners = sizes.size, face_vertices.size
+    out = np.zeros(n_faces + 4 * n_corners, dtype=np.uint8)
+    record_start = face_offsets[:-1] * 4 + np.arange(n_faces)          # byte offset of each record
+    out[record_start] = sizes.astype(np.uint8)
+    corner_face = np.repeat(np.arange(n_faces), sizes)
+    corner_byte = record_start[corner_face] + 1 + 4 * (np.arange(n_corners) - face_offsets[:-1][corner_face])
+    indices = np.ascontiguousarray(face_vertices, dtype="<i4").view(np.uint8).reshape(-1, 4)
+    out[corner_byte[:, None] + np.arange(4)[None, :]] = indices
+    return out.tobytes()

@@ -1,0 +1,84 @@
+"""Where a frame sequence goes on disk: file names, overwrite / resume rules, atomic files.
+
+Names come from a pattern with ``{stem}`` (the motion's name), ``{method}``, ``{frame}`` (the AMC
+frame number; format specs allowed, e.g. ``{frame:05d}``) and ``{ext}``. Every file is written
+under a temporary name in the same directory and renamed when complete, so a file that exists
+under its final name is complete: ``resume`` skips those, ``force`` overwrites them, and
+without either an existing output is an error.
+"""
+
+from __future__ import annotations
+
+import os
+
+from skinning.errors import MocapskinError
+from skinning.exchange.atomic import atomic_open
+
+DEFAULT_PATTERN = "{stem}_{method}_{frame:05d}.{ext}"
+
+
+def render_name(pattern: str, **fields) -> str:
+    """``pattern.format(**fields)`` with one clear error for a bad pattern."""
+    try:
+        return pattern.format(**fields)
+    except (KeyError, IndexError, ValueError) as error:
+        raise MocapskinError(f"bad --pattern {pattern!r}: {error!s} (fields: {', '.join(sorted(fields))})") from None
+
+
+def check_existing(paths: list, resume: bool, force: bool) -> set:
+    """Which of ``paths`` to skip; raises when outputs exist and neither flag allows it."""
+    existing = [p for p in paths if os.path.exists(p)]
+    if existing and not (resume or force):
+        more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
+        raise MocapskinError(f"{existing[0]}{more} already exist: use --force to overwrite, --resume to keep "
+                             "complete files and write the rest")
+    return set(existing) if resume and not force else set()
+
+
+def ensure_directory(directory: str) -> None:
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as error:
+        raise MocapskinError(f"{directory}: cannot create directory: {error.strerror or error}") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise MocapskinError(f"{directory}: directory is not writable")
+
+
+class FrameFiles:
+    """One file per (method, frame) in ``directory``.
+
+    Raises MocapskinError when the pattern gives two frames the same name, when the directory
+    cannot be written, or when outputs exist without ``resume``/``force``.
+    """
+
+    def __init__(self, directory: str, ext: str, stem: str, methods: tuple, frame_numbers, pattern: str | None,
+                 resume: bool = False, force: bool = False):
+        self.directory = os.fspath(directory)
+        pattern = pattern or DEFAULT_PATTERN
+        self.names = {}
+        seen = {}
+        for method in methods:
+            for frame in frame_numbers:
+                name = render_name(pattern, stem=stem, method=method, frame=int(frame), ext=ext)
+                if os.sep in name or (os.altsep and os.altsep in name):
+                    raise MocapskinError(f"--pattern {pattern!r} must give file names, not paths: {name!r}")
+                if name in seen:
+                    raise MocapskinError(f"--pattern {pattern!r} gives {name!r} to both {seen[name]} and "
+                                         f"{method} frame {frame}: add {{frame}} and {{method}}")
+                seen[name] = f"{method} frame {frame}"
+                self.names[(method, int(frame))] = os.path.join(self.directory, name)
+        ensure_directory(self.directory)
+        self.skip = check_existing(list(self.names.values()), resume, force)
+        self.files = 0
+        self.bytes = 0
+
+    def wanted(self, method: str, frame: int) -> bool:
+        """False when the file is already complete and being resumed."""
+        return self.names[(method, int(frame))] not in self.skip
+
+    def write(self, method: str, frame: int, data: bytes) -> None:
+        path = self.names[(method, int(frame))]
+        with atomic_open(path, "wb") as handle:
+            handle.write(data)
+        self.files += 1
+        self.bytes += len(data)

@@ -1,0 +1,187 @@
+"""The export stage: one pass over the frame stream into a format's files.
+
+Formats (:data:`FORMATS`):
+
+* ``obj DIR`` one OBJ per frame and method (:class:`exchange.obj.ObjFrames`);
+* ``ply DIR`` one binary PLY per frame and method (:class:`exchange.ply.PlyFrames`);
+* ``pc2 FILE`` one point cache per method (:class:`exchange.pc2.Pc2Writer`);
+* ``npz FILE`` every array in one archive (:func:`exchange.npz.write_npz`).
+
+Per-frame files follow :mod:`exchange.sequence` (names, resume, force, atomic files).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from skinning import stream
+from skinning.errors import MocapskinError
+from skinning.exchange.npz import skeleton_arrays, write_npz
+from skinning.exchange.obj import ObjFrames, normal_vertices, triangulate
+from skinning.exchange.pc2 import Pc2Writer
+from skinning.exchange.ply import PlyFrames
+from skinning.exchange.sequence import FrameFiles, check_existing, ensure_directory
+from skinning.kinematics import bind_pose
+
+FORMATS = ("obj", "ply", "pc2", "npz")
+PER_FRAME = ("obj", "ply")
+
+
+@dataclass
+class Summary:
+    """What an export wrote."""
+
+    frames: int = 0
+    files: int = 0
+    bytes: int = 0
+    skipped: int = 0
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class Request:
+    """An export as the chain asked for it."""
+
+    fmt: str
+    path: str
+    stem: str = "motion"
+    pattern: str | None = None
+    resume: bool = False
+    force: bool = False
+    normals: bool | None = None          # None: when the input mesh has normals (obj), else no
+    chunk_frames: int | None = None
+
+
+def method_path(path: str, method: str, methods: tuple) -> str:
+    """The single-file output of one method: ``{method}`` in the path is replaced; else, with
+    several methods, ``_method`` goes before the extension."""
+    if "{method}" in path:
+        return path.replace("{method}", method)
+    if len(methods) == 1:
+        return path
+    root, ext = os.path.splitext(path)
+    return f"{root}_{method}{ext}"
+
+
+def run(request: Request, skeleton, motion, binding=None, methods: tuple = (), progress=None) -> Summary:
+    """Write ``request`` from the chain's data; ``progress(n_frames)`` is called per chunk."""
+    if request.fmt not in FORMATS:
+        raise MocapskinError(f"unknown export format {request.fmt!r} (expected {', '.join(FORMATS)})")
+    if request.fmt != "npz" and (binding is None or not methods):
+        raise MocapskinError(f"'export {request.fmt}' needs skinned frames: put 'bind MESH skin' before it "
+                             "(stages run in the order parse -> bind -> skin -> export)")
+    started = time.perf_counter()
+    summary = {"obj": _per_frame, "ply": _per_frame, "pc2": _pc2, "npz": _npz}[request.fmt](
+        request, skeleton, motion, binding, methods, progress or (lambda n: None))
+    summary.frames = motion.n_frames
+    summary.seconds = time.perf_counter() - started
+    return summary
+
+
+def _normal_set(request: Request, binding):
+    """Which normals the format writes, as :func:`stream.frames` takes them."""
+    mesh = binding.mesh
+    if request.fmt == "obj":
+        has_file_normals = mesh.obj_segments is not None and mesh.normals is not None
+        if request.normals is False:
+            return None, False
+        if has_file_normals:
+            return (normal_vertices(mesh), mesh.normals), True
+        return (True, True) if request.normals else (None, False)
+    if request.fmt in ("ply", "npz") and request.normals:
+        return True, True
+    return None, False
+
+
+def _per_frame(request, skeleton, motion, binding, methods, progress) -> Summary:
+    normals, with_normals = _normal_set(request, binding)
+    files = FrameFiles(request.path, request.fmt, request.stem, methods, motion.frame_numbers, request.pattern,
+                       resume=request.resume, force=request.force)
+    writer = (ObjFrames(binding.mesh, with_normals) if request.fmt == "obj"
+              else PlyFrames(binding.mesh, with_normals))
+    wanted = np.array([any(files.wanted(m, f) for m in methods) for f in motion.frame_numbers])
+    todo = motion.select(np.flatnonzero(wanted)) if not wanted.all() else motion
+    summary = Summary(skipped=int((~wanted).sum()) * len(methods))
+    if todo.n_frames:
+        for chunk in stream.frames(skeleton, todo, binding, methods, normals, request.chunk_frames):
+            for method, (points, turned) in chunk.skinned.items():
+                for i, frame in enumerate(chunk.frame_numbers):
+                    if files.wanted(method, frame):
+                        files.write(method, frame, writer.frame(points[i], None if turned is None else turned[i]))
+            progress(len(chunk.frame_numbers))
+    summary.files, summary.bytes = files.files, files.bytes
+    return summary
+
+
+def _pc2(request, skeleton, motion, binding, methods, progress) -> Summary:
+    paths = {m: method_path(request.path, m, methods) for m in methods}
+    for path in paths.values():
+        ensure_directory(os.path.dirname(os.path.abspath(path)))
+    skip = check_existing(list(paths.values()), request.resume, request.force)
+    todo = {m: p for m, p in paths.items() if p not in skip}
+    summary = Summary(skipped=len(paths) - len(todo))
+    if not todo:
+        return summary
+    numbers = motion.frame_numbers
+    rate = float(numbers[1] - numbers[0]) if len(numbers) > 1 else 1.0
+    writers = {m: Pc2Writer(p, binding.mesh.n_vertices, float(numbers[0]), rate) for m, p in todo.items()}
+    entered = []
+    try:
+        for writer in writers.values():
+            entered.append(writer.__enter__())
+        for chunk in stream.frames(skeleton, motion, binding, tuple(todo), None, request.chunk_frames):
+            for method, (points, _) in chunk.skinned.items():
+                summary.bytes += writers[method].write(points)
+            progress(len(chunk.frame_numbers))
+    except BaseException as error:
+        for writer in entered:
+            writer.__exit__(type(error), error, error.__traceback__)
+        raise
+    for writer in entered:
+        writer.__exit__(None, None, None)
+    summary.files = len(todo)
+    summary.bytes += 32 * len(todo)
+    return summary
+
+
+def _npz(request, skeleton, motion, binding, methods, progress) -> Summary:
+    path = request.path
+    ensure_directory(os.path.dirname(os.path.abspath(path)))
+    if check_existing([path], request.resume, request.force):
+        return Summary(skipped=1)
+    normals, with_normals = _normal_set(request, binding) if binding is not None else (None, False)
+    methods = methods if binding is not None else ()
+    worlds: list = []
+    # write_npz reads `arrays` only after the chunks are exhausted, so the per-frame joint
+    # transforms collected on the way go in with the small arrays.
+    arrays: dict = {}
+
+    def pieces():
+        for chunk in stream.frames(skeleton, motion, binding, methods, normals, request.chunk_frames):
+            worlds.append(chunk.joint_world)
+            piece = {}
+            for method, (points, turned) in chunk.skinned.items():
+                piece[f"vertices_{method}"] = points
+                if turned is not None:
+                    piece[f"normals_{method}"] = turned
+            progress(len(chunk.frame_numbers))
+            yield piece
+        bind_world = binding.bind_world if binding is not None else bind_pose(skeleton)[0]
+        arrays.update(skeleton_arrays(skeleton.names, skeleton.parents, np.concatenate(worlds), bind_world,
+                                      motion.frame_numbers, motion.fps, skeleton.length_unit))
+        if binding is not None:
+            mesh = binding.mesh
+            arrays.update(rest_vertices=mesh.vertices, faces=triangulate(mesh.face_offsets, mesh.face_vertices),
+                          influence_joints=binding.weights.joints, influence_weights=binding.weights.weights)
+
+    chunked = {}
+    for method in methods:
+        chunked[f"vertices_{method}"] = (np.float32, (binding.mesh.n_vertices, 3))
+        if with_normals:
+            chunked[f"normals_{method}"] = (np.float32, (binding.mesh.n_vertices, 3))
+    write_npz(path, arrays, chunked=chunked, chunks=pieces())
+    return Summary(files=1, bytes=os.path.getsize(path))
