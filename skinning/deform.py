@@ -261,20 +261,38 @@ def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, we
     """Skin chunk after chunk: for each (F_c, J, 4, 4) chunk of skinning transforms, yield
     ``{method: (points (F_c, V, 3) float32, normals or None)}``.
 
-    Memory holds one chunk per method: the arrays yielded are views of buffers reused for the
-    next chunk, so a consumer that keeps them must copy.
+    Memory holds two chunks per method: the arrays yielded are views of two buffers used in
+    turn, so a chunk stays valid while the next one is computed (see :func:`prefetch`) and is
+    overwritten by the one after; a consumer that keeps them longer must copy.
     """
     methods = tuple(methods)
     V = len(rest)
     buffers: dict = {}
-    for chunk in transform_chunks:
+    for n, chunk in enumerate(transform_chunks):
         F = len(chunk)
         result = {}
         for m in methods:
-            held = buffers.get(m)
+            held = buffers.get((m, n % 2))
             if held is None or held[0].shape[0] < F:
                 held = (np.empty((F, V, 3), np.float32), None if normals is None else np.empty((F, V, 3), np.float32))
-                buffers[m] = held
+                buffers[(m, n % 2)] = held
             views = (held[0][:F], None if held[1] is None else held[1][:F])
             result[m] = skin(m, rest, joints, weights, chunk, normals=normals, backend=backend, out=views)
         yield result
+
+
+def prefetch(iterator: Iterator) -> Iterator:
+    """Iterate while computing the next item in a background thread (the compiled kernels and
+    file writes release the GIL, so skinning chunk k+1 overlaps writing chunk k). At most one
+    item is computed ahead, which the two buffers of :func:`skin_stream` allow."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    done = object()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        future = pool.submit(next, iterator, done)
+        while True:
+            item = future.result()
+            if item is done:
+                return
+            future = pool.submit(next, iterator, done)
+            yield item

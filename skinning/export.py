@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinning import stream
+from skinning.deform import prefetch
 from skinning.errors import MocapskinError
 from skinning.exchange.npz import skeleton_arrays, write_npz
 from skinning.exchange.obj import ObjFrames, normal_vertices, triangulate
@@ -107,7 +108,7 @@ def _per_frame(request, skeleton, motion, binding, methods, progress) -> Summary
     todo = motion.select(np.flatnonzero(wanted)) if not wanted.all() else motion
     summary = Summary(skipped=int((~wanted).sum()) * len(methods))
     if todo.n_frames:
-        for chunk in stream.frames(skeleton, todo, binding, methods, normals, request.chunk_frames):
+        for chunk in prefetch(stream.frames(skeleton, todo, binding, methods, normals, request.chunk_frames)):
             for method, (points, turned) in chunk.skinned.items():
                 for i, frame in enumerate(chunk.frame_numbers):
                     if files.wanted(method, frame):
@@ -133,7 +134,7 @@ def _pc2(request, skeleton, motion, binding, methods, progress) -> Summary:
     try:
         for writer in writers.values():
             entered.append(writer.__enter__())
-        for chunk in stream.frames(skeleton, motion, binding, tuple(todo), None, request.chunk_frames):
+        for chunk in prefetch(stream.frames(skeleton, motion, binding, tuple(todo), None, request.chunk_frames)):
             for method, (points, _) in chunk.skinned.items():
                 summary.bytes += writers[method].write(points)
             progress(len(chunk.frame_numbers))

@@ -45,3 +45,36 @@ def _umask() -> int:
 def _remove(tmp: str) -> None:
     with contextlib.suppress(OSError):
         os.unlink(tmp)
+
+
+def write_atomic(path: str, buffers) -> int:
+    """Write ``buffers`` (bytes-like objects) to ``path`` through a temporary file and a rename,
+    with one ``writev`` and no copy; the lean path for thousands of per-frame files.
+
+    Returns the bytes written. OS errors become :class:`MocapskinError` naming the path.
+    """
+    directory, name = os.path.split(path)
+    tmp = os.path.join(directory, f".{name}.{os.getpid()}.part")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        try:
+            total, want = 0, sum(memoryview(b).nbytes for b in buffers)
+            views = [memoryview(b).cast("B") for b in buffers]
+            while total < want:                      # writev may write less than asked
+                written = os.writev(fd, views)
+                total += written
+                while views and written >= views[0].nbytes:
+                    written -= views[0].nbytes
+                    views.pop(0)
+                if views and written:
+                    views[0] = views[0][written:]
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError as error:
+        _remove(tmp)
+        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
+    except BaseException:
+        _remove(tmp)
+        raise
+    return total

@@ -461,8 +461,9 @@ class ObjFrames:
             self.pieces.append(("text", faces.encode()))
         self.keeps_file_normals = keep_template and mesh.normals is not None
 
-    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> bytes:
-        """The whole file for one frame: (V, 3) positions, normals as described above."""
+    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> list:
+        """The whole file for one frame as pieces to write in order: (V, 3) positions,
+        normals as described above."""
         vertices = _rows(vertices, self.mesh.n_vertices, "vertices")
         if normals is None and self.keeps_file_normals:
             normals = self.mesh.normals
@@ -474,7 +475,7 @@ class ObjFrames:
                 out.append(format_rows(vertices[piece[1]:piece[2]], b"v "))
             else:
                 out.append(format_rows(np.asarray(normals)[piece[1]:piece[2]], b"vn "))
-        return b"".join(out)
+        return out
 
 
 def normal_vertices(mesh: Mesh) -> np.ndarray | None:

@@ -27,15 +27,17 @@ class PlyFrames:
         header += [f"element face {mesh.n_faces}", "property list uchar int vertex_indices", "end_header", ""]
         self.header = "\n".join(header).encode("ascii")
         self.faces = _face_block(mesh.face_offsets, mesh.face_vertices)
-        self.columns = 6 if with_normals else 3
 
-    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> bytes:
-        """The whole file for one frame: (V, 3) positions (and (V, 3) normals)."""
-        block = np.empty((self.n_vertices, self.columns), dtype="<f4")
-        block[:, :3] = vertices
+    def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> list:
+        """The whole file for one frame as pieces to write in order: (V, 3) positions (and
+        (V, 3) normals) -> [header, vertex block, faces]."""
         if self.with_normals:
+            block = np.empty((self.n_vertices, 6), dtype="<f4")
+            block[:, :3] = vertices
             block[:, 3:] = normals
-        return b"".join((self.header, block.tobytes(), self.faces))
+        else:
+            block = np.ascontiguousarray(vertices, dtype="<f4")
+        return [self.header, block, self.faces]
 
 
 def _face_block(face_offsets: np.ndarray, face_vertices: np.ndarray) -> bytes:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open
+from skinning.exchange.atomic import write_atomic
 
 DEFAULT_PATTERN = "{stem}_{method}_{frame:05d}.{ext}"
 
@@ -76,9 +76,7 @@ class FrameFiles:
         """False when the file is already complete and being resumed."""
         return self.names[(method, int(frame))] not in self.skip
 
-    def write(self, method: str, frame: int, data: bytes) -> None:
-        path = self.names[(method, int(frame))]
-        with atomic_open(path, "wb") as handle:
-            handle.write(data)
+    def write(self, method: str, frame: int, buffers: list) -> None:
+        """Write one file from a list of bytes-like pieces (joined by the kernel, not copied)."""
+        self.bytes += write_atomic(self.names[(method, int(frame))], buffers)
         self.files += 1
-        self.bytes += len(data)
