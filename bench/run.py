@@ -7,8 +7,8 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import bench_parse  # noqa: E402
 import bench_export  # noqa: E402
+import bench_parse  # noqa: E402
 import bench_skin  # noqa: E402
 
 if __name__ == "__main__":
