@@ -71,6 +71,30 @@ def _blend_dual_quats(table, joints, weights, v, acc):
 
 
 @njit(inline="always", fastmath=True, error_model="numpy")
+def _dq_point(acc, f, x, y, z):
+    """Apply the f-th blended (unit-real) dual quaternion of ``acc`` to a point:
+    p' = p + 2 u x (u x p + w p) + t, u = (rx, ry, rz), t = 2 (w_r v_d - w_d v_r + v_r x v_d)."""
+    rw, rx, ry, rz = acc[0, f], acc[1, f], acc[2, f], acc[3, f]
+    dw, dx, dy, dz = acc[4, f], acc[5, f], acc[6, f], acc[7, f]
+    cx = ry * z - rz * y + rw * x
+    cy = rz * x - rx * z + rw * y
+    cz = rx * y - ry * x + rw * z
+    return (x + 2.0 * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy),
+            y + 2.0 * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz),
+            z + 2.0 * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx))
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
+def _dq_normal(acc, f, x, y, z):
+    """Turn a normal by the f-th blended rotation only."""
+    rw, rx, ry, rz = acc[0, f], acc[1, f], acc[2, f], acc[3, f]
+    cx = ry * z - rz * y + rw * x
+    cy = rz * x - rx * z + rw * y
+    cz = rx * y - ry * x + rw * z
+    return x + 2.0 * (ry * cz - rz * cy), y + 2.0 * (rz * cx - rx * cz), z + 2.0 * (rx * cy - ry * cx)
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
 def _store(out, buf, v0, v1):
     for f in range(out.shape[0]):
         out[f, v0:v1] = buf[f, : v1 - v0]
@@ -145,15 +169,7 @@ def dqbs_points(rest, joints, weights, table, out):
             x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
             i = v - v0
             for f in range(F):
-                rw, rx, ry, rz = acc[0, f], acc[1, f], acc[2, f], acc[3, f]
-                dw, dx, dy, dz = acc[4, f], acc[5, f], acc[6, f], acc[7, f]
-                # p' = p + 2 u x (u x p + w p), u = (rx, ry, rz); t = 2 (w_r v_d - w_d v_r + v_r x v_d)
-                cx = ry * z - rz * y + rw * x
-                cy = rz * x - rx * z + rw * y
-                cz = rx * y - ry * x + rw * z
-                buf[f, i, 0] = x + 2.0 * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy)
-                buf[f, i, 1] = y + 2.0 * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz)
-                buf[f, i, 2] = z + 2.0 * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx)
+                buf[f, i, 0], buf[f, i, 1], buf[f, i, 2] = _dq_point(acc, f, x, y, z)
         _store(out, buf, v0, v1)
 
 
@@ -173,20 +189,8 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
             nx, ny, nz = rest_normals[v, 0], rest_normals[v, 1], rest_normals[v, 2]
             i = v - v0
             for f in range(F):
-                rw, rx, ry, rz = acc[0, f], acc[1, f], acc[2, f], acc[3, f]
-                dw, dx, dy, dz = acc[4, f], acc[5, f], acc[6, f], acc[7, f]
-                cx = ry * z - rz * y + rw * x
-                cy = rz * x - rx * z + rw * y
-                cz = rx * y - ry * x + rw * z
-                buf[f, i, 0] = x + 2.0 * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy)
-                buf[f, i, 1] = y + 2.0 * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz)
-                buf[f, i, 2] = z + 2.0 * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx)
-                cx = ry * nz - rz * ny + rw * nx
-                cy = rz * nx - rx * nz + rw * ny
-                cz = rx * ny - ry * nx + rw * nz
-                nbuf[f, i, 0] = nx + 2.0 * (ry * cz - rz * cy)
-                nbuf[f, i, 1] = ny + 2.0 * (rz * cx - rx * cz)
-                nbuf[f, i, 2] = nz + 2.0 * (rx * cy - ry * cx)
+                buf[f, i, 0], buf[f, i, 1], buf[f, i, 2] = _dq_point(acc, f, x, y, z)
+                nbuf[f, i, 0], nbuf[f, i, 1], nbuf[f, i, 2] = _dq_normal(acc, f, nx, ny, nz)
         _store(out, buf, v0, v1)
         _store(out_normals, nbuf, v0, v1)
 

@@ -131,20 +131,25 @@ def _split_scale(transforms):
 # ------------------------------------------------------------------------- compiled kernels
 
 
-def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
-    from skinning import _kernels
-
-    F, V = transforms.shape[0], rest.shape[0]
-    mats = _frames_last(transforms[..., :3, :].reshape(F, -1, 12))
+def _run_kernel(points_kernel, normals_kernel, table, rest, normals, joints, weights, out, out_n):
+    """Call a compiled kernel pair on prepared inputs: (points, normals or None)."""
+    F, V = table.shape[2], rest.shape[0]
     args = _kernel_inputs(rest, joints, weights)
     out = _buffer(out, F, V)
     if normals is None:
-        _kernels.lbs_points(args[0], args[1], args[2], mats, out)
+        points_kernel(*args, table, out)
         return out, None
     out_n = _buffer(out_n, F, V)
-    _kernels.lbs_points_normals(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2],
-                                mats, out, out_n)
+    normals_kernel(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2], table, out, out_n)
     return out, out_n
+
+
+def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
+    from skinning import _kernels
+
+    mats = _frames_last(transforms[..., :3, :].reshape(transforms.shape[0], -1, 12))
+    return _run_kernel(_kernels.lbs_points, _kernels.lbs_points_normals, mats, rest, normals, joints, weights,
+                       out, out_n)
 
 
 def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
@@ -162,17 +167,9 @@ def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None
             points.append(p)
             out_n.append(n)
         return np.concatenate(points), None if normals is None else np.concatenate(out_n)
-    F, V = transforms.shape[0], rest.shape[0]
     dqs = _frames_last(dual_quats_from_transforms(transforms))
-    args = _kernel_inputs(rest, joints, weights)
-    out = _buffer(out, F, V)
-    if normals is None:
-        _kernels.dqbs_points(args[0], args[1], args[2], dqs, out)
-        return out, None
-    out_n = _buffer(out_n, F, V)
-    _kernels.dqbs_points_normals(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2],
-                                 dqs, out, out_n)
-    return out, out_n
+    return _run_kernel(_kernels.dqbs_points, _kernels.dqbs_points_normals, dqs, rest, normals, joints, weights,
+                       out, out_n)
 
 
 def _buffer(out, F, V):

@@ -23,11 +23,18 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb"):
         fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".part", dir=directory)
     except OSError as error:
         raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
-    try:
+    with _removed_on_error(tmp, path):
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
         with os.fdopen(fd, mode) as handle:
             yield handle
         os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def _removed_on_error(tmp: str, path: str):
+    """Delete ``tmp`` if the block fails; OS errors become one MocapskinError naming ``path``."""
+    try:
+        yield
     except OSError as error:
         _remove(tmp)
         raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
@@ -55,7 +62,7 @@ def write_atomic(path: str, buffers) -> int:
     """
     directory, name = os.path.split(path)
     tmp = os.path.join(directory, f".{name}.{os.getpid()}.part")
-    try:
+    with _removed_on_error(tmp, path):
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
         try:
             total, want = 0, sum(memoryview(b).nbytes for b in buffers)
@@ -71,10 +78,4 @@ def write_atomic(path: str, buffers) -> int:
         finally:
             os.close(fd)
         os.replace(tmp, path)
-    except OSError as error:
-        _remove(tmp)
-        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
-    except BaseException:
-        _remove(tmp)
-        raise
     return total
