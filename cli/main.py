@@ -68,8 +68,7 @@ def cli(quiet, progress):
     """Skin motion capture onto a mesh, in batch.
 
     Stages chain on one command line, in the order parse -> bind -> skin -> export
-    (this release: parse, info, bind, skin, export npz). Run 'mocapskin STAGE --help' for
-    each stage.
+    (and info). Run 'mocapskin STAGE --help' for each stage.
     """
 
 

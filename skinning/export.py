@@ -12,6 +12,7 @@ Per-frame files follow :mod:`exchange.sequence` (names, resume, force, atomic fi
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass
@@ -106,7 +107,7 @@ def _per_frame(request, skeleton, motion, binding, methods, progress) -> Summary
               else PlyFrames(binding.mesh, with_normals))
     wanted = np.array([any(files.wanted(m, f) for m in methods) for f in motion.frame_numbers])
     todo = motion.select(np.flatnonzero(wanted)) if not wanted.all() else motion
-    summary = Summary(skipped=int((~wanted).sum()) * len(methods))
+    summary = Summary(skipped=len(files.skip))
     if todo.n_frames:
         for chunk in prefetch(stream.frames(skeleton, todo, binding, methods, normals, request.chunk_frames)):
             for method, (points, turned) in chunk.skinned.items():
@@ -129,21 +130,13 @@ def _pc2(request, skeleton, motion, binding, methods, progress) -> Summary:
         return summary
     numbers = motion.frame_numbers
     rate = float(numbers[1] - numbers[0]) if len(numbers) > 1 else 1.0
-    writers = {m: Pc2Writer(p, binding.mesh.n_vertices, float(numbers[0]), rate) for m, p in todo.items()}
-    entered = []
-    try:
-        for writer in writers.values():
-            entered.append(writer.__enter__())
+    with contextlib.ExitStack() as stack:            # every cache is closed (or removed) whatever fails
+        writers = {m: stack.enter_context(Pc2Writer(p, binding.mesh.n_vertices, float(numbers[0]), rate))
+                   for m, p in todo.items()}
         for chunk in prefetch(stream.frames(skeleton, motion, binding, tuple(todo), None, request.chunk_frames)):
             for method, (points, _) in chunk.skinned.items():
                 summary.bytes += writers[method].write(points)
             progress(len(chunk.frame_numbers))
-    except BaseException as error:
-        for writer in entered:
-            writer.__exit__(type(error), error, error.__traceback__)
-        raise
-    for writer in entered:
-        writer.__exit__(None, None, None)
     summary.files = len(todo)
     summary.bytes += 32 * len(todo)
     return summary

@@ -40,7 +40,11 @@ class Pc2Writer:
     def __enter__(self):
         self._context = atomic_open(self.path, "wb")
         self._handle = self._context.__enter__()
-        self._handle.write(HEADER.pack(MAGIC, 1, self.n_points, self.start_frame, self.sample_rate, 0))
+        try:
+            self._handle.write(HEADER.pack(MAGIC, 1, self.n_points, self.start_frame, self.sample_rate, 0))
+        except BaseException as error:           # the temporary goes, the error becomes one line
+            if not self._context.__exit__(type(error), error, error.__traceback__):
+                raise
         return self
 
     def write(self, points: np.ndarray) -> int:

@@ -1,10 +1,12 @@
 """Where a frame sequence goes on disk: file names, overwrite / resume rules, atomic files.
 
 Names come from a pattern with ``{stem}`` (the motion's name), ``{method}``, ``{frame}`` (the AMC
-frame number; format specs allowed, e.g. ``{frame:05d}``) and ``{ext}``. Every file is written
+frame number; format specs allowed, e.g. ``{frame:05d}``) and ``{ext}``; a pattern may name
+sub-folders of the output directory (``{method}/{frame:04d}.{ext}``). Every file is written
 under a temporary name in the same directory and renamed when complete, so a file that exists
 under its final name is complete: ``resume`` skips those, ``force`` overwrites them, and
-without either an existing output is an error.
+without either an existing output is an error. Both also delete the temporaries an
+interrupted run left behind.
 """
 
 from __future__ import annotations
@@ -44,6 +46,26 @@ def ensure_directory(directory: str) -> None:
         raise MocapskinError(f"{directory}: directory is not writable")
 
 
+def remove_stale_temporaries(paths) -> int:
+    """Delete the temporaries (``.NAME.PID.part``) an interrupted run left beside ``paths``."""
+    by_folder: dict = {}
+    for path in paths:
+        folder, name = os.path.split(path)
+        by_folder.setdefault(folder, set()).add(name)
+    removed = 0
+    for folder, names in by_folder.items():
+        for entry in os.listdir(folder):
+            if entry.startswith(".") and entry.endswith(".part"):
+                stem = entry[1:-len(".part")].rsplit(".", 1)[0]   # drop the pid
+                if stem in names:
+                    try:
+                        os.unlink(os.path.join(folder, entry))
+                        removed += 1
+                    except OSError:
+                        pass
+    return removed
+
+
 class FrameFiles:
     """One file per (method, frame) in ``directory``.
 
@@ -60,15 +82,19 @@ class FrameFiles:
         for method in methods:
             for frame in frame_numbers:
                 name = render_name(pattern, stem=stem, method=method, frame=int(frame), ext=ext)
-                if os.sep in name or (os.altsep and os.altsep in name):
-                    raise MocapskinError(f"--pattern {pattern!r} must give file names, not paths: {name!r}")
+                parts = name.replace("\\", "/").split("/")
+                if os.path.isabs(name) or ".." in parts or "" in parts:
+                    raise MocapskinError(f"--pattern {pattern!r} must give names inside the directory: {name!r}")
                 if name in seen:
                     raise MocapskinError(f"--pattern {pattern!r} gives {name!r} to both {seen[name]} and "
                                          f"{method} frame {frame}: add {{frame}} and {{method}}")
                 seen[name] = f"{method} frame {frame}"
                 self.names[(method, int(frame))] = os.path.join(self.directory, name)
-        ensure_directory(self.directory)
+        for folder in sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory}):
+            ensure_directory(folder)
         self.skip = check_existing(list(self.names.values()), resume, force)
+        if resume or force:
+            remove_stale_temporaries(self.names.values())
         self.files = 0
         self.bytes = 0
 

@@ -1,0 +1,523 @@
+"""The paper's artefacts as numbers: LBS volume loss at bent joints ("collapse") and at twists
+(the "candy wrapper"), per method, joint and frame, streamed over :func:`skinning.stream.frames`.
+
+Glossary (mesh coordinates throughout, lengths in the mesh's units):
+
+=========  ==================  ==============================================================
+symbol     shape               meaning
+=========  ==================  ==============================================================
+F, F_c     int                 frames of the motion, frames of one chunk
+V, T, E    int                 mesh vertices, triangles (fan-triangulated faces), unique edges
+n, t       int                 a joint region's vertices and triangles
+p, c       int                 a joint's parent bone and its own (child) bone: "the elbow
+                               lradius" is where lhumerus (p) ends and lradius (c) starts
+o          (3,) float          the joint's position: the start of bone c
+a_p, a_c   (3,) float          unit directions of bones p and c
+omega      (n,) float          the child's share of a vertex's weight on p and c,
+                               ``w_c / (w_p + w_c)``, in [0, 1]
+=========  ==================  ==============================================================
+
+**The joint region.** Vertices whose strongest influence is p or c and whose coordinate along
+that bone, measured from o, is within ``reach`` (default 0.5) times the length of bone p, and the
+triangles with all three corners among them.
+
+**local_volume_ratio.** The region's triangles are an open piece of skin (a tube section with a
+boundary loop at each end). Each boundary loop is closed with a fan of triangles to the loop's
+centroid, and the volume is the signed volume of that closed surface, over its value in the rest
+mesh. The loops are cut where the bones move rigidly, so their caps move with them and the figure
+only sees the skin's deformation near the joint; it is 1 at rest and under any rigid motion of the
+region. (One cone from the whole region's centroid, which needs no loops, is not used: it leaves
+out the volume between the apex and the end rings, which changes as a joint bends and the centroid
+moves, +20 % for DQBS at the sample's 150 degree elbow.)
+
+**collapse_ratio.** Radius of the limb's cross-sections about the blended bone axis: each region
+vertex is measured from the line through o along ``normalize((1 - omega) a_p + omega a_c)`` (the
+axis a vertex with that blend should follow). Cross-sections are iso-weight slices, vertices
+binned by omega into ``SLICES`` bins of equal width; a bin orders the vertices along the limb as
+a distance slice would, but keeps together the vertices the artefact treats alike (on the sample
+body the blend zone is two or three edges wide, and distance slices a few centimetres thick average
+it away). Per bin the mean radius in the pose over the same vertices' mean radius at rest; the
+ratio is the smallest over bins with at least ``MIN_SLICE_VERTICES`` vertices. An LBS twist by
+theta drives the omega = 1/2 slice to ``|cos(theta / 2)|`` (0 at 180 degrees); DQBS keeps it at 1.
+
+**bend_deg, twist_deg.** Swing-twist decomposition of the joint's local rotation relative to the
+bind pose, ``D = (R_p0^T R_c0)^T (R_p^T R_c)`` (R the rotation part of the joint transforms, 0 the
+bind pose), about the child bone's axis in its own bind frame, ``b = R_c0^T a_c0``: the bend is
+the swing angle, between the bind child direction and the posed one carried back by the parent's
+motion (for a hinge whose bones are collinear at rest, as the elbows and knees, this is the angle
+between the parent and the child directions minus its rest value); the twist is the angle of the
+twist factor about b, wrapped to (-180, 180]. For CMU forearms the twist sits on the wrist bone
+(``lwrist`` ry), so the ``lwrist`` rows carry the forearm's twist relative to lradius.
+
+**Whole mesh.** ``volume_ratio``: signed volume (:func:`skinning.geometry.signed_volume`) over the
+rest mesh's; exact when :attr:`MeshReference.closed` (every edge used by exactly two triangles),
+otherwise approximate (the open boundary is closed implicitly through the origin). ``edge_mean``,
+``edge_p99``: mean and 99th percentile of ``|length / rest length - 1|`` over the unique edges,
+skipping edges shorter than ``EDGE_SKIP`` times the median rest edge. Pair rows: largest and mean
+distance between two methods' positions of the same vertex.
+
+The skinned positions are float32, so a rest pose reproduces the ratios to about 1e-6 and the
+edge distortion to a few 1e-5 (a float32 rounding of a 1 mm edge), not to float64 precision.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from skinning.errors import MocapskinError
+from skinning.exchange.obj import triangulate
+from skinning.geometry import signed_volume, unique_edges
+from skinning.kinematics import bone_ends
+from skinning.rotations import quats_from_matrices
+from skinning.stream import frames
+from skinning.types import Binding, Motion, Skeleton
+
+#: Joints measured by default (those the skeleton has): elbows, knees, forearm twists, shoulders, hips.
+DEFAULT_JOINTS = ("lradius", "rradius", "ltibia", "rtibia", "lwrist", "rwrist", "lhumerus", "rhumerus",
+                  "lfemur", "rfemur")
+#: Region reach from the joint along its bones, as a fraction of the parent bone's length.
+REACH = 0.5
+#: Iso-weight cross-sections per region (bins of omega of width 1 / SLICES).
+SLICES = 10
+#: Cross-sections with fewer vertices are not used for the collapse ratio.
+MIN_SLICE_VERTICES = 8
+#: Edges shorter than this fraction of the median rest edge are left out of the edge distortion.
+EDGE_SKIP = 0.1
+#: Frames measured at once inside a chunk: bounds the (frames, E, 3) temporaries (about 19 MB at 50k edges).
+SUB_FRAMES = 16
+
+#: Value of ``joint`` in whole-mesh and pair rows.
+ALL = "*"
+
+#: The table's columns, in order; a row of one kind leaves the other kinds' columns NaN.
+COLUMNS = ("frame", "method", "joint", "bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio",
+           "volume_ratio", "edge_mean", "edge_p99", "max_distance", "mean_distance")
+#: Columns filled per row kind: joint rows, whole-mesh rows (joint ``"*"``), pair rows (method ``"a-b"``).
+JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio")
+MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99")
+PAIR_COLUMNS = ("max_distance", "mean_distance")
+
+ROW_DTYPE = np.dtype([("frame", np.int64), ("method", "U24"), ("joint", "U32")]
+                     + [(name, np.float64) for name in COLUMNS[3:]])
+
+
+@dataclass(frozen=True)
+class MeshReference:
+    """Rest-mesh quantities the whole-mesh figures compare against.
+
+    Attributes
+    ----------
+    triangles : (T, 3) int64
+    closed : bool
+        Every undirected edge is used by exactly two triangles (the signed volume is exact).
+    rest_volume : float
+    edges : (E', 2) int64
+        The unique edges kept for the distortion (those long enough), as vertex index pairs.
+    rest_lengths : (E',) float64
+    """
+
+    triangles: np.ndarray
+    closed: bool
+    rest_volume: float
+    edges: np.ndarray
+    rest_lengths: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointRegion:
+    """One measured joint: its bones and the rest values of its region.
+
+    Attributes
+    ----------
+    name : str
+        The child bone's name (the joint is where it starts).
+    child, parent : int
+        Joint indices of bones c and p.
+    vertices : (n,) int64
+        Mesh vertices of the region.
+    omega : (n,) float64
+        Child share of each vertex's weight on p and c.
+    triangles : (t + b, 3) int64
+        The region's t triangles, indexing ``vertices``, then b cap triangles closing its boundary
+        loops, whose third corner ``n + k`` is the centroid of loop k.
+    loop_means : (L, n) float64
+        Row k averages the vertices of boundary loop k.
+    slices : (n,) int64
+        Cross-section (omega bin) of each vertex; -1 for bins too small to use.
+    rest_volume : float
+        The region's capped volume at rest.
+    rest_radius : (SLICES,) float64
+        Mean rest distance to the blended axis per cross-section (NaN where unused).
+    """
+
+    name: str
+    child: int
+    parent: int
+    vertices: np.ndarray
+    omega: np.ndarray
+    triangles: np.ndarray
+    loop_means: np.ndarray
+    slices: np.ndarray
+    rest_volume: float
+    rest_radius: np.ndarray
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """The measured table and what it was measured on.
+
+    Attributes
+    ----------
+    rows : (R,) structured array of :data:`ROW_DTYPE`
+        One row per frame x method x joint (joint rows), per frame x method (whole-mesh rows,
+        ``joint == "*"``) and per frame x method pair (``method == "lbs-dqbs"``, ``joint == "*"``),
+        frame-major. Columns that do not apply to a row's kind are NaN.
+    closed : bool
+        The mesh is a closed manifold (volume figures exact); otherwise they are approximate.
+    methods : tuple of str
+    joints : tuple of str
+        The joints measured, in row order.
+    pairs : tuple of str
+        The pair labels, ``"a-b"`` for each pair of methods in the given order.
+    """
+
+    rows: np.ndarray
+    closed: bool
+    methods: tuple
+    joints: tuple
+    pairs: tuple
+
+    def select(self, method: str | None = None, joint: str | None = None) -> np.ndarray:
+        """The rows of one method (or pair label) and/or one joint (``"*"`` for whole-mesh rows)."""
+        keep = np.ones(len(self.rows), dtype=bool)
+        if method is not None:
+            keep &= self.rows["method"] == method
+        if joint is not None:
+            keep &= self.rows["joint"] == joint
+        return self.rows[keep]
+
+
+# ------------------------------------------------------------------------------- rest values
+
+
+def is_closed(triangles: np.ndarray) -> bool:
+    """True when every undirected edge of (T, 3) triangles is used by exactly two of them."""
+    if len(triangles) == 0:
+        return False
+    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(e, axis=0, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+def mesh_reference(rest: np.ndarray, triangles: np.ndarray, edge_skip: float = EDGE_SKIP) -> MeshReference:
+    """Rest values of the whole-mesh figures of (V, 3) ``rest`` positions and (T, 3) triangles."""
+    rest = np.asarray(rest, dtype=np.float64)
+    edges = unique_edges(triangles)
+    lengths = np.linalg.norm(rest[edges[:, 1]] - rest[edges[:, 0]], axis=1)
+    keep = lengths >= edge_skip * np.median(lengths) if len(lengths) else np.zeros(0, dtype=bool)
+    keep &= lengths > 0
+    return MeshReference(triangles=triangles, closed=is_closed(triangles),
+                         rest_volume=float(signed_volume(rest, triangles)),
+                         edges=edges[keep], rest_lengths=lengths[keep])
+
+
+def _bone_axes(skeleton: Skeleton, joint_world: np.ndarray) -> tuple:
+    """Unit bone directions (..., J, 3) and joint positions (..., J, 3) of a pose (..., J, 4, 4)."""
+    starts = joint_world[..., :3, 3]
+    d = bone_ends(skeleton, joint_world) - starts
+    length = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.divide(d, length, out=np.zeros_like(d), where=length > 0), starts
+
+
+def _blended_axes(omega: np.ndarray, parent_axis: np.ndarray, child_axis: np.ndarray) -> np.ndarray:
+    """(..., n, 3) unit blended axes of the region's vertices, from (..., 3) bone directions."""
+    d = (1.0 - omega)[:, None] * parent_axis[..., None, :] + omega[:, None] * child_axis[..., None, :]
+    length = np.linalg.norm(d, axis=-1, keepdims=True)
+    fallback = np.broadcast_to(child_axis[..., None, :], d.shape)   # opposite bones, equal shares
+    return np.where(length > 1e-9, d / np.maximum(length, 1e-300), fallback)
+
+
+def axis_distances(points: np.ndarray, origin: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Distance of points (..., n, 3) from the lines through ``origin`` (..., 3) along unit
+    ``axes`` (..., n, 3): (..., n) float64."""
+    rel = np.asarray(points, dtype=np.float64) - origin[..., None, :]
+    along = np.einsum("...ni,...ni->...n", rel, axes)
+    return np.linalg.norm(rel - along[..., None] * axes, axis=-1)
+
+
+def capped_triangles(triangles: np.ndarray, n: int) -> tuple:
+    """Close a triangle patch: one fan per boundary loop to the loop's centroid.
+
+    Parameters
+    ----------
+    triangles : (t, 3) int
+        Consistently oriented triangles over n vertices.
+
+    Returns
+    -------
+    closed : (t + b, 3) int64
+        The triangles, then a cap triangle ``(b, a, n + k)`` for each boundary edge ``(a, b)``
+        (an edge no other triangle shares) of loop k.
+    loop_means : (L, n) float64
+        Row k averages loop k's vertices, so ``loop_means @ points`` are the fans' apexes.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    undirected = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+    boundary = directed[counts[inverse.reshape(-1)] == 1]                       # b x 2, as oriented
+    if len(boundary) == 0:
+        return triangles, np.zeros((0, n))
+    graph = coo_matrix((np.ones(len(boundary)), (boundary[:, 0], boundary[:, 1])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+    on_loop = np.unique(boundary)
+    loops, loop_of_vertex = np.unique(component[on_loop], return_inverse=True)
+    loop_means = np.zeros((len(loops), n))
+    loop_means[loop_of_vertex, on_loop] = 1.0
+    loop_means /= loop_means.sum(axis=1, keepdims=True)
+    loop_of_edge = np.searchsorted(loops, component[boundary[:, 0]])
+    caps = np.stack([boundary[:, 1], boundary[:, 0], n + loop_of_edge], axis=1)
+    return np.concatenate([triangles, caps]), loop_means
+
+
+def capped_volumes(points: np.ndarray, triangles: np.ndarray, loop_means: np.ndarray) -> np.ndarray:
+    """Signed volume of a patch closed by :func:`capped_triangles`, for (..., n, 3) points: (...) float64."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p - p.mean(axis=-2, keepdims=True)                       # conditioning: the sum is origin-free
+    return signed_volume(np.concatenate([p, loop_means @ p], axis=-2), triangles)
+
+
+def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: float = REACH,
+                  slices: int = SLICES, min_slice_vertices: int = MIN_SLICE_VERTICES) -> tuple:
+    """The :class:`JointRegion` of each joint (default: those of :data:`DEFAULT_JOINTS` the skeleton has).
+
+    Raises MocapskinError for an unknown joint, or one without a parent bone of non-zero length.
+    """
+    names = skeleton.names
+    if tuple(binding.weights.joint_names) != tuple(names):
+        raise MocapskinError("the binding's weights are not indexed by this skeleton's joints")
+    if joints is None:
+        joints = tuple(n for n in DEFAULT_JOINTS if n in names)
+    rest = np.asarray(binding.mesh.vertices, dtype=np.float64)
+    triangles = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    axes, starts = _bone_axes(skeleton, np.asarray(binding.bind_world, dtype=np.float64))
+    lengths = np.linalg.norm(bone_ends(skeleton, binding.bind_world) - starts, axis=-1)
+    w_joints, w = binding.weights.joints, binding.weights.weights
+    strongest = w_joints[:, 0]
+    regions = []
+    for name in joints:
+        if name not in names:
+            raise MocapskinError(f"unknown joint {name!r} (the skeleton has {', '.join(names[1:])})")
+        c = names.index(name)
+        p = int(skeleton.parents[c])
+        if p < 0 or lengths[p] <= 0 or lengths[c] <= 0:
+            raise MocapskinError(f"joint {name!r} needs a bone of non-zero length and a parent bone of "
+                                 f"non-zero length to be measured")
+        o = starts[c]
+        along = np.where(strongest == c, (rest - o) @ axes[c], (rest - o) @ axes[p])
+        vertices = np.flatnonzero(np.isin(strongest, (p, c)) & (np.abs(along) <= reach * lengths[p]))
+        wc = (w[vertices] * (w_joints[vertices] == c)).sum(axis=1)
+        wp = (w[vertices] * (w_joints[vertices] == p)).sum(axis=1)
+        omega = wc / (wc + wp)                                     # > 0: p or c is the strongest
+        local = np.full(len(rest), -1, dtype=np.int64)
+        local[vertices] = np.arange(len(vertices))
+        region_triangles = local[triangles]
+        region_triangles, loop_means = capped_triangles(region_triangles[(region_triangles >= 0).all(axis=1)],
+                                                        len(vertices))
+        bins = np.minimum((omega * slices).astype(np.int64), slices - 1)
+        counts = np.bincount(bins, minlength=slices)
+        bins = np.where(counts[bins] >= min_slice_vertices, bins, -1)
+        radius = axis_distances(rest[vertices], o, _blended_axes(omega, axes[p], axes[c]))
+        rest_radius = _slice_means(radius, bins, slices)
+        regions.append(JointRegion(name=name, child=c, parent=p, vertices=vertices, omega=omega,
+                                   triangles=region_triangles, loop_means=loop_means, slices=bins,
+                                   rest_volume=float(capped_volumes(rest[vertices], region_triangles, loop_means)),
+                                   rest_radius=rest_radius))
+    return tuple(regions)
+
+
+def _slice_means(values: np.ndarray, bins: np.ndarray, slices: int) -> np.ndarray:
+    """Mean of (..., n) values per bin: (..., slices), NaN for bins without vertices (bin -1 dropped)."""
+    used = bins >= 0
+    one_hot = (bins[used, None] == np.arange(slices)[None, :]).astype(np.float64)     # n' x slices
+    counts = one_hot.sum(axis=0)
+    sums = values[..., used] @ one_hot
+    return np.divide(sums, counts, out=np.full(sums.shape, np.nan), where=counts > 0)
+
+
+# ---------------------------------------------------------------------------- per-frame figures
+
+
+def _twist_angles(q: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Angle (...) of the twist factor of unit quaternions (..., 4) (w, x, y, z) about the unit
+    ``axis`` (3,): ``2 atan2(v . axis, w)``, wrapped to (-pi, pi] (q and -q give the same)."""
+    angle = 2.0 * np.arctan2(q[..., 1:] @ axis, q[..., 0])
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def _rotations(M: np.ndarray) -> np.ndarray:
+    """Rotation parts (..., 3, 3) of similarity transforms (..., 4, 4): the 3x3 over its scale."""
+    A = M[..., :3, :3]
+    return A / np.cbrt(np.linalg.det(A))[..., None, None]
+
+
+def joint_angles(skeleton: Skeleton, joint_world: np.ndarray, bind_world: np.ndarray, child: int,
+                 parent: int) -> tuple:
+    """Bend and twist (radians) of bone ``child`` relative to ``parent`` against the bind pose.
+
+    Parameters
+    ----------
+    joint_world : (F, J, 4, 4) float
+        Posed joint transforms (mesh coordinates).
+    bind_world : (J, 4, 4) float
+
+    Returns
+    -------
+    bend : (F,) float64
+        Swing angle, in [0, pi].
+    twist : (F,) float64
+        Twist about the child bone's axis, in (-pi, pi].
+    """
+    R = _rotations(np.asarray(joint_world, dtype=np.float64)[:, [parent, child]])      # F x 2 x 3 x 3
+    R0 = _rotations(np.asarray(bind_world, dtype=np.float64)[[parent, child]])          # 2 x 3 x 3
+    axes0, _ = _bone_axes(skeleton, np.asarray(bind_world, dtype=np.float64))
+    b = R0[1].T @ axes0[child]                                      # child axis in its bind frame
+    local0 = R0[0].T @ R0[1]
+    D = local0.T @ np.swapaxes(R[:, 0], -1, -2) @ R[:, 1]           # F x 3 x 3
+    Db = D @ b
+    bend = np.arctan2(np.linalg.norm(np.cross(b, Db), axis=-1), Db @ b)
+    return bend, _twist_angles(quats_from_matrices(D), b)
+
+
+def region_figures(points: np.ndarray, region: JointRegion, origin: np.ndarray, parent_axis: np.ndarray,
+                   child_axis: np.ndarray) -> tuple:
+    """Local volume ratio and collapse ratio of one region for a batch of frames.
+
+    Parameters
+    ----------
+    points : (F, V, 3) float
+        Skinned positions.
+    origin : (F, 3) float
+        The joint's position per frame.
+    parent_axis, child_axis : (F, 3) float
+        Unit directions of bones p and c per frame.
+
+    Returns
+    -------
+    local_volume_ratio : (F,) float64 (NaN when the region has no triangles)
+    collapse_ratio : (F,) float64 (NaN when no cross-section has enough vertices)
+    """
+    p = np.asarray(points[:, region.vertices], dtype=np.float64)                # F x n x 3
+    volume = (capped_volumes(p, region.triangles, region.loop_means) if len(region.triangles)
+              else np.full(len(p), np.nan))
+    local = volume / region.rest_volume if region.rest_volume != 0 else np.full(len(p), np.nan)
+    radius = axis_distances(p, origin, _blended_axes(region.omega, parent_axis, child_axis))   # F x n
+    ratio = _slice_means(radius, region.slices, len(region.rest_radius)) / region.rest_radius
+    used = np.isfinite(region.rest_radius) & (region.rest_radius > 0)
+    collapse = ratio[:, used].min(axis=1) if used.any() else np.full(len(p), np.nan)
+    return local, collapse
+
+
+def mesh_figures(points: np.ndarray, reference: MeshReference) -> tuple:
+    """Whole-mesh volume ratio, mean and 99th-percentile edge distortion of (F, V, 3) points: three (F,)."""
+    p = np.asarray(points, dtype=np.float64)
+    volume = signed_volume(p, reference.triangles)
+    ratio = volume / reference.rest_volume if reference.rest_volume != 0 else np.full(len(p), np.nan)
+    if len(reference.edges) == 0:
+        nan = np.full(len(p), np.nan)
+        return ratio, nan, nan
+    e = reference.edges
+    components = np.ascontiguousarray(np.swapaxes(p, -1, -2))                       # F x 3 x V: gathers stay contiguous
+    d = components[:, :, e[:, 1]] - components[:, :, e[:, 0]]                      # F x 3 x E
+    distortion = np.abs(np.sqrt(np.einsum("fke,fke->fe", d, d)) / reference.rest_lengths - 1.0)
+    return ratio, distortion.mean(axis=1), np.percentile(distortion, 99, axis=1)
+
+
+def pair_figures(a: np.ndarray, b: np.ndarray) -> tuple:
+    """Largest and mean vertex distance between two (F, V, 3) position arrays: two (F,)."""
+    d = np.linalg.norm(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64), axis=-1)
+    return d.max(axis=1), d.mean(axis=1)
+
+
+# ------------------------------------------------------------------------------------ the table
+
+
+def _rows(frame_numbers: np.ndarray, method: str, joint: str, **columns) -> np.ndarray:
+    out = np.zeros(len(frame_numbers), dtype=ROW_DTYPE)
+    for name in COLUMNS[3:]:
+        out[name] = np.nan
+    out["frame"], out["method"], out["joint"] = frame_numbers, method, joint
+    for name, values in columns.items():
+        out[name] = values
+    return out
+
+
+def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
+              chunk_frames: int | None = None, backend: str = "auto", reach: float = REACH) -> Iterator[np.ndarray]:
+    """Stream the table: one structured array of :data:`ROW_DTYPE` rows per chunk of frames
+    (see :class:`Metrics` for the row kinds). Memory holds one chunk of skinned positions."""
+    methods = tuple(methods)
+    regions = joint_regions(skeleton, binding, joints, reach=reach)
+    reference = mesh_reference(binding.mesh.vertices,
+                               triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices))
+    pairs = list(itertools.combinations(methods, 2))
+    bind_world = np.asarray(binding.bind_world, dtype=np.float64)
+    for chunk in frames(skeleton, motion, binding, methods, chunk_frames=chunk_frames, backend=backend):
+        numbers = chunk.frame_numbers
+        axes, starts = _bone_axes(skeleton, chunk.joint_world)                       # F_c x J x 3
+        angles = {r.name: joint_angles(skeleton, chunk.joint_world, bind_world, r.child, r.parent)
+                  for r in regions}
+        blocks = []
+        for lo in range(0, len(numbers), SUB_FRAMES):
+            sl = slice(lo, lo + SUB_FRAMES)
+            n = numbers[sl]
+            points = {m: chunk.skinned[m][0][sl].astype(np.float64) for m in methods}
+            for m in methods:
+                volume, edge_mean, edge_p99 = mesh_figures(points[m], reference)
+                blocks.append(_rows(n, m, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
+                for r in regions:
+                    local, collapse = region_figures(points[m], r, starts[sl, r.child], axes[sl, r.parent],
+                                                     axes[sl, r.child])
+                    bend, twist = angles[r.name]
+                    blocks.append(_rows(n, m, r.name, bend_deg=np.degrees(bend[sl]), twist_deg=np.degrees(twist[sl]),
+                                        local_volume_ratio=local, collapse_ratio=collapse))
+            for a, b in pairs:
+                largest, mean = pair_figures(points[a], points[b])
+                blocks.append(_rows(n, f"{a}-{b}", ALL, max_distance=largest, mean_distance=mean))
+        rows = np.concatenate(blocks)
+        yield rows[np.argsort(rows["frame"], kind="stable")]
+
+
+def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
+            chunk_frames: int | None = None, backend: str = "auto", reach: float = REACH) -> Metrics:
+    """Measure every frame of ``motion`` skinned onto ``binding`` with each of ``methods``.
+
+    Parameters
+    ----------
+    methods : sequence of str
+        Skinning methods (``"lbs"``, ``"dqbs"``); every pair of them gets distance rows.
+    joints : sequence of str, optional
+        Child bone names of the joints to measure; default :data:`DEFAULT_JOINTS` present in the
+        skeleton.
+    reach : float
+        Region reach from the joint, in parent-bone lengths.
+
+    Returns
+    -------
+    Metrics
+    """
+    methods = tuple(methods)
+    regions = joint_regions(skeleton, binding, joints, reach=reach)
+    triangles = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    blocks = list(iter_rows(skeleton, motion, binding, methods, tuple(r.name for r in regions),
+                            chunk_frames=chunk_frames, backend=backend, reach=reach))
+    rows = np.concatenate(blocks) if blocks else np.zeros(0, dtype=ROW_DTYPE)
+    return Metrics(rows=rows, closed=is_closed(triangles), methods=methods, joints=tuple(r.name for r in regions),
+                   pairs=tuple(f"{a}-{b}" for a, b in itertools.combinations(methods, 2)))
