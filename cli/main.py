@@ -257,6 +257,63 @@ def export_cmd(fmt, path, pattern, resume, force, normals):
     return stage
 
 
+@cli.command("metrics", epilog="""\b
+Example:
+  mocapskin parse 09.asf 09_06.amc bind body.obj skin metrics report/
+\b
+Writes report/metrics.csv (one row per frame x method x joint), summary.json, PNG plots and
+index.html; prints per method the worst volume loss and collapse ratio and where.""")
+@click.argument("directory", type=click.Path(file_okay=False))
+@click.option("--joint", "joints", multiple=True,
+              help="Joint (child bone) to measure; repeat. Default: elbows, knees, forearm twists, shoulders, hips.")
+def metrics_cmd(directory, joints):
+    """Measure the artefacts of each skinning method: volume, local volume and collapse per joint, edge
+    distortion, distance between methods, against the joints' bend and twist angles."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from cli.reports import metrics_report
+
+        state.require_binding("metrics")
+        metrics_report(state, directory, joints or None)
+        return state
+
+    return stage
+
+
+@cli.command("compare", epilog="""\b
+Examples:
+  mocapskin compare tests/golden/ out/regress/ --out out/diffs --junit out/compare.xml
+  mocapskin compare expected.png actual.png --max-rms 1.5
+\b
+Exit status: 0 every frame within tolerance, 1 a frame differs or is missing, 2 unusable input.""")
+@click.argument("expected", type=click.Path())
+@click.argument("actual", type=click.Path())
+@click.option("--max-rms", type=click.FloatRange(min=0), default=None,
+              help="Largest RMS difference (0-255 scale) that passes [default: 2.0].")
+@click.option("--max-fraction", type=click.FloatRange(min=0, max=1), default=None,
+              help="Largest fraction of pixels differing by more than --threshold [default: 0.0002].")
+@click.option("--min-ssim", type=click.FloatRange(min=0, max=1), default=None,
+              help="Smallest structural similarity that passes [default: 0.90].")
+@click.option("--threshold", type=click.IntRange(0, 255), default=None,
+              help="Grey levels a pixel may differ by before it counts as different [default: 16].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Write expected | actual | heat map images of failing frames here.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None, help="Write the report as JSON.")
+@click.option("--junit", "junit_path", type=click.Path(dir_okay=False), default=None,
+              help="Write the report as JUnit XML for a CI system.")
+def compare_cmd(expected, actual, max_rms, max_fraction, min_ssim, threshold, out_dir, json_path, junit_path):
+    """Compare rendered PNG frames with golden ones: two directories (paired by file name) or two PNGs."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from cli.reports import compare_report
+
+        compare_report(expected, actual, max_rms, max_fraction, min_ssim, threshold, out_dir, json_path,
+                       junit_path)
+        return state
+
+    return stage
+
+
 def main(argv=None):
     """Console entry point."""
     return cli.main(args=argv, prog_name="mocapskin", standalone_mode=True)

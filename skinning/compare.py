@@ -220,31 +220,41 @@ def _check_sizes(expected: np.ndarray, actual: np.ndarray, expected_name="expect
                             f"{actual_name} is {_size(actual)}")
 
 
+def _neighbourhood_range(image: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel min and max over each pixel's (2 s + 1)² neighbourhood, edges repeated.
+
+    image : (H, W, C) uint8 -> two (H, W, C) uint8
+    """
+    h, w = image.shape[:2]
+    padded = np.pad(image, ((s, s), (s, s), (0, 0)), mode="edge")
+    rows = [padded[i:i + h] for i in range(2 * s + 1)]  # separable: rows first, then columns
+    lo_rows, hi_rows = np.minimum.reduce(rows), np.maximum.reduce(rows)
+    lo = np.minimum.reduce([lo_rows[:, j:j + w] for j in range(2 * s + 1)])
+    hi = np.maximum.reduce([hi_rows[:, j:j + w] for j in range(2 * s + 1)])
+    return lo, hi
+
+
 def residual(expected: np.ndarray, actual: np.ndarray, shift_px: int = SHIFT_PX) -> np.ndarray:
     """The per-channel residual ``d`` of the module glossary.
 
     expected, actual : (H, W, 3) uint8
-    returns          : (H, W, 3) int16, >= 0
+    returns          : (H, W, 3) uint8
     """
-    e, a = expected.astype(np.int16), actual.astype(np.int16)
     if shift_px == 0:
-        return np.abs(e - a)
-    from scipy import ndimage
+        return np.maximum(expected, actual) - np.minimum(expected, actual)
 
-    size = (2 * shift_px + 1, 2 * shift_px + 1, 1)
+    def outside(x, y):  # how far y lies outside the range of x's neighbourhood, in uint8 without wrapping
+        lo, hi = _neighbourhood_range(x, shift_px)
+        return np.maximum(np.maximum(lo, y) - y, y - np.minimum(y, hi))
 
-    def outside(x, y):  # how far y lies outside the range of x's neighbourhood
-        lo = ndimage.minimum_filter(x, size=size, mode="nearest")
-        hi = ndimage.maximum_filter(x, size=size, mode="nearest")
-        return np.maximum(np.maximum(lo - y, y - hi), 0)
-
-    return np.maximum(outside(e, a), outside(a, e))
+    return np.maximum(outside(expected, actual), outside(actual, expected))
 
 
 def _ssim(expected: np.ndarray, actual: np.ndarray) -> float:
     from skimage.metrics import structural_similarity
 
-    e, a = expected @ np.asarray(LUMA), actual @ np.asarray(LUMA)  # (H, W) float64
+    luma = np.asarray(LUMA, np.float32)
+    e, a = (np.dot(x.reshape(-1, 3).astype(np.float32), luma).reshape(x.shape[:2]) for x in (expected, actual))
     win = min(7, *e.shape)
     win -= 1 - win % 2  # odd, as skimage wants
     if win < 3:  # too small for any window: all or nothing

@@ -13,7 +13,11 @@ def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float | np.nda
     oriented surfaces. ``vertices`` (V, 3) or (F, V, 3) -> float or (F,) float."""
     v = np.asarray(vertices, dtype=np.float64)
     a, b, c = v[..., triangles[:, 0], :], v[..., triangles[:, 1], :], v[..., triangles[:, 2], :]
-    return np.einsum("...ti,...ti->...", a, np.cross(b, c)) / 6.0
+    # a . (b x c) written out per component: np.cross on (..., T, 3) costs several times more.
+    det = (a[..., 0] * (b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1])
+           + a[..., 1] * (b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2])
+           + a[..., 2] * (b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]))
+    return det.sum(axis=-1) / 6.0
 
 
 def unique_edges(triangles: np.ndarray) -> np.ndarray:

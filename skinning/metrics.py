@@ -35,10 +35,11 @@ vertex is measured from the line through o along ``normalize((1 - omega) a_p + o
 axis a vertex with that blend should follow). Cross-sections are iso-weight slices, vertices
 binned by omega into ``SLICES`` bins of equal width; a bin orders the vertices along the limb as
 a distance slice would, but keeps together the vertices the artefact treats alike (on the sample
-body the blend zone is two or three edges wide, and distance slices a few centimetres thick average
-it away). Per bin the mean radius in the pose over the same vertices' mean radius at rest; the
-ratio is the smallest over bins with at least ``MIN_SLICE_VERTICES`` vertices. An LBS twist by
-theta drives the omega = 1/2 slice to ``|cos(theta / 2)|`` (0 at 180 degrees); DQBS keeps it at 1.
+body the blend zone is two or three edges wide, and slices a few centimetres thick along the bone
+would average it with the rigid skin beside it). Per bin the mean radius in the pose over the same
+vertices' mean radius at rest; the ratio is the smallest over bins with at least
+``MIN_SLICE_VERTICES`` vertices. An LBS twist by theta drives the omega = 1/2 slice to
+``|cos(theta / 2)|`` (0 at 180 degrees); DQBS keeps it at 1.
 
 **bend_deg, twist_deg.** Swing-twist decomposition of the joint's local rotation relative to the
 bind pose, ``D = (R_p0^T R_c0)^T (R_p^T R_c)`` (R the rotation part of the joint transforms, 0 the
@@ -47,7 +48,9 @@ the swing angle, between the bind child direction and the posed one carried back
 motion (for a hinge whose bones are collinear at rest, as the elbows and knees, this is the angle
 between the parent and the child directions minus its rest value); the twist is the angle of the
 twist factor about b, wrapped to (-180, 180]. For CMU forearms the twist sits on the wrist bone
-(``lwrist`` ry), so the ``lwrist`` rows carry the forearm's twist relative to lradius.
+(``lwrist`` ry), so the ``lwrist`` rows carry the forearm's twist relative to lradius. The
+reference is the binding's bind pose, the pose of the rest mesh: an automatically aligned binding
+re-aims the limbs, so the skeleton's all-zero pose reads a few degrees there (sample knees: 5.9).
 
 **Whole mesh.** ``volume_ratio``: signed volume (:func:`skinning.geometry.signed_volume`) over the
 rest mesh's; exact when :attr:`MeshReference.closed` (every edge used by exactly two triangles),
@@ -55,6 +58,25 @@ otherwise approximate (the open boundary is closed implicitly through the origin
 ``edge_p99``: mean and 99th percentile of ``|length / rest length - 1|`` over the unique edges,
 skipping edges shorter than ``EDGE_SKIP`` times the median rest edge. Pair rows: largest and mean
 distance between two methods' positions of the same vertex.
+
+**The table** (:data:`COLUMNS`, tidy: one row per frame x method x joint):
+
+====================  =========================================================================
+frame                 AMC frame number
+method                ``"lbs"``, ``"dqbs"``; ``"a-b"`` (e.g. ``"lbs-dqbs"``) for pair rows
+joint                 child bone name of a joint row; ``"*"`` for whole-mesh and pair rows
+bend_deg, twist_deg   joint rows: degrees, as above
+local_volume_ratio    joint rows
+collapse_ratio        joint rows
+volume_ratio          whole-mesh rows
+edge_mean, edge_p99   whole-mesh rows
+max_distance,         pair rows, mesh units
+mean_distance
+====================  =========================================================================
+
+A column outside its row kind is NaN (an empty cell in :func:`skinning.report.write_csv`). Inside
+its kind a figure is NaN only where it cannot be measured: a region with no triangles or no
+cross-section of ``MIN_SLICE_VERTICES`` vertices, a zero rest volume.
 
 The skinned positions are float32, so a rest pose reproduces the ratios to about 1e-6 and the
 edge distortion to a few 1e-5 (a float32 rounding of a 1 mm edge), not to float64 precision.
@@ -68,6 +90,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinning.deform import METHODS
 from skinning.errors import MocapskinError
 from skinning.exchange.obj import triangulate
 from skinning.geometry import signed_volume, unique_edges
@@ -459,11 +482,20 @@ def _rows(frame_numbers: np.ndarray, method: str, joint: str, **columns) -> np.n
     return out
 
 
+def _checked_methods(methods) -> tuple:
+    methods = tuple(methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown or len(set(methods)) != len(methods):
+        raise MocapskinError(f"metrics need distinct skinning methods among {', '.join(METHODS)}, "
+                             f"got {', '.join(methods) or 'none'}")
+    return methods
+
+
 def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
               chunk_frames: int | None = None, backend: str = "auto", reach: float = REACH) -> Iterator[np.ndarray]:
     """Stream the table: one structured array of :data:`ROW_DTYPE` rows per chunk of frames
     (see :class:`Metrics` for the row kinds). Memory holds one chunk of skinned positions."""
-    methods = tuple(methods)
+    methods = _checked_methods(methods)
     regions = joint_regions(skeleton, binding, joints, reach=reach)
     reference = mesh_reference(binding.mesh.vertices,
                                triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices))
@@ -513,7 +545,7 @@ def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs"
     -------
     Metrics
     """
-    methods = tuple(methods)
+    methods = _checked_methods(methods)
     regions = joint_regions(skeleton, binding, joints, reach=reach)
     triangles = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
     blocks = list(iter_rows(skeleton, motion, binding, methods, tuple(r.name for r in regions),

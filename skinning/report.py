@@ -244,6 +244,10 @@ def plot_collapse(metrics: Metrics, path: str, against: str) -> None:
             rows = np.concatenate([metrics.select(method, n) for n in names])
             ax.scatter(rows[against], rows["collapse_ratio"], s=8, color=colors[method], alpha=0.6, label=method)
         ax.axhline(1.0, color="grey", linewidth=0.8)
+        lo, hi = ax.get_xlim()
+        if hi - lo < 10:                     # a joint that never moves this way: show 10 deg, not rounding noise
+            middle = 0.5 * (lo + hi) if abs(lo + hi) > 1e-6 else 0.0
+            ax.set_xlim(middle - 5, middle + 5)
         ax.set_title(f"{group} ({', '.join(names)})")
         ax.set_xlabel(label)
     axes[0].set_ylabel("collapse ratio (min cross-section radius / rest)")

@@ -1,0 +1,48 @@
+"""Commands that report rather than export: compare (and metrics)."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+def compare_report(expected, actual, max_rms, max_fraction, min_ssim, threshold, out_dir, json_path, junit_path):
+    """Run the comparison, print the table, write the reports; exit 1 on a regression, 2 on unusable input."""
+    from skinning import compare
+    from skinning.exchange.atomic import atomic_open
+
+    given = {k: v for k, v in (("max_rms", max_rms), ("max_fraction", max_fraction), ("min_ssim", min_ssim))
+             if v is not None}
+    tolerance = compare.Tolerance(**given)
+    try:
+        report = compare.compare_dirs(expected, actual, tolerance,
+                                      compare.THRESHOLD if threshold is None else threshold)
+    except compare.UnusableInput as error:
+        click.echo(f"Error: {error}", err=True)
+        raise click.exceptions.Exit(2) from None
+    click.echo(report.table())
+    if out_dir and not report.passed:
+        for path in compare.write_diffs(report, out_dir):
+            click.echo(f"diff: {path}", err=True)
+    if json_path:
+        with atomic_open(json_path, "w") as handle:
+            json.dump(report.to_json(), handle, indent=2)
+    if junit_path:
+        compare.write_junit(report, junit_path)
+    if not report.passed:
+        raise click.exceptions.Exit(1)
+
+
+def metrics_report(state, directory: str, joints) -> None:
+    """Measure the chain's frames and write the report directory; print the summary table."""
+    from skinning.metrics import measure
+    from skinning.report import summary_table, write_report
+
+    methods = state.methods or ("lbs", "dqbs")
+    metrics = measure(state.skeleton, state.motion, state.binding, methods, joints, chunk_frames=state.chunk_frames)
+    written = write_report(metrics, directory)
+    click.echo(summary_table(written["summary"]))
+    if not state.quiet:
+        click.echo(f"metrics {directory}: {state.motion.n_frames} frames, {len(metrics.rows)} rows, "
+                   f"{len(written['files'])} files", err=True)
