@@ -14,10 +14,10 @@ Two known traps of pyrender 0.1.45 are handled there, in one place:
 
 How a frame is made. Lighting (a key, a fill and a rim light fixed to the camera, plus ambient,
 wrapped diffuse for soft terminators) is evaluated per vertex in numpy from smooth normals of
-the deformed positions, and pyrender only rasterises the lit colours with its flat shader:
-pyrender's PBR shader costs ~4x as much per pixel under OSMesa's llvmpipe (a ground plane
-alone took 34 ms a 640x480 panel), and on a mesh this dense per-vertex and per-pixel diffuse
-look alike. Each frame the positions and colours are written into the vertex buffers pyrender
+the deformed positions, and pyrender only rasterises the lit colours with its flat shader.
+Under OSMesa's llvmpipe (2 cores), a 640x480 panel of makehuman_body.obj over the ground took
+43 ms with pyrender's PBR shader and 9 ms flat; on a mesh this dense, per-vertex and per-pixel
+diffuse look alike. Each frame the positions and colours are written into the vertex buffers pyrender
 already holds (``glBufferSubData``), so neither the scene nor the GL context is rebuilt;
 ``update="mesh"`` / ``"scene"`` rebuild the mesh nodes / the whole scene instead (the same
 pixels, slower: for comparison).
@@ -440,6 +440,7 @@ class Renderer:
         self._ground_wanted, self._ground_height = bool(ground), ground_height
         self._body_height = None
         self._tile = None
+        self._oriented = False
         self._frames = 0
         self._running_max_mm = 0.0
         self._accumulator = normal_accumulator(self.faces, self.n_vertices)
@@ -459,36 +460,37 @@ class Renderer:
             raise MocapskinError(no_context_message(gl, _reason(error))) from None
         self._closed = False
         self._material = self._pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0))
-        # [x y z | r g b a] per vertex: the layout pyrender gives a primitive with positions and colours
-        self._data = [np.ones((self.n_vertices, 7), dtype=np.float32) for _ in range(len(self.panels) + self.diff)]
+        # One mesh per panel (and the diff panel), then the ground once its size is known; each
+        # as [x y z | r g b a] per vertex, the layout pyrender gives positions with colours.
+        self._n_panels = len(self.panels) + self.diff
+        self._data = [np.ones((self.n_vertices, 7), dtype=np.float32) for _ in range(self._n_panels)]
+        self._triangles = [self.faces] * self._n_panels
+        self._ground = None             # (positions (G, 3), checker colours (G, 3)) about the origin
         self._scene = None
-        self._mesh_nodes = []
+        self._nodes = []
         self._camera_node = None
-        self._ground_node = None
         if update != "scene":
             self._build_scene()
 
     # --- scene -------------------------------------------------------------------------------
 
-    def _primitive(self, data: np.ndarray):
-        return self._pr.Primitive(positions=data[:, :3], color_0=data[:, 3:7], indices=self.faces,
-                                  material=self._material)
+    def _node(self, k: int):
+        """A new scene node for mesh ``k``, made from ``self._data[k]``."""
+        data = self._data[k]
+        primitive = self._pr.Primitive(positions=data[:, :3], color_0=data[:, 3:7], indices=self._triangles[k],
+                                       material=self._material)
+        return self._scene.add(self._pr.Mesh([primitive]), name=f"mesh{k}")
 
     def _build_scene(self) -> None:
         pr = self._pr
-        scene = pr.Scene(bg_color=(*BACKGROUND, 1.0))
-        self._mesh_nodes = [scene.add(pr.Mesh([self._primitive(d)]), name=f"panel{k}")
-                            for k, d in enumerate(self._data)]
-        self._camera_node = scene.add(pr.PerspectiveCamera(yfov=self.yfov, aspectRatio=self.width / self.height),
-                                      pose=np.eye(4))
-        self._ground_node = None
-        if self._ground_wanted and self._tile is not None:
-            self._ground_node = scene.add(self._ground_mesh(), pose=np.eye(4))
-        self._scene = scene
+        self._scene = pr.Scene(bg_color=(*BACKGROUND, 1.0))
+        self._nodes = [self._node(k) for k in range(len(self._data))]
+        self._camera_node = self._scene.add(pr.PerspectiveCamera(yfov=self.yfov, aspectRatio=self.width / self.height),
+                                            pose=np.eye(4))
 
-    def _ground_mesh(self):
-        """A checkered square of GROUND_TILES x GROUND_TILES tiles through the origin, normal to
-        up (its node's pose places it), fading into the background towards its edge."""
+    def _add_ground(self) -> None:
+        """A square of GROUND_TILES x GROUND_TILES checkers about the origin, normal to up; its
+        positions and fading colours are set each frame by :meth:`_place_ground`."""
         n, tile = GROUND_TILES, self._tile
         left, front = self.axes[:, 0], self.axes[:, 2]
         i, j = (a.reshape(-1) for a in np.meshgrid(np.arange(n), np.arange(n), indexing="ij"))
@@ -499,13 +501,26 @@ class Renderer:
         base = 4 * np.arange(n * n)[:, None]
         # left x front = -up (right-handed axes): corners 0, 2, 1 wind counter-clockwise from above
         triangles = np.concatenate([base + [0, 2, 1], base + [0, 3, 2]], axis=0)
-        radius = np.hypot(a, b).reshape(-1) / (n / 2 * tile)                # 0 at the centre, 1 at an edge
-        fade = np.clip((radius - 0.45) / 0.5, 0.0, 1.0)[:, None]
         checker = np.repeat(np.array(GROUND_COLORS)[(i + j) % 2], 4, axis=0)
-        rgb = (1 - fade) * checker + fade * np.array(BACKGROUND)
-        colors = np.concatenate([rgb, np.ones((rgb.shape[0], 1))], axis=1)
-        return self._pr.Mesh([self._pr.Primitive(positions=positions, color_0=colors, indices=triangles,
-                                                 material=self._material)])
+        self._ground = (positions, checker)
+        self._data.append(np.ones((positions.shape[0], 7), dtype=np.float32))
+        self._triangles.append(triangles)
+        if self._scene is not None:
+            self._nodes.append(self._node(len(self._data) - 1))
+
+    def _place_ground(self, centre: np.ndarray) -> None:
+        """Move the ground under ``centre`` in steps of two tiles (so the checkers stay put) and
+        fade it into the background with the distance from ``centre`` (smoothly: no pop at a step)."""
+        positions, checker = self._ground
+        step = 2 * self._tile
+        along = centre - self.up_axis * (centre @ self.up_axis)
+        world = positions + (np.round(along / step) * step + self.up_axis * self._ground_height)
+        radius = np.linalg.norm(world - (along + self.up_axis * self._ground_height), axis=1)
+        half = (GROUND_TILES / 2 - 1) * self._tile                   # the nearest an edge can be
+        fade = np.clip((radius / half - 0.35) / 0.6, 0.0, 1.0)[:, None]
+        data = self._data[-1]
+        data[:, :3] = world
+        data[:, 3:6] = (1 - fade) * checker + fade * np.array(BACKGROUND)
 
     def fit_fixed(self, bounds_min, bounds_max) -> None:
         """Frame the box ``[bounds_min, bounds_max]`` ((3,) float each: the vertices of every
@@ -525,21 +540,37 @@ class Renderer:
         if self._ground_height is None:
             self._ground_height = float(heights.min())
         self._tile = nice_ceiling(self._body_height / 4)
-        if self._ground_wanted and self._scene is not None and self._ground_node is None:
-            self._ground_node = self._scene.add(self._ground_mesh(), pose=np.eye(4))
+        if self._ground_wanted:
+            self._add_ground()
+
+    def _orient(self, vertices: np.ndarray) -> None:
+        """Wind the triangles outwards (counter-clockwise seen from outside), judged by the sign
+        of the enclosed volume at the first frame: back faces are culled, and normals follow
+        the winding."""
+        self._oriented = True
+        a, b, c = (vertices - vertices.mean(axis=0)).astype(np.float64).take(self.faces.T, axis=0)
+        if np.einsum("ij,ij->", a, np.cross(b, c)) >= 0:
+            return
+        self.faces = np.ascontiguousarray(self.faces[:, ::-1])
+        self._triangles[:self._n_panels] = [self.faces] * self._n_panels
+        if self._scene is not None:
+            for k in range(self._n_panels):
+                self._scene.remove_node(self._nodes[k])
+                self._nodes[k] = self._node(k)
 
     # --- per frame ---------------------------------------------------------------------------
 
     def _upload(self, k: int) -> None:
-        """Put ``self._data[k]`` into panel ``k``'s vertex buffer."""
+        """Put ``self._data[k]`` into mesh ``k``'s vertex buffer."""
         data = self._data[k]
         if self.update == "scene":
             return                      # the new scene's primitives were made from the data
         if self.update == "mesh":       # a new node; pyrender frees the old one's buffers at the next render
-            self._scene.remove_node(self._mesh_nodes[k])
-            self._mesh_nodes[k] = self._scene.add(self._pr.Mesh([self._primitive(data)]), name=f"panel{k}")
+            self._scene.remove_node(self._nodes[k])
+            self._nodes[k] = self._node(k)
             return
-        primitive = self._mesh_nodes[k].mesh.primitives[0]
+        mesh = self._nodes[k].mesh
+        primitive = mesh.primitives[0]
         if primitive._in_context():
             # pyrender has no API for this (its issue #43): the primitive's first buffer holds
             # [positions | colours] interleaved, as _add_to_context laid it out; overwrite it.
@@ -550,26 +581,12 @@ class Renderer:
         else:                           # before the first render: pyrender uploads these itself
             primitive.positions = data[:, :3]
             primitive.color_0 = data[:, 3:7]
-        self._mesh_nodes[k].mesh._bounds = None          # bounds are cached per mesh and primitive
-        primitive._bounds = None
-
-    def _place(self, camera_pose: np.ndarray) -> None:
-        self._scene.set_pose(self._camera_node, camera_pose)
-        camera = self._camera_node.camera
-        camera.znear = max(self._camera.distance * 0.05, 1e-6)
-        camera.zfar = self._camera.distance * 4 + self._tile * GROUND_TILES
-        if self._ground_node is not None:
-            # under the camera's target, snapped to whole pairs of tiles so the checkers stay put
-            step = 2 * self._tile
-            along = self._camera.centre - self.up_axis * (self._camera.centre @ self.up_axis)
-            pose = np.eye(4)
-            pose[:3, 3] = np.round(along / step) * step + self.up_axis * self._ground_height
-            self._scene.set_pose(self._ground_node, pose)
+        mesh._bounds = primitive._bounds = None          # bounds are cached per mesh and primitive
 
     def _draw(self, k: int) -> np.ndarray:
-        """(H, W, 3) uint8: the scene with only mesh ``k`` visible."""
-        for i, node in enumerate(self._mesh_nodes):
-            node.mesh.is_visible = i == k
+        """(H, W, 3) uint8: the scene with panel ``k``'s mesh and the ground visible."""
+        for i, node in enumerate(self._nodes):
+            node.mesh.is_visible = i == k or i >= self._n_panels
         offscreen = self._offscreen
         flags = self._pr.RenderFlags.FLAT
         if offscreen._platform.supports_framebuffers():
@@ -619,6 +636,8 @@ class Renderer:
             positions.append(v)
         box_min = np.min([v.min(axis=0) for v in positions], axis=0).astype(np.float64)
         box_max = np.max([v.max(axis=0) for v in positions], axis=0).astype(np.float64)
+        if not self._oriented:
+            self._orient(positions[0])
         self._measure(box_min, box_max)
         if focus is None and self.focus_points is not None:
             focus = self.focus_points[min(self._frames, len(self.focus_points) - 1)]
@@ -640,18 +659,24 @@ class Renderer:
             distances_mm = np.linalg.norm(positions[1] - positions[0], axis=1) * self.unit_to_mm
             top_mm = self._diff_top(distances_mm)
             index = np.clip(distances_mm * ((len(self._lut) - 1) / top_mm), 0, len(self._lut) - 1).astype(np.int64)
-            data = self._data[-1]
+            data = self._data[len(self.panels)]
             data[:, :3] = positions[0]
             data[:, 3:6] = shade(normals[0], self._lut[index], self.rotation)
+        if self._ground is not None:
+            self._place_ground(self._camera.centre)
         if self.update == "scene":
             self._build_scene()
+        self._offscreen._platform.make_current()        # for the buffer uploads
         for k in range(len(self._data)):
             self._upload(k)
-        self._place(camera_pose)
+        self._scene.set_pose(self._camera_node, camera_pose)
+        camera = self._camera_node.camera
+        camera.znear = max(self._camera.distance * 0.05, 1e-6)
+        camera.zfar = self._camera.distance * 4 + self._tile * GROUND_TILES
 
         W = self.width
-        image = np.empty((self.height, W * len(self._data), 3), dtype=np.uint8)
-        for k in range(len(self._data)):
+        image = np.empty((self.height, W * self._n_panels, 3), dtype=np.uint8)
+        for k in range(self._n_panels):
             image[:, k * W:(k + 1) * W] = self._draw(k)
         return self._annotate(image, frame_number, time_s, camera_pose, joints, parents, top_mm)
 
@@ -664,30 +689,30 @@ class Renderer:
     # --- 2D overlays -------------------------------------------------------------------------
 
     def _annotate(self, image, frame_number, time_s, camera_pose, joints, parents, top_mm) -> np.ndarray:
+        """Labels, the skeleton and the colour bar, drawn panel by panel (nothing spills over)."""
         from PIL import Image, ImageDraw
 
         if self._font is None:
             self._font = _font(max(10, round(self.height / 34)))
         font, W, H = self._font, self.width, self.height
-        picture = Image.fromarray(image, "RGB")
-        draw = ImageDraw.Draw(picture)
         labels = list(self.panels)
         if self.diff:
             labels.append(f"|{self.panels[1]} - {self.panels[0]}|")
         pad = max(3, H // 120)
         corner = f"frame {int(frame_number)}   {float(time_s):.3f} s"
-        corner_y = H - 3 * pad - _text_bottom(draw, corner, font)
         for k, label in enumerate(labels):
-            x0 = k * W
+            picture = Image.fromarray(np.ascontiguousarray(image[:, k * W:(k + 1) * W]), "RGB")
+            draw = ImageDraw.Draw(picture)
             if self.skeleton_overlay and joints is not None:
-                self._draw_skeleton(draw, x0, camera_pose, joints, parents)
-            _label(draw, (x0 + pad, pad), label, font, pad)
-            _label(draw, (x0 + pad, corner_y), corner, font, pad)
-        if self.diff:
-            self._colour_bar(picture, draw, len(self.panels) * W, top_mm, font, pad)
-        return np.asarray(picture).copy()
+                self._draw_skeleton(draw, camera_pose, joints, parents)
+            _label(draw, (pad, pad), label, font, pad)
+            _label(draw, (pad, H - 3 * pad - _text_bottom(draw, corner, font)), corner, font, pad)
+            if k == len(self.panels):
+                self._colour_bar(picture, draw, top_mm, font, pad)
+            image[:, k * W:(k + 1) * W] = np.asarray(picture)
+        return image
 
-    def _draw_skeleton(self, draw, x0: int, camera_pose, joints, parents) -> None:
+    def _draw_skeleton(self, draw, camera_pose, joints, parents) -> None:
         pixels = project(np.asarray(joints, dtype=np.float64).reshape(-1, 3), camera_pose, self.yfov, self.width,
                          self.height)
         width = max(2, self.height // 200)
@@ -695,17 +720,17 @@ class Renderer:
             for j, p in enumerate(np.asarray(parents, dtype=np.int64)):
                 if p >= 0 and np.isfinite(pixels[[j, p]]).all():
                     (xa, ya), (xb, yb) = pixels[p], pixels[j]
-                    draw.line([(x0 + xa, ya), (x0 + xb, yb)], fill=SKELETON_COLOR, width=width)
+                    draw.line([(xa, ya), (xb, yb)], fill=SKELETON_COLOR, width=width)
         r = width + 1
         for x, y in pixels[np.isfinite(pixels).all(axis=1)]:
-            draw.ellipse([x0 + x - r, y - r, x0 + x + r, y + r], fill=SKELETON_COLOR)
+            draw.ellipse([x - r, y - r, x + r, y + r], fill=SKELETON_COLOR)
 
-    def _colour_bar(self, picture, draw, x0: int, top_mm: float, font, pad: int) -> None:
+    def _colour_bar(self, picture, draw, top_mm: float, font, pad: int) -> None:
         from PIL import Image
 
         W, H = self.width, self.height
         bar_w, top, bottom = max(8, W // 48), H // 6, H - H // 6
-        left = x0 + W - bar_w - 4 * pad - _text_width(draw, f"{top_mm:g} mm", font)
+        left = W - bar_w - 4 * pad - _text_width(draw, f"{top_mm:g} mm", font)
         n = bottom - top
         ramp = self._lut[np.linspace(len(self._lut) - 1, 0, n).round().astype(np.int64)]   # the maximum on top
         column = (ramp * 255 + 0.5).astype(np.uint8)
@@ -715,8 +740,10 @@ class Renderer:
         for fraction in (0.0, 0.5, 1.0):
             y = bottom - fraction * n
             draw.line([(left + bar_w, y), (left + bar_w + pad, y)], fill=TEXT_COLOR)
-            draw.text((left + bar_w + 2 * pad, y), f"{top_mm * fraction:g} mm", fill=TEXT_COLOR, font=font,
-                      anchor="lm")
+            text = f"{top_mm * fraction:g} mm"
+            _, y0, _, y1 = draw.textbbox((0, 0), text, font=font)
+            # centred by its box: the bitmap font of Pillow < 10.1 takes no anchor
+            draw.text((left + bar_w + 2 * pad, y - (y0 + y1) / 2), text, fill=TEXT_COLOR, font=font)
 
     # --- lifetime ----------------------------------------------------------------------------
 
