@@ -10,7 +10,9 @@ OUT    := out
 SAMPLE_ASF := samples/sample.asf
 
 .DEFAULT_GOAL := help
-.PHONY: help setup osmesa demo test test-fast test-slow bench lint samples clean
+MOCAPSKIN := $(VENV)/bin/mocapskin
+
+.PHONY: help setup osmesa demo still golden regress paper test test-fast test-slow bench lint samples clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -36,10 +38,28 @@ osmesa:  ## install libosmesa6 with apt-get when it is missing (needs root or su
 	  || echo "warning: could not install libosmesa6; rendering will be unavailable" >&2; \
 	fi
 
-demo: setup  ## the main job on the bundled sample: parse -> bind -> skin (LBS, DQBS) -> npz
-	$(VENV)/bin/mocapskin info $(SAMPLE_ASF) samples/walk.amc | head -6
-	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/walk.amc bind samples/body.obj skin export npz $(OUT)/demo_walk.npz
-	$(VENV)/bin/mocapskin parse $(SAMPLE_ASF) samples/stress.amc bind samples/body.obj skin export npz $(OUT)/demo_stress.npz
+demo: setup  ## the main job on the bundled sample: LBS | DQBS | difference video + PLY sequence -> out/
+	$(MOCAPSKIN) info $(SAMPLE_ASF) samples/demo.amc | head -6
+	$(MOCAPSKIN) parse $(SAMPLE_ASF) samples/demo.amc bind samples/body.obj skin \
+	  export ply $(OUT)/demo_ply/ --force \
+	  render $(OUT)/demo_compare.mp4 --diff --every 2 --force
+
+still: setup  ## regenerate docs/demo_still.png, the README's still of the demo (forearm twist at 170 deg)
+	$(MOCAPSKIN) -q parse $(SAMPLE_ASF) samples/stress.amc --frames 361 bind samples/body.obj skin \
+	  render $(OUT)/still/ --diff --focus lwrist --force
+	mkdir -p docs && cp $(OUT)/still/frame_00361.png docs/demo_still.png
+	@echo "wrote docs/demo_still.png"
+
+golden: setup  ## REGENERATE the golden frames in tests/golden/ (commit them only after looking at them)
+	@echo "*** regenerating tests/golden/*.png: the regression reference changes ***"
+	$(PY) tests/golden/make_golden.py
+
+regress: setup  ## render the golden frames afresh and compare them with tests/golden/
+	rm -rf $(OUT)/regress && $(PY) tests/golden/make_golden.py $(OUT)/regress >/dev/null
+	$(MOCAPSKIN) compare tests/golden $(OUT)/regress --out $(OUT)/regress-diffs --junit $(OUT)/regress.xml
+
+paper: setup  ## the paper's Fig. 5 and 6 and the metrics report on the bundled samples -> docs/paper/
+	$(PY) docs/make_paper.py
 
 test: setup  ## the whole test suite (fast and slow)
 	$(PY) -m pytest -q $(PYTEST_ARGS)

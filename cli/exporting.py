@@ -47,3 +47,19 @@ def export(state: Pipeline, fmt: str, path: str, pattern=None, resume=False, for
         rate = summary.frames / summary.seconds if summary.seconds > 0 else float("inf")
         click.echo(f"export {fmt} {path}: {summary.frames} frames, {summary.files} files{skipped}, "
                    f"{summary.bytes:,} bytes, {summary.seconds:.2f} s ({rate:.0f} frames/s)", err=True)
+
+
+def render(state: Pipeline, path: str, **options) -> None:
+    """Run the render stage and print its one-line summary on stderr (unless quiet)."""
+    from skinning.export import RenderRequest, render_frames
+
+    state.require_binding("render")
+    request = RenderRequest(path=path, chunk_frames=state.chunk_frames, **options)
+    frames = -(-state.motion.n_frames // request.every)
+    with _progress(frames, "render", state.progress) as bar:
+        summary = render_frames(request, state.skeleton, state.motion, state.binding, state.methods or ("lbs", "dqbs"),
+                                progress=bar.update)
+    if not state.quiet:
+        rate = summary.frames / summary.seconds if summary.seconds > 0 else float("inf")
+        click.echo(f"render {path}: {summary.frames} frames, {summary.files} files, {summary.bytes:,} bytes, "
+                   f"{summary.seconds:.2f} s ({rate:.1f} frames/s)", err=True)

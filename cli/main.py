@@ -257,6 +257,52 @@ def export_cmd(fmt, path, pattern, resume, force, normals):
     return stage
 
 
+def _size_option(ctx, param, text):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}") from None
+    if w < 16 or h < 16:
+        raise click.BadParameter(f"a panel must be at least 16x16 pixels, got {text!r}")
+    return w, h
+
+
+@cli.command("render", epilog="""\b
+Examples:
+  mocapskin parse 135.asf 135_06.amc --frames 1:600:2 bind body.obj skin render compare.mp4
+  ... skin render out/elbow/ --focus lradius --view side --diff     (PNG frames)
+  ... skin render walk.gif --size 320x240 --every 4""")
+@click.argument("path", type=click.Path())
+@click.option("--size", default="640x480", show_default=True, callback=_size_option, metavar="WxH",
+              help="Size of one panel (made even).")
+@click.option("--view", type=click.Choice(["front", "side", "three-quarter", "top"]), default="front",
+              show_default=True, help="Camera direction, relative to the character's facing.")
+@click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,
+              help="follow: framing tracks the character smoothly; fixed: one framing for the whole clip.")
+@click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
+@click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
+@click.option("--skeleton", "skeleton_overlay", is_flag=True, help="Draw the bones over the mesh.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Playback rate [default: the motion's fps over the frame step].")
+@click.option("--gl", type=click.Choice(["osmesa", "egl"]), default="osmesa", show_default=True,
+              help="Offscreen OpenGL: osmesa (software, libosmesa6) or egl (a GPU, or Mesa's EGL).")
+@click.option("--resume", is_flag=True, help="PNG frames: keep complete ones, render the rest.")
+@click.option("--force", is_flag=True, help="Overwrite existing output.")
+def render_cmd(path, size, view, camera, focus, diff, skeleton_overlay, every, fps, gl, resume, force):
+    """Render the skinned frames, one panel per method side by side (LBS | DQBS [| difference]),
+    offscreen, to PATH: .mp4 (H.264) or .gif, or a directory of lossless PNG frames."""
+
+    def stage(state: Pipeline) -> Pipeline:
+        from cli.exporting import render
+
+        render(state, path, size=size, view=view, camera=camera, focus=focus, diff=diff,
+               skeleton=skeleton_overlay, every=every, fps=fps, gl=gl, resume=resume, force=force)
+        return state
+
+    return stage
+
+
 @cli.command("metrics", epilog="""\b
 Example:
   mocapskin parse 09.asf 09_06.amc bind body.obj skin metrics report/

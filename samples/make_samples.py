@@ -9,6 +9,7 @@
 * ``stress.amc``: 4 s that bend both elbows and knees to 150 deg and twist both forearms
   (the wrist ``ry`` channel, as in CMU) to 170 deg, one after another, arms held out: the
   poses where linear blend skinning collapses.
+* ``demo.amc``: the walk followed by the stress clip (7 s), for ``make demo``.
 
 Deterministic: running it twice writes identical bytes (tests check the committed files
 against a fresh run).
@@ -141,16 +142,24 @@ def stress(skeleton, seconds=4.0) -> Motion:
     return Motion(frame_numbers=np.arange(1, t.size + 1), root_translation=translation, angles=angles, fps=FPS)
 
 
+def _concatenate(first: Motion, second: Motion) -> Motion:
+    """``first`` then ``second`` (numbered on), the stress clip starting where the walk ended."""
+    shift = first.root_translation[-1] * [1.0, 0.0, 1.0]
+    return Motion(frame_numbers=np.arange(1, first.n_frames + second.n_frames + 1),
+                  root_translation=np.concatenate([first.root_translation, second.root_translation + shift]),
+                  angles=np.concatenate([first.angles, second.angles]), fps=first.fps)
+
+
 def write_samples(outdir: str) -> list:
-    """Write sample.asf, walk.amc, stress.amc into ``outdir``; return the paths."""
+    """Write sample.asf, walk.amc, stress.amc, demo.amc into ``outdir``; return the paths."""
     os.makedirs(outdir, exist_ok=True)
     text = asf_text()
     skeleton = parse_asf(text, source="sample.asf")
     files = {"sample.asf": text}
-    for name, make in (("walk.amc", walk), ("stress.amc", stress)):
-        motion = make(skeleton)  # root translation in metres, as the skeleton (parsed in metres)
-        body = format_amc(skeleton, motion, digits=6)  # 6 significant digits, as capture software
-        files[name] = body
+    clips = {"walk.amc": walk(skeleton), "stress.amc": stress(skeleton)}   # root translation in metres
+    clips["demo.amc"] = _concatenate(clips["walk.amc"], clips["stress.amc"])
+    for name, motion in clips.items():
+        files[name] = format_amc(skeleton, motion, digits=6)  # 6 significant digits, as capture software
     paths = []
     for name, body in files.items():
         path = os.path.join(outdir, name)

@@ -179,3 +179,105 @@ def _npz(request, skeleton, motion, binding, methods, progress) -> Summary:
             chunked[f"normals_{method}"] = (np.float32, (binding.mesh.n_vertices, 3))
     write_npz(path, arrays, chunked=chunked, chunks=pieces())
     return Summary(files=1, bytes=os.path.getsize(path))
+
+
+# ------------------------------------------------------------------------------------ render
+
+
+@dataclass(frozen=True)
+class RenderRequest:
+    """A render as the chain asked for it: ``path`` ending .mp4 / .gif, or a directory of PNGs."""
+
+    path: str
+    size: tuple = (640, 480)
+    view: str = "front"
+    camera: str = "follow"
+    focus: str | None = None
+    diff: bool = False
+    skeleton: bool = False
+    every: int = 1
+    fps: float | None = None
+    gl: str = "osmesa"
+    resume: bool = False
+    force: bool = False
+    chunk_frames: int | None = None
+
+
+VIDEO_EXTENSIONS = (".mp4", ".gif")
+
+
+def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tuple, progress=None) -> Summary:
+    """Render the skinned frames, one panel per method (plus a difference panel), to a video or
+    a directory of ``frame_{frame:05d}.png``; returns what was written."""
+    from skinning.exchange.video import VideoWriter, png_bytes
+    from skinning.render import Renderer
+
+    if binding is None or not methods:
+        raise MocapskinError("'render' needs skinned frames: put 'bind MESH skin' before it "
+                             "(stages run in the order parse -> bind -> skin -> render)")
+    if request.every < 1:
+        raise MocapskinError(f"--every must be at least 1, got {request.every}")
+    progress = progress or (lambda n: None)
+    started = time.perf_counter()
+    motion = motion.select(np.arange(0, motion.n_frames, request.every))
+    steps = np.diff(motion.frame_numbers)
+    fps = request.fps or motion.fps / (float(np.median(steps)) if steps.size else 1.0)
+    focus = None
+    if request.focus is not None:
+        if request.focus not in skeleton.names:
+            raise MocapskinError(f"--focus {request.focus!r}: no such joint (joints: {', '.join(skeleton.names)})")
+        focus = skeleton.index(request.focus)
+    metres_per_unit = 1.0 if skeleton.length_unit == "m" else skeleton.length_scale
+    unit_to_mm = 1000.0 * metres_per_unit / binding.scale
+    video = os.path.splitext(request.path)[1].lower() in VIDEO_EXTENSIONS
+    files = None
+    if video:
+        ensure_directory(os.path.dirname(os.path.abspath(request.path)))
+        if check_existing([request.path], request.resume, request.force):
+            return Summary(frames=motion.n_frames, skipped=1)
+    else:
+        files = FrameFiles(request.path, "png", "frame", ("render",), motion.frame_numbers, "frame_{frame:05d}.png",
+                           resume=request.resume, force=request.force)
+    labels = [m.upper() for m in methods]
+    faces = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    summary = Summary(frames=motion.n_frames)
+    with contextlib.ExitStack() as stack:
+        renderer = stack.enter_context(Renderer(
+            faces, binding.mesh.n_vertices, labels, size=request.size, view=request.view, camera=request.camera,
+            gl=request.gl, diff=request.diff and len(methods) >= 2, skeleton_overlay=request.skeleton,
+            up=binding.up, facing=binding.facing, unit_to_mm=unit_to_mm))
+        if request.camera == "fixed":
+            low, high = _bounds(skeleton, motion, binding, methods, request.chunk_frames)
+            renderer.fit_fixed(low, high)
+        writer = stack.enter_context(VideoWriter(request.path, fps)) if video else None
+        first = motion.frame_numbers[0]
+        for chunk in prefetch(stream.frames(skeleton, motion, binding, methods, None, request.chunk_frames)):
+            for i, frame in enumerate(chunk.frame_numbers):
+                if files is not None and not files.wanted("render", frame):
+                    continue
+                joints = chunk.joint_world[i, :, :3, 3]
+                image = renderer.render_frame([chunk.skinned[m][0][i] for m in methods], int(frame),
+                                              (frame - first) / motion.fps, joints=joints if request.skeleton else None,
+                                              parents=skeleton.parents if request.skeleton else None,
+                                              focus=None if focus is None else joints[focus])
+                if writer is not None:
+                    writer.append(image)
+                else:
+                    files.write("render", frame, [png_bytes(image)])
+            progress(len(chunk.frame_numbers))
+    if video:
+        summary.files, summary.bytes = 1, os.path.getsize(request.path)
+    else:
+        summary.files, summary.bytes, summary.skipped = files.files, files.bytes, len(files.skip)
+    summary.seconds = time.perf_counter() - started
+    return summary
+
+
+def _bounds(skeleton, motion, binding, methods, chunk_frames) -> tuple:
+    """Bounding box of every skinned vertex of the clip (a first pass, for a fixed camera)."""
+    low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    for chunk in stream.frames(skeleton, motion, binding, methods, None, chunk_frames):
+        for points, _ in chunk.skinned.values():
+            low = np.minimum(low, points.min(axis=(0, 1)))
+            high = np.maximum(high, points.max(axis=(0, 1)))
+    return low, high

@@ -245,6 +245,9 @@ class Binding:
     weights : SkinWeights
     summary : str
         What the alignment found, for messages.
+    up, facing, scale : str, int, float
+        The mesh's up axis, facing (+1: +Z) and mesh units per skeleton unit (for views and
+        millimetre figures).
     """
 
     mesh: Mesh
@@ -252,3 +255,6 @@ class Binding:
     mesh_from_skeleton: np.ndarray
     weights: SkinWeights
     summary: str = ""
+    up: str = "y"
+    facing: int = 1
+    scale: float = 1.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -28,3 +29,27 @@ def cmu_path(name: str) -> Path:
     if not path.exists():
         pytest.skip(f"{path} not available (../shared is absent)")
     return path
+
+
+def osmesa_missing() -> str | None:
+    """Why offscreen rendering cannot be tested here, or None when libOSMesa is installed."""
+    try:
+        listing = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        listing = ""
+    if "libOSMesa" in listing:
+        return None
+    import ctypes.util
+
+    if ctypes.util.find_library("OSMesa"):
+        return None
+    return "libOSMesa is not installed (make osmesa, or apt-get install libosmesa6): rendering cannot be tested"
+
+
+def needs_gl():
+    """A pytest mark for rendering tests: skipped without libOSMesa, except in CI
+    (MOCAPSKIN_REQUIRE_GL=1, set by .ci/run), where a missing GL is a failure, not a skip."""
+    missing = osmesa_missing()
+    if missing and os.environ.get("MOCAPSKIN_REQUIRE_GL"):
+        raise RuntimeError(f"MOCAPSKIN_REQUIRE_GL is set but {missing}")
+    return pytest.mark.skipif(missing is not None, reason=str(missing))

@@ -16,24 +16,9 @@ import pytest
 
 from skinning.errors import MocapskinError
 
-from conftest import ROOT, SAMPLES
+from conftest import ROOT, SAMPLES, needs_gl
 
-
-def _osmesa_missing() -> str | None:
-    try:
-        listing = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=30).stdout
-    except (OSError, subprocess.SubprocessError):
-        listing = ""
-    if "libOSMesa" in listing:
-        return None
-    import ctypes.util
-
-    if ctypes.util.find_library("OSMesa"):
-        return None
-    return "libOSMesa is not installed (make osmesa, or apt-get install libosmesa6): rendering cannot be tested"
-
-
-pytestmark = pytest.mark.skipif(_osmesa_missing() is not None, reason=str(_osmesa_missing()))
+pytestmark = needs_gl()
 
 render = pytest.importorskip("skinning.render")
 video = pytest.importorskip("skinning.exchange.video")

@@ -15,7 +15,7 @@ from conftest import SAMPLES
 def test_samples_regenerate_identically(tmp_path):
     subprocess.run([sys.executable, str(SAMPLES / "make_samples.py"), str(tmp_path)], check=True,
                    capture_output=True)
-    for name in ("sample.asf", "walk.amc", "stress.amc"):
+    for name in ("sample.asf", "walk.amc", "stress.amc", "demo.amc"):
         assert (tmp_path / name).read_bytes() == (SAMPLES / name).read_bytes(), name
 
 

@@ -44,6 +44,7 @@ def _removed_on_error(tmp: str, path: str):
 
 
 def _umask() -> int:
+    """The process's umask (read without changing it for long)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask

@@ -18,7 +18,7 @@ import tempfile
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open
+from skinning.exchange.atomic import _umask, atomic_open
 
 #: zlib level of PNG stills: 1 is ~4x faster than Pillow's default 6 on renders and ~15% larger.
 PNG_COMPRESS_LEVEL = 1
@@ -92,6 +92,7 @@ class _Mp4:
 
     def finish(self, path: str) -> None:
         self.writer.close()
+        os.chmod(self.tmp, 0o666 & ~_umask())   # mkstemp made it 0600
         os.replace(self.tmp, path)
 
     def abort(self) -> None:
