@@ -1,0 +1,112 @@
+"""CLI tests of render, metrics and compare (exit codes, one-line errors, files)."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+
+from conftest import ROOT, SAMPLES, needs_gl
+
+STRESS = ["parse", str(SAMPLES / "sample.asf"), str(SAMPLES / "stress.amc")]
+BIND = ["bind", str(SAMPLES / "body.obj"), "skin"]
+GOLDEN = ROOT / "tests" / "golden"
+
+
+def run(*args):
+    return CliRunner().invoke(cli, ["-q", *[str(a) for a in args]])
+
+
+def one_line_error(result, code=1):
+    assert result.exit_code == code, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error:"), result.output
+
+
+@needs_gl()
+def test_render_png_frames_are_deterministic(tmp_path):
+    for out in ("a", "b"):
+        result = run(*STRESS, "--frames", "361", *BIND, "render", tmp_path / out, "--size", "96x72", "--diff")
+        assert result.exit_code == 0, result.output
+    a, b = (tmp_path / d / "frame_00361.png" for d in ("a", "b"))
+    assert a.read_bytes() == b.read_bytes()
+    import imageio.v3 as iio
+
+    assert iio.imread(a).shape == (72, 3 * 96, 3)        # LBS | DQBS | difference
+
+
+@needs_gl()
+def test_render_mp4_has_every_frame(tmp_path):
+    import imageio.v3 as iio
+
+    out = tmp_path / "clip.mp4"
+    result = run(*STRESS, "--frames", "1:40:4", *BIND, "render", out, "--size", "63x47", "--every", "2")
+    assert result.exit_code == 0, result.output
+    frames = list(iio.imiter(out))
+    assert len(frames) == 5                                # frames 1, 9, 17, 25, 33
+    assert frames[0].shape[0] % 2 == 0 and frames[0].shape[1] % 2 == 0
+    again = run(*STRESS, "--frames", "1:40:4", *BIND, "render", out)
+    one_line_error(again)                                  # exists: needs --force
+
+
+def test_render_needs_skinned_frames(tmp_path):
+    one_line_error(run(*STRESS, "render", tmp_path / "x.mp4"))
+    one_line_error(run(*STRESS, *BIND, "render", tmp_path / "x.mp4", "--focus", "nosuchjoint"))
+
+
+def test_metrics_writes_the_report(tmp_path):
+    result = CliRunner().invoke(cli, [*STRESS, "--frames", "1:481:60", *BIND, "metrics", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    assert "worst collapse ratio" in result.output and "lbs" in result.output
+    for name in ("metrics.csv", "summary.json", "volume.png", "collapse_bend.png", "collapse_twist.png",
+                 "worst_frames.png", "index.html"):
+        assert (tmp_path / "r" / name).stat().st_size > 0, name
+    header = (tmp_path / "r" / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["frame", "method", "joint"]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["closed"] is True
+    assert summary["methods"]["lbs"]["collapse"]["ratio"] < summary["methods"]["dqbs"]["collapse"]["ratio"]
+
+
+def test_metrics_needs_a_binding(tmp_path):
+    one_line_error(run(*STRESS, "metrics", tmp_path / "r"))
+
+
+def test_compare_exit_codes_and_reports(tmp_path):
+    import imageio.v3 as iio
+
+    from skinning.exchange.video import write_png
+
+    same = CliRunner().invoke(cli, ["compare", str(GOLDEN), str(GOLDEN)])
+    assert same.exit_code == 0 and "PASS" in same.output
+    changed = tmp_path / "changed"
+    changed.mkdir()
+    for path in GOLDEN.glob("*.png"):
+        image = iio.imread(path)
+        if path.name.startswith("twist"):
+            image = np.roll(image, 6, axis=1)
+        write_png(changed / path.name, image)
+    (changed / "walk_00001.png").unlink()
+    result = CliRunner().invoke(cli, ["compare", str(GOLDEN), str(changed), "--out", str(tmp_path / "d"),
+                                      "--json", str(tmp_path / "r.json"), "--junit", str(tmp_path / "r.xml")])
+    assert result.exit_code == 1 and "FAIL" in result.output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["passed"] is False and report["missing_actual"] == ["walk_00001.png"]
+    suite = ET.parse(tmp_path / "r.xml").getroot()
+    assert len(suite.findall(".//testcase")) == 8 and len(suite.findall(".//failure")) == 3
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["twist_00301_diff.png", "twist_00361_diff.png"]
+    small = tmp_path / "small"
+    small.mkdir()
+    write_png(small / "walk_00001.png", np.zeros((10, 10, 3), np.uint8))
+    mismatch = CliRunner().invoke(cli, ["compare", str(GOLDEN / "walk_00001.png"), str(small / "walk_00001.png")])
+    assert mismatch.exit_code == 2 and "10x10" in mismatch.output
+
+
+@pytest.mark.parametrize("stage", ["render", "metrics", "compare"])
+def test_help_has_examples(stage):
+    assert "Example" in CliRunner().invoke(cli, [stage, "--help"]).output
