@@ -110,3 +110,26 @@ def test_compare_exit_codes_and_reports(tmp_path):
 @pytest.mark.parametrize("stage", ["render", "metrics", "compare"])
 def test_help_has_examples(stage):
     assert "Example" in CliRunner().invoke(cli, [stage, "--help"]).output
+
+
+@needs_gl()
+@pytest.mark.parametrize("frame,focus,view", [("361", "lwrist", "front"), ("121", "lradius", "side")])
+def test_panels_differ_most_near_the_focused_joint(tmp_path, frame, focus, view):
+    """Stress clip, close-up of the joint: where LBS and DQBS differ is around the joint the
+    camera centres on (the twisted forearm, the bent elbow), not elsewhere in the picture."""
+    import imageio.v3 as iio
+
+    result = run(*STRESS, "--frames", frame, *BIND, "render", tmp_path, "--size", "160x120", "--focus", focus,
+                 "--view", view)
+    assert result.exit_code == 0, result.output
+    image = iio.imread(tmp_path / f"frame_{int(frame):05d}.png").astype(int)
+    lbs, dqbs = image[:, :160], image[:, 160:]
+    differs = np.abs(lbs - dqbs).max(axis=2) > 24
+    differs[:20, :] = False                        # the method labels differ by design
+    ys, xs = np.nonzero(differs)
+    assert len(ys) > 30, "the methods should differ visibly at this pose"
+    centre = np.array([60.0, 80.0])
+    distance = np.hypot(ys - centre[0], xs - centre[1])
+    print(f"{focus} frame {frame}: {len(ys)} differing pixels, median distance from the focus "
+          f"{np.median(distance):.1f} px")
+    assert np.median(distance) < 35                 # within a third of the panel around the joint
