@@ -23,6 +23,9 @@ setup: $(STAMP) osmesa  ## create .venv and install everything (idempotent)
 # OSMesa binding is broken; it is installed without its pins, and pyproject's 'render' extra
 # brings its real dependencies with PyOpenGL>=3.1.5.
 $(STAMP): pyproject.toml
+	@$(PYTHON) -c "import ensurepip" 2>/dev/null || { echo "installing python3-venv ..."; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq python3-venv >/dev/null; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	$(PIP) install --quiet -e '.[dev,render]'
@@ -30,7 +33,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 osmesa:  ## install libosmesa6 with apt-get when it is missing (needs root or sudo)
-	@if ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so'; then :; \
+	@if { ldconfig -p 2>/dev/null || /sbin/ldconfig -p 2>/dev/null; } | grep -q 'libOSMesa\.so'; then :; \
 	else \
 	  echo "installing libosmesa6 (offscreen OpenGL) ..."; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
@@ -76,8 +79,9 @@ bench: setup  ## benchmarks: throughput figures against their targets
 lint: setup  ## ruff
 	$(VENV)/bin/ruff check .
 
-samples: setup  ## regenerate samples/ (the project's own ASF/AMC)
+samples: setup  ## regenerate samples/ (the project's own ASF/AMC clips and body mesh)
 	$(PY) samples/make_samples.py
+	$(PY) samples/make_body.py
 
 clean:  ## remove outputs and caches (keeps .venv)
 	rm -rf $(OUT) .pytest_cache .ruff_cache .hypothesis

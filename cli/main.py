@@ -14,6 +14,21 @@ import click
 from cli.pipeline import Pipeline
 from skinning.errors import MocapskinError
 
+
+class Finite(click.FloatRange):
+    """A float option that must be finite (click's FloatRange lets nan and inf through)."""
+
+    name = "finite float"
+
+    def convert(self, value, param, ctx):
+        import math
+
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+
 EXAMPLES = """
 \b
 Examples:
@@ -106,7 +121,7 @@ def _frames_option(ctx, param, text: str | None):
 @click.argument("amc", type=click.Path(dir_okay=False))
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
               help="AMC frame numbers to keep, Python-slice style (STOP excluded). Default: all.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=120.0, show_default=True,
+@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
               help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
 @click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
               help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
@@ -129,7 +144,7 @@ def parse_cmd(asf, amc, frames, fps, units):
 @cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
 @click.argument("asf", type=click.Path(dir_okay=False))
 @click.argument("amc", type=click.Path(dir_okay=False), required=False)
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=120.0, show_default=True,
+@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
               help="Frame rate used for the duration.")
 def info_cmd(asf, amc, fps):
     """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames."""
@@ -149,12 +164,14 @@ def info_cmd(asf, amc, fps):
 def _offset_option(ctx, param, text):
     if text is None:
         return None
+    import math
+
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
         values = []
-    if len(values) != 3:
-        raise click.BadParameter(f"expected X,Y,Z numbers, got {text!r}")
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise click.BadParameter(f"expected X,Y,Z finite numbers, got {text!r}")
     return values
 
 
@@ -168,13 +185,13 @@ Examples:
               help="auto: find up axis, facing, scale, offset, arm and leg angles; none: use the skeleton's "
                    "rest pose with only --up/--scale/--offset.")
 @click.option("--up", type=click.Choice(["y", "z"]), default=None, help="The mesh's up axis (default: measured).")
-@click.option("--scale", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--scale", type=Finite(min=0, min_open=True), default=None,
               help="Mesh units per skeleton unit (default: mesh height against skeleton height).")
 @click.option("--offset", metavar="X,Y,Z", default=None, callback=_offset_option,
               help="Where the skeleton's origin lands, in mesh coordinates (default: measured).")
-@click.option("--arm-angle", type=float, default=None, metavar="DEG",
+@click.option("--arm-angle", type=Finite(min=-90, max=90), default=None, metavar="DEG",
               help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
-@click.option("--leg-angle", type=float, default=None, metavar="DEG",
+@click.option("--leg-angle", type=Finite(min=-45, max=90), default=None, metavar="DEG",
               help="Legs in the bind pose, degrees outward from vertical (default: measured; CMU rest 20).")
 @click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
               help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
@@ -283,7 +300,7 @@ Examples:
 @click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
 @click.option("--skeleton", "skeleton_overlay", is_flag=True, help="Draw the bones over the mesh.")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--fps", type=Finite(min=0.1, max=1000), default=None,
               help="Playback rate [default: the motion's fps over the frame step].")
 @click.option("--gl", type=click.Choice(["osmesa", "egl"]), default="osmesa", show_default=True,
               help="Offscreen OpenGL: osmesa (software, libosmesa6) or egl (a GPU, or Mesa's EGL).")
@@ -334,7 +351,7 @@ Examples:
 Exit status: 0 every frame within tolerance, 1 a frame differs or is missing, 2 unusable input.""")
 @click.argument("expected", type=click.Path())
 @click.argument("actual", type=click.Path())
-@click.option("--max-rms", type=click.FloatRange(min=0), default=None,
+@click.option("--max-rms", type=Finite(min=0), default=None,
               help="Largest RMS difference (0-255 scale) that passes [default: 2.0].")
 @click.option("--max-fraction", type=click.FloatRange(min=0, max=1), default=None,
               help="Largest fraction of pixels differing by more than --threshold [default: 0.0002].")

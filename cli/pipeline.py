@@ -30,13 +30,15 @@ class Pipeline:
     progress: bool | None = None
 
     def with_motion(self, skeleton, motion, asf_path, amc_path) -> Pipeline:
-        return replace(self, skeleton=skeleton, motion=motion, asf_path=asf_path, amc_path=amc_path)
+        """A new motion; a binding made for an earlier skeleton does not carry over."""
+        return replace(self, skeleton=skeleton, motion=motion, asf_path=asf_path, amc_path=amc_path,
+                       binding=None, mesh_path=None, methods=())
 
     def with_binding(self, binding, mesh_path) -> Pipeline:
         return replace(self, binding=binding, mesh_path=mesh_path)
 
     def with_skinning(self, methods, normals, chunk_frames) -> Pipeline:
-        return replace(self, methods=tuple(methods), normals=normals, chunk_frames=chunk_frames)
+        return replace(self, methods=tuple(dict.fromkeys(methods)), normals=normals, chunk_frames=chunk_frames)
 
     def require_binding(self, stage: str) -> None:
         self.require_motion(stage)

@@ -96,7 +96,8 @@ class Alignment:
         arm = "as rest" if self.arm_angle is None else f"{self.arm_angle:.1f} deg below horizontal"
         leg = "as rest" if self.leg_angle is None else f"{self.leg_angle:.1f} deg from vertical"
         offset = ",".join(f"{v:.4g}" for v in self.offset)
-        return (f"up {self.up.upper()}, facing {'+' if self.facing > 0 else '-'}Z, scale {self.scale:.4g}, "
+        facing = "facing as the skeleton" if self.facing > 0 else "turned 180 deg to face as the skeleton"
+        return (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
 
 

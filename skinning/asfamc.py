@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from skinning.errors import ParseError
+from skinning.errors import MocapskinError, ParseError
 from skinning.types import ROTATION_DOFS, Motion, Skeleton
 
 #: Metres per inch: ASF length units are inches / ``:units length``.
@@ -379,6 +379,7 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
         root_position=np.asarray(root_position, dtype=np.float64) * scale,
         length_unit=length_unit,
         length_scale=scale,
+        metres_per_unit=1.0 if length_unit == "m" else METRES_PER_INCH / asf_length,
         mass=mass,
         angle_unit=angle,
         ids=np.array([0] + [b.id if b.id is not None else i for i, b in enumerate(ordered, 1)], dtype=np.int64),
@@ -420,7 +421,7 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
         Frame rate (AMC files do not store it; CMU captures are 120 fps).
     """
     if not fps > 0 or math.isinf(fps):
-        raise ValueError(f"fps must be a positive number, not {fps!r}")
+        raise MocapskinError(f"fps must be a positive finite number, not {fps!r}")
     lines = text.splitlines()
     degrees, body = _amc_header(lines, source)
     counts, starts = _channel_layout(skeleton)

@@ -58,9 +58,14 @@ class Request:
     chunk_frames: int | None = None
 
 
-def method_path(path: str, method: str, methods: tuple) -> str:
-    """The single-file output of one method: ``{method}`` in the path is replaced; else, with
-    several methods, ``_method`` goes before the extension."""
+def method_path(path: str, method: str, methods: tuple, stem: str = "motion", ext: str = ".pc2") -> str:
+    """The single-file output of one method: ``{method}`` in the path is replaced; a directory
+    (an existing one, or a path ending in a separator) gets ``{stem}_{method}.pc2`` inside; else,
+    with several methods, ``_method`` goes before the extension."""
+    if not path:
+        raise MocapskinError("export needs a file name, got an empty path")
+    if path.endswith(("/", os.sep)) or os.path.isdir(path):
+        return os.path.join(path, f"{stem}_{method}{ext}")
     if "{method}" in path:
         return path.replace("{method}", method)
     if len(methods) == 1:
@@ -89,10 +94,10 @@ def _normal_set(request: Request, binding):
     mesh = binding.mesh
     if request.fmt == "obj":
         has_file_normals = mesh.obj_segments is not None and mesh.normals is not None
+        if has_file_normals:        # its f lines name them: they are skinned, --no-normals or not
+            return (normal_vertices(mesh), mesh.normals), True
         if request.normals is False:
             return None, False
-        if has_file_normals:
-            return (normal_vertices(mesh), mesh.normals), True
         return (True, True) if request.normals else (None, False)
     if request.fmt in ("ply", "npz") and request.normals:
         return True, True
@@ -120,7 +125,7 @@ def _per_frame(request, skeleton, motion, binding, methods, progress) -> Summary
 
 
 def _pc2(request, skeleton, motion, binding, methods, progress) -> Summary:
-    paths = {m: method_path(request.path, m, methods) for m in methods}
+    paths = {m: method_path(request.path, m, methods, request.stem) for m in methods}
     for path in paths.values():
         ensure_directory(os.path.dirname(os.path.abspath(path)))
     skip = check_existing(list(paths.values()), request.resume, request.force)
@@ -217,6 +222,9 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
                              "(stages run in the order parse -> bind -> skin -> render)")
     if request.every < 1:
         raise MocapskinError(f"--every must be at least 1, got {request.every}")
+    if request.diff and len(methods) < 2:
+        raise MocapskinError("render --diff compares two methods: use 'skin' (lbs and dqbs) or "
+                             "'skin --method lbs --method dqbs'")
     progress = progress or (lambda n: None)
     started = time.perf_counter()
     motion = motion.select(np.arange(0, motion.n_frames, request.every))
@@ -227,8 +235,7 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
         if request.focus not in skeleton.names:
             raise MocapskinError(f"--focus {request.focus!r}: no such joint (joints: {', '.join(skeleton.names)})")
         focus = skeleton.index(request.focus)
-    metres_per_unit = 1.0 if skeleton.length_unit == "m" else skeleton.length_scale
-    unit_to_mm = 1000.0 * metres_per_unit / binding.scale
+    unit_to_mm = 1000.0 * skeleton.metres_per_unit / binding.scale
     video = os.path.splitext(request.path)[1].lower() in VIDEO_EXTENSIONS
     files = None
     if video:
@@ -244,7 +251,7 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
     with contextlib.ExitStack() as stack:
         renderer = stack.enter_context(Renderer(
             faces, binding.mesh.n_vertices, labels, size=request.size, view=request.view, camera=request.camera,
-            gl=request.gl, diff=request.diff and len(methods) >= 2, skeleton_overlay=request.skeleton,
+            gl=request.gl, diff=request.diff, skeleton_overlay=request.skeleton,
             up=binding.up, facing=binding.facing, unit_to_mm=unit_to_mm))
         if request.camera == "fixed":
             low, high = _bounds(skeleton, motion, binding, methods, request.chunk_frames)

@@ -50,6 +50,8 @@ class Skeleton:
         ``"m"`` (metres) or ``"asf"`` (the file's own units).
     length_scale : float
         ``length_unit`` per ASF length unit (0.0254 / ``:units length`` for metres).
+    metres_per_unit : float
+        Metres per ``length_unit`` (1 for metres; 0.0254 / ``:units length`` for ASF units).
     mass : float
         ``:units mass``.
     angle_unit : str
@@ -71,6 +73,7 @@ class Skeleton:
     root_position: np.ndarray
     length_unit: str = "m"
     length_scale: float = 0.0254
+    metres_per_unit: float = 1.0
     mass: float = 1.0
     angle_unit: str = "deg"
     ids: np.ndarray | None = None

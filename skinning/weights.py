@@ -25,6 +25,7 @@ by the edge-stretch measure of the bind tests.
 from __future__ import annotations
 
 import os
+import zipfile
 
 import numpy as np
 
@@ -195,7 +196,7 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int) -
             names = tuple(str(n) for n in np.atleast_1d(data["joint_names"]))
             joints = np.asarray(data["influence_joints"], dtype=np.int64)
             w = np.asarray(data["influence_weights"], dtype=np.float64)
-    except (OSError, KeyError, ValueError, TypeError) as error:
+    except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
         raise MocapskinError(f"{path}: not a mocapskin weight file "
                              f"(needs joint_names, influence_joints, influence_weights): {error}") from None
     if joints.ndim != 2 or joints.shape != w.shape:

@@ -133,3 +133,30 @@ def test_panels_differ_most_near_the_focused_joint(tmp_path, frame, focus, view)
     print(f"{focus} frame {frame}: {len(ys)} differing pixels, median distance from the focus "
           f"{np.median(distance):.1f} px")
     assert np.median(distance) < 35                 # within a third of the panel around the joint
+
+
+def test_review_findings_are_one_line_errors(tmp_path):
+    walk = ["parse", str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), "--frames", "1:5"]
+    # A new parse drops the binding made for the previous skeleton.
+    one_line_error(run(*walk, *BIND, *walk, "export", "obj", tmp_path / "o"))
+    one_line_error(run(*walk, "bind", SAMPLES / "body.obj", "skin", "--method", "dqbs", "render",
+                       tmp_path / "x.mp4", "--diff"))
+    (tmp_path / "file").write_text("x")
+    one_line_error(run(*walk, *BIND, "export", "npz", tmp_path / "file" / "x.npz"))
+    (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 truncated")
+    one_line_error(run(*walk, "bind", SAMPLES / "body.obj", "--weights", tmp_path / "bad.npz"))
+    for option in (["--fps", "inf"], ["--fps", "nan"]):
+        assert run(*walk, *option).exit_code == 2
+    for option in (["--scale", "nan"], ["--offset", "inf,0,0"], ["--arm-angle", "nan"]):
+        assert run(*walk, "bind", SAMPLES / "body.obj", *option).exit_code == 2
+
+
+def test_pc2_into_a_directory_and_units_in_metres(tmp_path):
+    from skinning.asfamc import load_asf
+
+    walk = ["parse", str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), "--frames", "1:5"]
+    result = run(*walk, *BIND, "export", "pc2", f"{tmp_path}/caches/")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "caches").iterdir()) == ["walk_dqbs.pc2", "walk_lbs.pc2"]
+    assert load_asf(SAMPLES / "sample.asf", length_unit="asf").metres_per_unit == pytest.approx(0.0254 / 0.45)
+    assert load_asf(SAMPLES / "sample.asf").metres_per_unit == 1.0

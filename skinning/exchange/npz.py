@@ -33,6 +33,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open
 
 
@@ -69,9 +70,11 @@ def write_npz(path: str | os.PathLike, arrays: dict, chunked: dict | None = None
             raise TypeError(f"npz array {key!r} has dtype object; it would need pickle")
     chunked = chunked or {}
     directory = os.path.dirname(os.path.abspath(os.fspath(path)))
-    os.makedirs(directory, exist_ok=True)
-    spools = {name: tempfile.TemporaryFile(dir=directory, prefix=".spool-") for name in chunked}
+    spools: dict = {}
     try:
+        os.makedirs(directory, exist_ok=True)
+        for name in chunked:
+            spools[name] = tempfile.TemporaryFile(dir=directory, prefix=".spool-")
         counts = dict.fromkeys(chunked, 0)
         for piece in chunks:
             for name, (dtype, trailing) in chunked.items():
@@ -92,6 +95,8 @@ def write_npz(path: str | os.PathLike, arrays: dict, chunked: dict | None = None
                     np.lib.format.write_array_header_1_0(member, header)
                     spools[name].seek(0)
                     shutil.copyfileobj(spools[name], member, 1 << 22)
+    except OSError as error:
+        raise MocapskinError(f"{os.fspath(path)}: cannot write: {error.strerror or error}") from None
     finally:
         for spool in spools.values():
             spool.close()
