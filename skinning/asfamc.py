@@ -404,10 +404,10 @@ def _channel_layout(skeleton: Skeleton) -> tuple:
 def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float = 120.0) -> Motion:
     """Parse AMC text against ``skeleton`` into a :class:`Motion` (vectorised over frames).
 
-    Files whose frames all list the same bones in the same order (every capture tool writes
-    them so) take a fast path that converts one bone's column of lines at a time; any other
-    layout, and every malformed file, goes through the general line-by-line path, which
-    accepts bone lines in any order and names the offending line in its errors.
+    A compiled scanner (:mod:`skinning._amcscan`) reads the frames in one pass over the bytes,
+    for any layout; when it meets anything it does not handle (an unknown word, ``nan``, a very
+    long number, a misplaced keyword) the Python scanner parses the file instead, and names the
+    offending line in its error. Both feed the same vectorised checks.
 
     Parameters
     ----------
@@ -425,10 +425,10 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
     lines = text.splitlines()
     degrees, body = _amc_header(lines, source)
     counts, starts = _channel_layout(skeleton)
-    parsed = _parse_regular(lines[body:], skeleton, counts, starts)
-    if parsed is None:
-        parsed = _parse_general(lines, body, skeleton, counts, starts, source)
-    frame_numbers, table = parsed
+    records = _scan_compiled(text, lines, body, skeleton)
+    if records is None:
+        records = _scan_lines(lines, body, skeleton, source)
+    frame_numbers, table = _assemble(records, skeleton, counts, starts, source)
 
     if degrees is None:
         degrees = skeleton.angle_unit == "deg"
@@ -472,55 +472,37 @@ def _amc_header(lines: list, source: str) -> tuple:
     raise ParseError(source, len(lines) or None, "no frames: expected a frame number followed by bone lines")
 
 
-def _parse_regular(lines: list, skeleton: Skeleton, counts: np.ndarray, starts: np.ndarray):
-    """Fast path for frames that all have the same lines in the same order.
-
-    Returns (frame_numbers (F,) int, table (F, P) float) or None when the layout is not
-    regular or anything is off (the general path then parses and reports precisely).
-    """
-    while lines and not lines[-1].strip():
-        lines = lines[:-1]
-    block = 1
-    while block < len(lines) and not lines[block].strip().isdigit():
-        block += 1
-    n_frames, remainder = divmod(len(lines), block)
-    if remainder or any("#" in line or ":" in line for line in lines[:block]):
+def _scan_compiled(text: str, lines: list, body: int, skeleton: Skeleton):
+    """The compiled scanner's records (see :mod:`skinning._amcscan`) with 1-based file lines, or
+    None when it gives up (the Python scanner then parses and explains)."""
+    try:
+        from skinning import _amcscan
+    except ImportError:  # pragma: no cover - numba is a dependency
         return None
-    columns = []
-    for k in range(1, block):
-        parts = lines[k].split()
-        joint = skeleton.names.index(parts[0]) if parts and parts[0] in skeleton.names else -1
-        if joint < 0 or counts[joint] == 0 or any(joint == c[1] for c in columns):
-            return None
-        columns.append((k, joint, parts[0], int(counts[joint])))
-    if len(columns) != int((counts > 0).sum()):
+    text = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
+    if text.count("\n") + (not text.endswith("\n")) != len(lines):
+        return None                      # other line separators (splitlines knows more): slow path
+    head = sum(len(line) + 1 for line in lines[:body])          # lines[body] starts the frames
+    data = text[head:]
+    if not data.isascii():
         return None
-    numbers = [line.strip() for line in lines[0::block]]
-    if not all(n.isdigit() for n in numbers):
+    names = [(key, j) for j, name in enumerate(skeleton.names) if name.isascii()
+             for key in (_amcscan.name_key(name),)]
+    names.sort()
+    keys = np.array([k for k, _ in names], dtype=np.int64)
+    joints = np.array([j for _, j in names], dtype=np.int64)
+    ok, numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count, values = _amcscan.scan(
+        np.frombuffer(data.encode("ascii"), dtype=np.uint8), keys, joints, _amcscan.POW10)
+    if not ok:
         return None
-    frame_numbers = np.array([int(n) for n in numbers], dtype=np.int64)
-    if (np.diff(frame_numbers) <= 0).any():
-        return None
-    table = np.empty((n_frames, int(counts.sum())))
-    for k, joint, name, n in columns:
-        tokens = " ".join(lines[k::block]).split()
-        # Exactly n values per line: the name then sits at every (n+1)-th token.
-        if len(tokens) != n_frames * (n + 1) or tokens[:: n + 1].count(name) != n_frames:
-            return None
-        del tokens[:: n + 1]
-        try:
-            values = np.array(tokens, dtype=np.float64)
-        except ValueError:
-            return None
-        table[:, starts[joint]:starts[joint] + n] = values.reshape(n_frames, n)
-    if not np.isfinite(table).all():
-        return None
-    return frame_numbers, table
+    first = body + 1
+    return (numbers.tolist(), (frame_lines + first).tolist(), rec_joint, rec_frame, (rec_line + first).tolist(),
+            rec_count, values)
 
 
-def _parse_general(lines: list, body: int, skeleton: Skeleton, counts: np.ndarray, starts: np.ndarray,
-                   source: str) -> tuple:
-    """Any valid layout (bone lines in any order, comments anywhere); precise errors."""
+def _scan_lines(lines: list, body: int, skeleton: Skeleton, source: str) -> tuple:
+    """The Python scanner: any layout (bone lines in any order, comments anywhere); raises with
+    the line for a word it does not know, a misplaced keyword or frame numbers out of order."""
     index = {name: j for j, name in enumerate(skeleton.names)}
     frame_numbers: list = []
     frame_lines: list = []
@@ -557,6 +539,13 @@ def _parse_general(lines: list, body: int, skeleton: Skeleton, counts: np.ndarra
         else:
             raise ParseError(source, number, f"bone {head!r} is not in the skeleton "
                              f"(expected a bone name or a frame number)")
+    return frame_numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count, values
+
+
+def _assemble(records: tuple, skeleton: Skeleton, counts: np.ndarray, starts: np.ndarray, source: str) -> tuple:
+    """Check the scanned records (values per line, each bone once per frame, numbers finite) and
+    place the values in a dense (F, P) table; raises ParseError naming the line."""
+    frame_numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count, values = records
     n_frames, n_joints = len(frame_numbers), skeleton.n_joints
     rec_joint_a = np.asarray(rec_joint, dtype=np.int64)
     rec_frame_a = np.asarray(rec_frame, dtype=np.int64)
@@ -585,7 +574,11 @@ def _parse_general(lines: list, body: int, skeleton: Skeleton, counts: np.ndarra
         raise ParseError(source, frame_lines[f], f"frame {frame_numbers[f]} has no line for bone "
                          f"{skeleton.names[j]!r} (file truncated?)")
 
-    flat = _to_floats(values, rec_count_a, rec_line, source)
+    if (np.diff(np.asarray(frame_numbers)) <= 0).any():
+        k = int(np.flatnonzero(np.diff(np.asarray(frame_numbers)) <= 0)[0]) + 1
+        raise ParseError(source, frame_lines[k], f"expected a frame number above {frame_numbers[k - 1]}, "
+                         f"got {frame_numbers[k]}")
+    flat = values if isinstance(values, np.ndarray) else _to_floats(values, rec_count_a, rec_line, source)
     # Place every value at (frame, column) of a dense (F, P) table, P = all channels.
     line_first = np.cumsum(rec_count_a) - rec_count_a
     within = np.arange(flat.size) - np.repeat(line_first, rec_count_a)

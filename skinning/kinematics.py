@@ -58,14 +58,14 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
     for j in range(J):
         p = skeleton.parents[j]
         if p < 0:
-            W = np.ascontiguousarray(np.broadcast_to(C[j][:, :, None], (3, 3, F)))
+            W = np.repeat(C[j][:, :, None], F, axis=2)                    # a writable copy
             starts[:, j] = skeleton.root_position[None, :] + root_translation
         else:
             W = np.matmul((C[p].T @ C[j]).T, Ws[p])             # (W_p K)^T per row block
             starts[:, j] = ends[:, p]
         dofs = skeleton.dofs[j]
         for k in reversed(range(len(dofs))):                     # M = R(a_n) ... R(a_1)
-            W = matmul_about_axis(W.transpose(2, 0, 1), angles[:, j, k], dofs[k][1]).transpose(1, 2, 0)
+            matmul_about_axis(W.transpose(2, 0, 1), angles[:, j, k], dofs[k][1], inplace=True)
         Ws[j] = W
         ends[:, j] = starts[:, j] + np.matmul(local_offsets[j], W).T
     world = np.zeros((F, J, 4, 4))

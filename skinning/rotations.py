@@ -81,7 +81,7 @@ def matrices_from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     return R
 
 
-def matmul_about_axis(A: np.ndarray, angle: np.ndarray, axis: str) -> np.ndarray:
+def matmul_about_axis(A: np.ndarray, angle: np.ndarray, axis: str, inplace: bool = False) -> np.ndarray:
     """``A @ R_axis(angle)`` without forming R: a right product with an elementary rotation
     only mixes two columns of A.
 
@@ -92,18 +92,22 @@ def matmul_about_axis(A: np.ndarray, angle: np.ndarray, axis: str) -> np.ndarray
         Radians.
     axis : str
         ``"X"``, ``"Y"`` or ``"Z"``.
+    inplace : bool
+        Overwrite A (saves a copy in hot loops) instead of returning a new array.
 
     Returns
     -------
-    (..., 3, 3) float, a new array with A's memory layout (so a frames-last view stays fast).
+    (..., 3, 3) float: A itself when ``inplace``, else a new array with A's memory layout (so a
+    frames-last view stays fast).
     """
     i = _AXIS_INDEX[axis.upper()]
     j, k = (i + 1) % 3, (i + 2) % 3
     c = np.cos(angle)[..., None]
     s = np.sin(angle)[..., None]
-    out = A.copy(order="K")
-    out[..., :, j] = A[..., :, j] * c + A[..., :, k] * s
-    out[..., :, k] = A[..., :, k] * c - A[..., :, j] * s
+    out = A if inplace else A.copy(order="K")
+    column_j = A[..., :, j].copy()
+    out[..., :, j] = column_j * c + A[..., :, k] * s
+    out[..., :, k] = A[..., :, k] * c - column_j * s
     return out
 
 

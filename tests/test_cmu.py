@@ -92,3 +92,18 @@ def test_reordered_frame_takes_the_general_path_and_parses_the_same(tmp_path):
     np.testing.assert_array_equal(a.angles, b.angles)
     np.testing.assert_array_equal(a.root_translation, b.root_translation)
     np.testing.assert_array_equal(a.frame_numbers, b.frame_numbers)
+
+
+@pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS, ids=[c[1] for c in CMU_CLIPS])
+def test_compiled_scanner_equals_the_python_scanner(subject, clip, frames):
+    from skinning.asfamc import _amc_header, _scan_compiled, _scan_lines, read_text
+
+    skeleton = load_asf(cmu_path(f"{subject}.asf"))
+    text = read_text(cmu_path(f"{clip}.amc"))
+    lines = text.splitlines()
+    _, body = _amc_header(lines, clip)
+    fast, slow = _scan_compiled(text, lines, body, skeleton), _scan_lines(lines, body, skeleton, clip)
+    assert fast is not None
+    for a, b in zip(fast[:6], slow[:6]):
+        assert list(a) == list(b)
+    np.testing.assert_array_equal(fast[6], np.array(slow[6], dtype=np.float64))   # bit for bit: float()

@@ -9,7 +9,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from skinning.asfamc import format_amc, format_asf, parse_amc, parse_asf
+from skinning.asfamc import _amc_header, _scan_compiled, _scan_lines, format_amc, format_asf, parse_amc, parse_asf
 from skinning.kinematics import motion_world
 
 from reference_fk import fk_frame
@@ -88,6 +88,15 @@ def test_written_files_parse_back(spec):
     sk = parse_asf(asf)
     motion = parse_amc(amc, sk)
     assert set(sk.names) == {"root"} | {b["name"] for b in bones}
+    # The compiled scanner reads the same records as the Python one, values bit for bit, or gives
+    # up (repr() writes 16-17 digit mantissas, beyond its exact range) and leaves it to Python.
+    lines = amc.splitlines()
+    _, body = _amc_header(lines, "amc")
+    fast, slow = _scan_compiled(amc, lines, body, sk), _scan_lines(lines, body, sk, "amc")
+    if fast is not None:
+        for a, b in zip(fast[:6], slow[:6]):
+            assert list(a) == list(b)
+        np.testing.assert_array_equal(fast[6], np.array(slow[6], dtype=np.float64))
     scale = 0.0254 / layout["unit"]
     for b in bones:
         j = sk.index(b["name"])
