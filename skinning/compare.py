@@ -206,7 +206,8 @@ def read_frame(path: str | os.PathLike) -> np.ndarray:
     try:
         image = iio.imread(path, index=0)
     except Exception as error:  # imageio/Pillow raise OSError, ValueError, SyntaxError ... on bad files
-        raise UnusableInput(f"{path}: cannot read image: {error}") from None
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise UnusableInput(f"{path}: cannot read image: {reason}") from None
     return _rgb(image, path)
 
 
