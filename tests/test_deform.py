@@ -337,3 +337,12 @@ def test_bend_150_degrees_lbs_loses_more_volume(backend):
     assert ratio["lbs"] < ratio["dqbs"] - 0.05
     assert ratio["lbs"] < 0.95
     assert abs(ratio["dqbs"] - 1.0) < 0.1
+
+
+@settings(max_examples=50, deadline=None)
+@given(unit_quats)
+def test_conjugate_is_the_inverse_of_a_unit_quaternion(q):
+    from skinning.rotations import quat_conjugate
+
+    np.testing.assert_allclose(quat_multiply(q, quat_conjugate(q)), [1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(matrices_from_quats(quat_conjugate(q)), matrices_from_quats(q).T, atol=1e-12)
