@@ -15,7 +15,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from skinning.align import aligned_bind_pose, estimate_alignment  # noqa: E402
+from skinning.align import aligned_bind_pose, estimate_alignment, fitted_skeleton  # noqa: E402
 from skinning.asfamc import load_asf  # noqa: E402
 from skinning.exchange.meshes import load_mesh  # noqa: E402
 from skinning.exchange.obj import triangulate  # noqa: E402
@@ -35,7 +35,7 @@ def main(argv=None):
     alignment = estimate_alignment(skeleton, vertices)
     t_align = time.perf_counter() - t
     world = aligned_bind_pose(skeleton, alignment)
-    starts, ends = world[:, :3, 3], bone_ends(skeleton, world)
+    starts, ends = world[:, :3, 3], bone_ends(fitted_skeleton(skeleton, alignment), world)
     t = time.perf_counter()
     weights = projection_weights(vertices, starts, ends, skeleton.names)
     t_weights = time.perf_counter() - t

@@ -193,6 +193,9 @@ Examples:
               help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
 @click.option("--leg-angle", type=Finite(min=-45, max=90), default=None, metavar="DEG",
               help="Legs in the bind pose, degrees outward from vertical (default: measured; CMU rest 20).")
+@click.option("--limbs", type=click.Choice(["fit", "keep"]), default="fit", show_default=True,
+              help="fit: scale the arm bones to the mesh's elbows, wrists and fingertips and play the motion "
+                   "on those lengths (with --align auto and a measured arm angle); keep: the ASF's lengths.")
 @click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
               help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
                    "or a weight file written by --save-weights.")
@@ -201,7 +204,8 @@ Examples:
 @click.option("--influences", type=click.IntRange(1, 8), default=4, show_default=True,
               help="Most influences (bones) per vertex.")
 @click.option("--save-weights", type=click.Path(dir_okay=False), default=None, help="Write the weights to an npz.")
-def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, weights, smooth, influences, save_weights):
+def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weights, smooth, influences,
+             save_weights):
     """Load a skin mesh (OBJ, PLY, OFF, STL, GLB/GLTF), align it to the skeleton, weight it."""
 
     def stage(state: Pipeline) -> Pipeline:
@@ -214,7 +218,7 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, weights, smoo
         method, weights_file = (weights, None) if weights in WEIGHT_METHODS else ("projection", weights)
         binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
                        arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
-                       max_influences=influences, weights_file=weights_file)
+                       max_influences=influences, weights_file=weights_file, limbs=limbs)
         if not state.quiet:
             click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
                        err=True)

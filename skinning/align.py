@@ -25,12 +25,12 @@ Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.kinematics import bind_pose, bone_ends, subtree
+from skinning.kinematics import bind_pose, bone_ends, bone_offsets, subtree
 from skinning.rotations import matrix_rotating
 from skinning.types import Skeleton
 
@@ -73,6 +73,10 @@ class Alignment:
         Limb bones re-aimed, after the arm and leg angles, at the centroid of the mesh's
         cross-section at their far end (skeleton frame, Y up): (bone, direction) pairs applied
         in order, each turning the bone's subtree about the bone's start.
+    lengths : tuple of (joint name, float, float)
+        Bone lengths fitted to the mesh (skeleton units) and their factor of the ASF's length:
+        they replace the ASF's in the bind pose and in every frame (see :func:`fitted_skeleton`);
+        empty: the ASF's lengths.
     """
 
     up: str = "y"
@@ -82,6 +86,7 @@ class Alignment:
     arm_angle: float | None = None
     leg_angle: float | None = None
     aims: tuple = ()
+    lengths: tuple = ()
 
     @property
     def mesh_from_skeleton(self) -> np.ndarray:
@@ -97,8 +102,33 @@ class Alignment:
         leg = "as rest" if self.leg_angle is None else f"{self.leg_angle:.1f} deg from vertical"
         offset = ",".join(f"{v:.4g}" for v in self.offset)
         facing = "facing as the skeleton" if self.facing > 0 else "turned 180 deg to face as the skeleton"
-        return (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
+        text = (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
+        return text + (f", {self.fitted}" if self.lengths else "")
+
+    @property
+    def fitted(self) -> str:
+        """The fitted lengths as factors of the ASF's: "arms x0.80, hands x2.10" (means of both sides)."""
+        if not self.lengths:
+            return "ASF limb lengths"
+        parts = []
+        for label, bones in (("upper arms", ("humerus",)), ("forearms", ("radius", "wrist")),
+                             ("hands", ("hand", "fingers", "thumb"))):
+            factors = [f for name, _, f in self.lengths if name[1:] in bones]
+            if factors:
+                parts.append(f"{label} x{np.mean(factors):.2f}")
+        return ", ".join(parts)
+
+
+def fitted_skeleton(skeleton: Skeleton, alignment: Alignment) -> Skeleton:
+    """``skeleton`` with the bone lengths of ``alignment.lengths``: the skeleton that the bind pose
+    and the frames of this alignment use (the skeleton itself when nothing was fitted)."""
+    if not alignment.lengths:
+        return skeleton
+    lengths = np.array(skeleton.lengths, dtype=np.float64)
+    for name, length, _ in alignment.lengths:
+        lengths[skeleton.index(name)] = length
+    return replace(skeleton, lengths=lengths)
 
 
 def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None):
@@ -141,9 +171,22 @@ def _turn_subtree(skeleton: Skeleton, world: np.ndarray, joint: int, direction: 
     return world
 
 
+def _relink(skeleton: Skeleton, world: np.ndarray) -> np.ndarray:
+    """The pose ``world`` (J, 4, 4) with every joint moved to its parent's bone end under
+    ``skeleton``'s lengths (rotations kept): a pose after bone lengths change."""
+    world = world.copy()
+    local = bone_offsets(skeleton)
+    for j in range(1, skeleton.n_joints):
+        p = skeleton.parents[j]
+        world[j, :3, 3] = world[p, :3, :3] @ local[p] + world[p, :3, 3]
+    return world
+
+
 def aligned_bind_pose(skeleton: Skeleton, alignment: Alignment) -> np.ndarray:
     """(J, 4, 4) bind pose in mesh coordinates: ``mesh_from_skeleton @ adapted_bind_pose``, then
-    the limb bones re-aimed (``alignment.aims``)."""
+    the limb bones re-aimed (``alignment.aims``), with the fitted lengths (``alignment.lengths``;
+    use :func:`fitted_skeleton` for the bone ends of this pose)."""
+    skeleton = fitted_skeleton(skeleton, alignment)
     world = adapted_bind_pose(skeleton, alignment.arm_angle, alignment.leg_angle)
     for name, direction in alignment.aims:
         world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
@@ -157,13 +200,17 @@ def _joint_extent(points: np.ndarray) -> tuple:
 def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None = None,
                        scale: float | None = None, offset: np.ndarray | None = None,
                        arm_angle: float | None = None, leg_angle: float | None = None,
-                       facing: int | None = None, aim: bool = True) -> Alignment:
+                       facing: int | None = None, aim: bool = True, limbs: str = "fit") -> Alignment:
     """Measure how ``skeleton`` fits the mesh ``vertices`` (V, 3); given values are kept as they
     are (the CLI's ``--up --scale --offset --arm-angle --leg-angle``), the rest measured.
-    ``aim`` re-aims the limb bones at the mesh's limb cross-sections (see :class:`Alignment`).
+    ``aim`` re-aims the limb bones at the mesh's limb cross-sections (see :class:`Alignment`);
+    ``limbs="fit"`` also fits the arm bones' lengths to the mesh's elbows, wrists and fingertips
+    (with ``aim`` and a measured arm angle), ``"keep"`` keeps the ASF's.
 
     Raises MocapskinError when the mesh is too small or degenerate to measure.
     """
+    if limbs not in ("fit", "keep"):
+        raise MocapskinError(f"limbs must be fit or keep, not {limbs!r}")
     v = np.asarray(vertices, dtype=np.float64)
     if len(v) < 8 or not np.isfinite(v).all():
         raise MocapskinError("the mesh has too few or non-finite vertices to align")
@@ -199,16 +246,19 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     o_mesh = o @ (_TURN if facing < 0 else np.eye(3)) @ _CANONICAL[up] if offset is None else np.asarray(offset, float)
     chains = tuple(c for c in _CHAINS if (auto_leg or "femur" not in c[0] and "tibia" not in c[0])
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
-    aims = _aim_limbs(P, skeleton, adapted_bind_pose(skeleton, arm, leg), s, o, height, chains) if aim else ()
+    fit = limbs == "fit" and auto_arm
+    aims, lengths = _aim_limbs(P, skeleton, adapted_bind_pose(skeleton, arm, leg), s, o, height, chains,
+                               fit) if aim else ((), ())
     if aims:   # report the angles the limbs ended with: the upper arm's, and hip to ankle
-        final = adapted_bind_pose(skeleton, arm, leg)
+        fitted = fitted_skeleton(skeleton, Alignment(lengths=lengths))
+        final = adapted_bind_pose(fitted, arm, leg)
         for name, direction in aims:
-            final = _turn_subtree(skeleton, final, skeleton.index(name), np.asarray(direction))
-        arm = _limb_angles(skeleton, final, ARMS, ARMS, vertical=False) if auto_arm else arm
-        leg = _limb_angles(skeleton, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
+            final = _turn_subtree(fitted, final, skeleton.index(name), np.asarray(direction))
+        arm = _limb_angles(fitted, final, ARMS, ("lwrist", "rwrist"), vertical=False) if auto_arm else arm
+        leg = _limb_angles(fitted, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
-                     aims=aims)
+                     aims=aims, lengths=lengths)
 
 
 #: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
@@ -229,10 +279,15 @@ def _limb_angles(skeleton, world, roots, tips, vertical) -> float:
     return float(np.degrees(np.mean(angles)))
 
 
-def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS) -> tuple:
+def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> tuple:
     """Aim each limb bone (in order down the chain) at the centroid of the mesh vertices on a
-    sphere around its start, at the radius of the far end: the limb's cross-section there."""
-    aims = []
+    sphere around its start, at the radius of the far end: the limb's cross-section there.
+    With ``fit``, each arm's bone lengths are first fitted (:func:`_fit_arm`) once its shoulder
+    is placed.
+
+    Returns (aims, lengths): the (bone, direction) pairs and the fitted (bone, length, factor).
+    """
+    aims, lengths = [], []
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
     for name, reach_bones in chains:
         if name not in skeleton.names:
@@ -253,9 +308,15 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS) -> tuple:
             aims.append((name, direction / np.linalg.norm(direction)))
             world = _turn_subtree(skeleton, world, j, direction)
             continue
-        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
         current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
         current = current / np.linalg.norm(current)
+        if fit and name in ARMS:
+            fitted = _fit_arm(P, skeleton, name, start, current, s, height)
+            lengths.extend(fitted)
+            if fitted:
+                skeleton = fitted_skeleton(skeleton, Alignment(lengths=tuple(fitted)))
+                world = _relink(skeleton, world)
+        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
         dist = np.linalg.norm(P - start, axis=1)
         ahead = (P - start) @ current
         # Legs: this side of the midline; arms: beyond the shoulder (not the chest beside it).
@@ -267,7 +328,97 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS) -> tuple:
         direction = P[shell].mean(0) - start
         aims.append((name, direction / np.linalg.norm(direction)))
         world = _turn_subtree(skeleton, world, j, direction)
-    return tuple(aims)
+    return tuple(aims), tuple(lengths)
+
+
+#: Arm tracing: shell step and the radius about the predicted centre that keeps the trace on the
+#: arm (not the torso or a thigh beside it), as fractions of the mesh height.
+TRACE_STEP = 0.01
+TRACE_RADIUS = 0.06
+#: The wrist is sought on the trace between these fractions of its length from the shoulder.
+WRIST_WINDOW = (0.45, 0.9)
+#: Fitted factors outside these ranges mean the trace went astray: the ASF lengths are kept.
+ARM_FACTORS = (0.5, 2.0)
+HAND_FACTORS = (0.5, 4.0)
+
+
+def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height: float) -> tuple:
+    """Follow a limb from ``start`` along ``direction``: on spheres about ``start`` of growing
+    radius, the centroid of the vertices near the predicted centre, until none are left.
+
+    Returns (centres (n, 3): the start first, spreads (n - 1,): the largest standard deviation of
+    each sphere's vertices about their centroid, the cross-section's half-width).
+    """
+    step, near = TRACE_STEP * height, TRACE_RADIUS * height
+    dist = np.linalg.norm(P - start, axis=1)
+    centres, spreads = [np.asarray(start, dtype=np.float64)], []
+    heading = direction / np.linalg.norm(direction)
+    r = 4 * step
+    while r < height:
+        last = centres[-1]
+        predicted = last + heading * max(r - np.linalg.norm(last - start), step)
+        ring = P[(np.abs(dist - r) < step) & (np.linalg.norm(P - predicted, axis=1) < near)]
+        if len(ring) < 3:
+            break
+        centre = ring.mean(0)
+        if len(centres) > 2:
+            heading = centre - centres[-2]
+            heading = heading / np.linalg.norm(heading)
+        X = ring - centre
+        spreads.append(np.sqrt(max(np.linalg.eigvalsh(X.T @ X / len(X))[-1], 0.0)))
+        centres.append(centre)
+        r += step
+    return np.array(centres), np.array(spreads)
+
+
+def _locate_wrist(centres: np.ndarray, spreads: np.ndarray) -> int | None:
+    """Index into ``centres`` of the wrist: the narrowest cross-section in :data:`WRIST_WINDOW`
+    of the trace, provided the hand beyond it is at least 30 % wider; None when it is not."""
+    if len(spreads) < 10:
+        return None
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])[1:]
+    smooth = np.convolve(np.pad(spreads, 1, mode="edge"), [0.25, 0.5, 0.25], mode="valid")
+    window = np.flatnonzero((arc >= WRIST_WINDOW[0] * arc[-1]) & (arc <= WRIST_WINDOW[1] * arc[-1]))
+    if len(window) == 0:
+        return None
+    i = window[np.argmin(smooth[window])]
+    if smooth[i:].max() < 1.3 * smooth[i]:
+        return None
+    return int(i) + 1                                     # spreads[k] belongs to centres[k + 1]
+
+
+def _fit_arm(P, skeleton: Skeleton, name: str, start, direction, s: float, height: float) -> list:
+    """Arm bone lengths that reach the mesh's elbow, wrist and fingertip from the shoulder
+    ``start`` (canonical mesh frame); [] when the arm cannot be traced or the result is implausible.
+
+    Returns [(bone, length in skeleton units, factor of the ASF length)] for the side's humerus,
+    radius, wrist (the forearm, one factor), hand, fingers and thumb (the hand, one factor).
+    """
+    side = name[0]
+    bones = {b: side + b for b in ("humerus", "radius", "wrist", "hand", "fingers", "thumb")}
+    if not all(b in skeleton.names for b in bones.values()):
+        return []
+    length = {b: float(skeleton.lengths[skeleton.index(n)]) for b, n in bones.items()}
+    centres, spreads = _trace_limb(P, start, direction, height)
+    w = _locate_wrist(centres, spreads)
+    if w is None or w < 3:
+        return []
+    wrist, tip = centres[w], centres[-1]
+    upper, fore = length["humerus"], length["radius"] + length["wrist"]
+    # The elbow divides shoulder -> wrist in the skeleton's own upper-arm : forearm ratio.
+    candidates = centres[1:w]
+    e = np.argmin(np.abs(np.linalg.norm(candidates - start, axis=1) * fore
+                         - np.linalg.norm(wrist - candidates, axis=1) * upper))
+    elbow = candidates[e]
+    k_arm = np.linalg.norm(elbow - start) / (s * upper)
+    k_fore = np.linalg.norm(wrist - elbow) / (s * fore)
+    k_hand = np.linalg.norm(tip - wrist) / (s * (length["hand"] + length["fingers"]))
+    if not (ARM_FACTORS[0] < min(k_arm, k_fore) and max(k_arm, k_fore) < ARM_FACTORS[1]
+            and HAND_FACTORS[0] < k_hand < HAND_FACTORS[1]):
+        return []
+    factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
+               "thumb": k_hand}
+    return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()]
 
 
 def _facing(P: np.ndarray) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from skinning import weights as skin_weights
-from skinning.align import Alignment, aligned_bind_pose, estimate_alignment
+from skinning.align import Alignment, aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.errors import MocapskinError
 from skinning.exchange.obj import triangulate
 from skinning.kinematics import bone_ends
@@ -17,7 +17,7 @@ WEIGHT_METHODS = ("projection", "nearest")
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
-         weights_file: str | None = None) -> Binding:
+         weights_file: str | None = None, limbs: str = "fit") -> Binding:
     """Align ``mesh`` to ``skeleton`` and weight it.
 
     Parameters
@@ -26,6 +26,10 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         ``"auto"`` measures what is not given (up, facing, scale, offset, arm and leg angles,
         limb aims); ``"none"`` uses the skeleton's rest pose as it is, with only the given
         ``up``/``scale``/``offset`` applied (defaults Y, 1, 0).
+    limbs : str
+        ``"fit"`` (with ``align="auto"`` and a measured arm angle) scales the arm bones to the
+        mesh's elbows, wrists and fingertips, and the frames are played on those lengths;
+        ``"keep"`` keeps the ASF's lengths.
     weights : str
         ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
     smooth : int
@@ -37,13 +41,14 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         raise MocapskinError(f"--align must be auto or none, not {align!r}")
     if align == "auto":
         alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
-                                       arm_angle=arm_angle, leg_angle=leg_angle)
+                                       arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs)
     else:
         alignment = Alignment(up=up or "y", scale=1.0 if scale is None else float(scale),
                               offset=np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64),
                               arm_angle=arm_angle, leg_angle=leg_angle)
     bind_world = aligned_bind_pose(skeleton, alignment)
-    starts, ends = bind_world[:, :3, 3], bone_ends(skeleton, bind_world)
+    rig = fitted_skeleton(skeleton, alignment)
+    starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
     if weights_file is not None:
         w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices)
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
@@ -56,4 +61,5 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     if smooth and weights_file is None:
         w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
-                   summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale)
+                   summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
+                   skeleton=rig if rig is not skeleton else None)

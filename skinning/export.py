@@ -169,9 +169,10 @@ def _npz(request, skeleton, motion, binding, methods, progress) -> Summary:
                     piece[f"normals_{method}"] = turned
             progress(len(chunk.frame_numbers))
             yield piece
+        rig = binding.rig(skeleton) if binding is not None else skeleton
         bind_world = binding.bind_world if binding is not None else bind_pose(skeleton)[0]
-        arrays.update(skeleton_arrays(skeleton.names, skeleton.parents, np.concatenate(worlds), bind_world,
-                                      motion.frame_numbers, motion.fps, skeleton.length_unit))
+        arrays.update(skeleton_arrays(rig.names, rig.parents, np.concatenate(worlds), bind_world,
+                                      motion.frame_numbers, motion.fps, rig.length_unit, rig.lengths))
         if binding is not None:
             mesh = binding.mesh
             arrays.update(rest_vertices=mesh.vertices, faces=triangulate(mesh.face_offsets, mesh.face_vertices),

@@ -48,7 +48,7 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
     # R_j = R_p C_j M_j C_j^-1 becomes W_j = W_p (C_p^T C_j) M_j: one constant product,
     # then the Euler factors of M_j applied as column mixes. The bone's offset in its own
     # frame, C_j^T direction_j length_j, turns with W_j.
-    local_offsets = np.einsum("jki,jk->ji", C, skeleton.directions * skeleton.lengths[:, None])
+    local_offsets = bone_offsets(skeleton)
     # Each W is kept as a (3, 3, F) array (frames last, contiguous) and handed to the rotation
     # code as the (F, 3, 3) view W.transpose(2, 0, 1): the column mixes then run on
     # contiguous rows of F values.
@@ -105,10 +105,13 @@ def bone_ends(skeleton: Skeleton, world_from_joint: np.ndarray) -> np.ndarray:
     The bone's offset in its own frame is ``C_j^T direction_j length_j``; the transform carries
     it (this also holds for a bind pose adapted to a mesh, or one mapped to mesh space).
     """
-    C = skeleton.axis_matrices
-    local = np.einsum("jki,jk->ji", C, skeleton.directions * skeleton.lengths[:, None])
     W = np.asarray(world_from_joint)
-    return np.einsum("...jik,jk->...ji", W[..., :3, :3], local) + W[..., :3, 3]
+    return np.einsum("...jik,jk->...ji", W[..., :3, :3], bone_offsets(skeleton)) + W[..., :3, 3]
+
+
+def bone_offsets(skeleton: Skeleton) -> np.ndarray:
+    """(J, 3) each bone's end in its own frame: ``C_j^T direction_j length_j``."""
+    return np.einsum("jki,jk->ji", skeleton.axis_matrices, skeleton.directions * skeleton.lengths[:, None])
 
 
 def subtree(skeleton: Skeleton, joint: int) -> np.ndarray:

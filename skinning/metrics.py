@@ -323,6 +323,7 @@ def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: floa
 
     Raises MocapskinError for an unknown joint, or one without a parent bone of non-zero length.
     """
+    skeleton = binding.rig(skeleton)
     names = skeleton.names
     if tuple(binding.weights.joint_names) != tuple(names):
         raise MocapskinError("the binding's weights are not indexed by this skeleton's joints")
@@ -496,6 +497,7 @@ def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lb
     """Stream the table: one structured array of :data:`ROW_DTYPE` rows per chunk of frames
     (see :class:`Metrics` for the row kinds). Memory holds one chunk of skinned positions."""
     methods = _checked_methods(methods)
+    skeleton = binding.rig(skeleton)
     regions = joint_regions(skeleton, binding, joints, reach=reach)
     reference = mesh_reference(binding.mesh.vertices,
                                triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices))

@@ -39,8 +39,11 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
 
     ``normals``: None; True for per-vertex normals (:func:`vertex_normals`); or a pair
     ``(vertex_index (N,) int, rest_normals (N, 3))`` of normals each skinned with the influences
-    of its vertex (an OBJ's ``vn`` list; index -1 for a normal no corner uses).
+    of its vertex (an OBJ's ``vn`` list; index -1 for a normal no corner uses). With a binding,
+    the frames are played on its skeleton (:meth:`Binding.rig`: lengths fitted to the mesh).
     """
+    if binding is not None:
+        skeleton = binding.rig(skeleton)
     F = motion.n_frames
     if chunk_frames is None:
         chunk_frames = frames_per_chunk(binding.mesh.n_vertices) if binding is not None else 1024

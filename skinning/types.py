@@ -251,6 +251,9 @@ class Binding:
     up, facing, scale : str, int, float
         The mesh's up axis, facing (+1: +Z) and mesh units per skeleton unit (for views and
         millimetre figures).
+    skeleton : Skeleton or None
+        The skeleton the bind pose and the frames use: the parsed one with bone lengths fitted
+        to the mesh (the joint angles of the motion are played on it); None: the parsed one.
     """
 
     mesh: Mesh
@@ -261,3 +264,8 @@ class Binding:
     up: str = "y"
     facing: int = 1
     scale: float = 1.0
+    skeleton: Skeleton | None = None
+
+    def rig(self, parsed: Skeleton) -> Skeleton:
+        """The skeleton whose bones drive this binding: its own, else ``parsed``."""
+        return self.skeleton if self.skeleton is not None else parsed

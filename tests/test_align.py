@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skinning.align import aligned_bind_pose, estimate_alignment
+from skinning.align import aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.asfamc import load_amc, load_asf
 from skinning.bind import bind
 from skinning.deform import skin, skinning_transforms
@@ -28,8 +28,11 @@ def mesh_path(name):
     return path
 
 
-def outside_bones(skeleton, mesh, bind_world, names, samples=7):
-    """Bones of ``names`` with a sample point (5%..95% along the bone) outside the mesh."""
+def outside_bones(skeleton, mesh, alignment, names, samples=7):
+    """Bones of ``names`` with a sample point (5%..95% along the bone) outside the mesh, in the
+    bind pose of ``alignment`` (with its fitted lengths)."""
+    bind_world = aligned_bind_pose(skeleton, alignment)
+    skeleton = fitted_skeleton(skeleton, alignment)
     ends = bone_ends(skeleton, bind_world)
     tri = triangulate(mesh.face_offsets, mesh.face_vertices)
     bad = []
@@ -53,8 +56,7 @@ def test_sample_body_aligns_to_its_own_skeleton():
     assert abs(a.scale - 1.0) < 0.02
     assert np.abs(a.offset).max() < 0.01
     assert abs(a.arm_angle) < 3 and abs(a.leg_angle - 20) < 2
-    world = aligned_bind_pose(sk, a)
-    assert outside_bones(sk, mesh, world, LEGS + SPINE + ARMS) == []
+    assert outside_bones(sk, mesh, a, LEGS + SPINE + ARMS) == []
 
 
 @pytest.mark.parametrize("name,truth_height_units,unit_scale", [
@@ -107,24 +109,77 @@ def test_z_up_and_turned_meshes_are_recognised():
 def test_legs_and_spine_lie_inside_the_shared_meshes(name, subject):
     sk = load_asf(cmu_path(f"{subject}.asf"))
     mesh = load_mesh(mesh_path(name))
-    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
-    assert outside_bones(sk, mesh, world, LEGS + SPINE) == []
+    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), LEGS + SPINE) == []
 
 
 def test_arms_lie_inside_the_t_pose_mesh():
     sk = load_asf(cmu_path("09.asf"))
     mesh = load_mesh(mesh_path("quaternius_superhero_male_body.obj"))
-    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
-    assert outside_bones(sk, mesh, world, ARMS) == []
+    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), ARMS) == []
 
 
-@pytest.mark.xfail(strict=True, reason="makehuman's arms are shorter than CMU subject 07's at the height-based "
-                   "scale, so the humerus and radius cross the elbow's bend and leave the skin (open: issue 4 note)")
-def test_arms_lie_inside_the_a_pose_mesh():
+@pytest.mark.parametrize("subject", ["07", "09", "16", "131"])
+def test_arms_lie_inside_the_a_pose_mesh(subject):
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    mesh = load_mesh(mesh_path("makehuman_body.obj"))
+    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), ARMS) == []
+
+
+def test_asf_arm_lengths_leave_the_a_pose_arms():
+    """Why the arm lengths are fitted: with CMU subject 07's (1.2-1.5x makehuman's at the
+    height-based scale) the bones cross the bent elbow and end past the wrist."""
     sk = load_asf(cmu_path("07.asf"))
     mesh = load_mesh(mesh_path("makehuman_body.obj"))
-    world = aligned_bind_pose(sk, estimate_alignment(sk, mesh.vertices))
-    assert outside_bones(sk, mesh, world, ARMS) == []
+    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices, limbs="keep"), ARMS) != []
+
+
+def author_arm_joints(name):
+    """Elbow and wrist positions per side ("l", "r") from the rig the mesh's author made: for
+    makehuman the default .mhskel (a joint is the centroid of its marker vertices in base.obj),
+    for Quaternius the glTF skin's joint nodes (read by trimesh's scene graph)."""
+    if name == "makehuman_body.obj":
+        import json
+
+        rig = json.loads(mesh_path("makehuman_default.mhskel").read_text())
+        base = np.array([line.split()[1:4] for line in mesh_path("makehuman_base.obj").read_text().splitlines()
+                         if line.startswith("v ")], dtype=float)
+        joint = {n: base[idx].mean(0) for n, idx in rig["joints"].items()}
+        return {side: {"elbow": joint[rig["bones"][f"lowerarm01.{side.upper()}"]["head"]],
+                       "wrist": joint[rig["bones"][f"wrist.{side.upper()}"]["head"]]} for side in "lr"}
+    import trimesh
+
+    scene = trimesh.load(mesh_path("quaternius_superhero_male.glb"))
+    node = {n: scene.graph.get(frame_to=n)[0][:3, 3] for n in scene.graph.nodes}
+    return {side: {"elbow": node[f"lowerarm_{side}"], "wrist": node[f"hand_{side}"]} for side in "lr"}
+
+
+@pytest.mark.parametrize("name,subject", [("makehuman_body.obj", "07"), ("makehuman_body.obj", "16"),
+                                          ("quaternius_superhero_male_body.obj", "09"),
+                                          ("quaternius_superhero_male_body.obj", "131")])
+def test_fitted_elbows_and_wrists_match_the_authors_rigs(name, subject):
+    """The fitted arm reaches the elbow and wrist joints of the mesh author's own skeleton, an
+    independent reference: within 3 % of the height (5 cm; measured 0.5-2.5 %). The ASF lengths
+    put the CMU wrist 4.7-14 % of the height away (past the makehuman wrist, at its fingertips)."""
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    mesh = load_mesh(mesh_path(name))
+    height = np.ptp(mesh.vertices[:, 1])
+    truth = author_arm_joints(name)
+    fitted = {}
+    for limbs in ("fit", "keep"):
+        a = estimate_alignment(sk, mesh.vertices, limbs=limbs)
+        rig = fitted_skeleton(sk, a)
+        world = aligned_bind_pose(sk, a)
+        for side in "lr":
+            elbow = world[rig.index(f"{side}radius"), :3, 3]
+            wrist = world[rig.index(f"{side}hand"), :3, 3]
+            errors = [np.linalg.norm(elbow - truth[side]["elbow"]) / height,
+                      np.linalg.norm(wrist - truth[side]["wrist"]) / height]
+            print(name, subject, limbs, side, np.round(errors, 3))
+            if limbs == "fit":
+                assert max(errors) < 0.03
+                fitted[side] = errors[1]
+            else:
+                assert errors[1] > max(0.04, 2 * fitted[side])
 
 
 def edge_stretch(mesh, points):
@@ -138,7 +193,7 @@ def edge_stretch(mesh, points):
     return np.abs(length / rest - 1)
 
 
-STRETCH_BOUND = 2.5
+STRETCH_BOUND = 2.0
 
 
 @pytest.mark.slow
@@ -149,10 +204,10 @@ STRETCH_BOUND = 2.5
 def test_binding_quality_edge_stretch(name, subject, clip):
     """99.9th percentile of edge stretch with LBS over a walk and a run.
 
-    The bound, 2.5, separates a working binding from a broken one by measurement: rigid
-    nearest-bone binding (skin torn at every joint, visibly broken) gives 3.8-6.5 on these clips
-    and meshes; the default binding gives 1.2-2.1, its worst edges being at the hands and
-    armpits, where the mesh's proportions differ most from the CMU skeleton's.
+    The bound, 2.0, separates a working binding from a broken one by measurement: rigid
+    nearest-bone binding (skin torn at every joint, visibly broken) gives 2.6-6.2 on these clips
+    and meshes; the default binding (arm lengths fitted) gives 0.9-1.6; with the ASF's arm
+    lengths it gave 1.2-2.1, its worst edges at the hands.
     """
     sk = load_asf(cmu_path(f"{subject}.asf"))
     motion = load_amc(cmu_path(f"{clip}.amc"), sk).frames_between(step=2)
@@ -160,7 +215,7 @@ def test_binding_quality_edge_stretch(name, subject, clip):
     scores = {}
     for weights in ("projection", "nearest"):
         b = bind(sk, mesh, weights=weights)
-        world = b.mesh_from_skeleton @ motion_world(sk, motion)[0]
+        world = b.mesh_from_skeleton @ motion_world(b.rig(sk), motion)[0]
         points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights,
                          skinning_transforms(world, b.bind_world))
         scores[weights] = float(np.quantile(edge_stretch(mesh, points), 0.999))

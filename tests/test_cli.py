@@ -24,13 +24,14 @@ def test_parse_and_export_npz(tmp_path):
     result = run("parse", ASF, WALK, "--frames", "10:100:5", "export", "npz", out)
     assert result.exit_code == 0, result.output
     data = np.load(out, allow_pickle=False)
-    assert set(data.files) == {"joint_names", "parents", "joint_world", "bind_world", "frame_numbers", "fps",
-                               "length_unit"}
+    assert set(data.files) == {"joint_names", "parents", "bone_lengths", "joint_world", "bind_world",
+                               "frame_numbers", "fps", "length_unit"}
     sk = load_asf(ASF)
     motion = load_amc(WALK, sk).frames_between(10, 100, 5)
     assert data["frame_numbers"].tolist() == list(range(10, 100, 5))
     assert data["joint_names"].tolist() == list(sk.names)
     assert data["parents"].dtype == np.int64 and data["parents"][0] == -1
+    np.testing.assert_array_equal(data["bone_lengths"], sk.lengths)       # no mesh: the ASF's lengths
     assert data["joint_world"].shape == (18, 31, 4, 4) and data["joint_world"].dtype == np.float64
     np.testing.assert_array_equal(data["joint_world"], motion_world(sk, motion)[0])
     np.testing.assert_array_equal(data["bind_world"], bind_pose(sk)[0])

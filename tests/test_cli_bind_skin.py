@@ -56,6 +56,31 @@ def test_bind_skin_export_writes_the_mesh_arrays(default):
     assert default["joint_names"].tolist()[0] == "root"
 
 
+def test_frames_play_on_the_fitted_bone_lengths(default, tmp_path):
+    """With a mesh the frames use the bone lengths fitted to it (exported as bone_lengths): every
+    joint starts where its parent's bone of that length ends, the joint angles are the parse
+    stage's, and only the arm bones differ from the ASF's."""
+    from skinning.asfamc import load_asf
+
+    sk = load_asf(ASF)
+    lengths, world = default["bone_lengths"], default["joint_world"]
+    scale = np.linalg.norm(world[0, 0, :3, 0])                       # the alignment's uniform scale
+    parents = default["parents"]
+    for j in range(1, 31):
+        p = parents[j]
+        if p > 0:
+            np.testing.assert_allclose(np.linalg.norm(world[:, j, :3, 3] - world[:, p, :3, 3], axis=1),
+                                       scale * lengths[p], rtol=1e-9)
+    changed = {sk.names[j] for j in np.flatnonzero(np.abs(lengths - sk.lengths) > 1e-12)}
+    assert changed and all(n[1:] in ("humerus", "radius", "wrist", "hand", "fingers", "thumb") for n in changed)
+    plain = export(tmp_path / "keep.npz", bind=("--limbs", "keep"))
+    np.testing.assert_array_equal(plain["bone_lengths"], sk.lengths)
+    # Relative rotations parent -> child are the motion's, whatever the lengths.
+    relative = np.linalg.inv(world[:, parents[1:], :3, :3]) @ world[:, 1:, :3, :3]
+    plain_relative = np.linalg.inv(plain["joint_world"][:, parents[1:], :3, :3]) @ plain["joint_world"][:, 1:, :3, :3]
+    np.testing.assert_allclose(relative, plain_relative, atol=1e-9)
+
+
 def reference_lbs(rest, joints, weights, joint_world, bind_world):
     """v' = sum_k w_k T_k v per vertex, T_j = joint_world_j @ inv(bind_world_j): (F, V, 3) float64."""
     transforms = joint_world @ np.linalg.inv(bind_world)[None]             # F x J x 4 x 4

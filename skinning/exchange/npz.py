@@ -37,11 +37,12 @@ from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open
 
 
-def skeleton_arrays(names, parents, joint_world, bind_world, frame_numbers, fps, length_unit) -> dict:
+def skeleton_arrays(names, parents, joint_world, bind_world, frame_numbers, fps, length_unit, lengths) -> dict:
     """The parse stage's npz arrays, with the documented dtypes (see the module table)."""
     return {
         "joint_names": np.asarray(names, dtype=str),
         "parents": np.asarray(parents, dtype=np.int64),
+        "bone_lengths": np.asarray(lengths, dtype=np.float64),
         "joint_world": np.asarray(joint_world, dtype=np.float64),
         "bind_world": np.asarray(bind_world, dtype=np.float64),
         "frame_numbers": np.asarray(frame_numbers, dtype=np.int64),
