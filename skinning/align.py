@@ -20,7 +20,15 @@ Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
 * arm angle: from each shoulder joint to the centroid of the far end of that arm's vertices,
   degrees below horizontal; leg angle: from each hip joint to the centroid of that leg's ankle
   region, degrees outward from vertical. The bind pose rotates each arm and leg subtree about
-  its shoulder or hip to those angles.
+  its shoulder or hip to those angles; then each limb bone is aimed at the mesh (``aims``);
+* arm lengths (``limbs="fit"``): the arm's centreline is traced from the shoulder to the
+  fingertip (centroids of the skin on spheres about the shoulder, :func:`_trace_limb`); the
+  wrist is its narrowest point before the hand widens, the elbow the point dividing
+  shoulder-wrist in the skeleton's own upper-arm : forearm ratio, the fingertip the trace's end.
+  The arm bones are scaled to reach them and the motion is played on those lengths (its joint
+  angles kept: the reach changes). At the height-based scale CMU arms are 1.2-1.6x as long as
+  the shared meshes' and their hands (``hand`` + ``fingers``) a third to a half as long, so with
+  the ASF lengths the elbow and wrist land past the mesh's and the bones leave an A-pose arm.
 """
 
 from __future__ import annotations
