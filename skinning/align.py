@@ -339,15 +339,19 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> t
     return tuple(aims), tuple(lengths)
 
 
-#: Arm tracing: shell step and the radius about the predicted centre that keeps the trace on the
-#: arm (not the torso or a thigh beside it), as fractions of the mesh height.
+#: Arm tracing, as fractions of the mesh height: the step between spheres, their shells' half
+#: width, and the radius about the predicted centre that keeps the trace on the arm (not the
+#: torso or a thigh beside it).
 TRACE_STEP = 0.01
+TRACE_WIDTH = 0.01
 TRACE_RADIUS = 0.06
+HEADING_STEPS = 2
 #: The wrist is sought on the trace between these fractions of its length from the shoulder.
 WRIST_WINDOW = (0.45, 0.9)
-#: Fitted factors outside these ranges mean the trace went astray: the ASF lengths are kept.
+#: Fitted arm factors (of the ASF's lengths) or a hand length (wrist to fingertip, of the height;
+#: people: about 0.11) outside these ranges mean the trace went astray: the ASF lengths are kept.
 ARM_FACTORS = (0.5, 2.0)
-HAND_FACTORS = (0.5, 4.0)
+HAND_LENGTH = (0.04, 0.2)
 
 
 def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height: float) -> tuple:
@@ -357,21 +361,22 @@ def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height:
     Returns (centres (n, 3): the start first, spreads (n - 1,): the largest standard deviation of
     each sphere's vertices about their centroid, the cross-section's half-width).
     """
-    step, near = TRACE_STEP * height, TRACE_RADIUS * height
+    step, width, near = TRACE_STEP * height, TRACE_WIDTH * height, TRACE_RADIUS * height
     dist = np.linalg.norm(P - start, axis=1)
     centres, spreads = [np.asarray(start, dtype=np.float64)], []
     heading = direction / np.linalg.norm(direction)
-    r = 4 * step
+    r = 0.04 * height
     while r < height:
         last = centres[-1]
         predicted = last + heading * max(r - np.linalg.norm(last - start), step)
-        ring = P[(np.abs(dist - r) < step) & (np.linalg.norm(P - predicted, axis=1) < near)]
+        ring = P[(np.abs(dist - r) < width) & (np.linalg.norm(P - predicted, axis=1) < near)]
         if len(ring) < 3:
             break
         centre = ring.mean(0)
-        if len(centres) > 2:
-            heading = centre - centres[-2]
-            heading = heading / np.linalg.norm(heading)
+        if len(centres) > HEADING_STEPS:                      # heading over a baseline, not one step
+            back = centre - centres[-HEADING_STEPS]
+            if np.linalg.norm(back) > 0:
+                heading = back / np.linalg.norm(back)
         X = ring - centre
         spreads.append(np.sqrt(max(np.linalg.eigvalsh(X.T @ X / len(X))[-1], 0.0)))
         centres.append(centre)
@@ -420,9 +425,10 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, direction, s: float, heigh
     elbow = candidates[e]
     k_arm = np.linalg.norm(elbow - start) / (s * upper)
     k_fore = np.linalg.norm(wrist - elbow) / (s * fore)
-    k_hand = np.linalg.norm(tip - wrist) / (s * (length["hand"] + length["fingers"]))
+    hand = np.linalg.norm(tip - wrist)
+    k_hand = hand / (s * (length["hand"] + length["fingers"]))
     if not (ARM_FACTORS[0] < min(k_arm, k_fore) and max(k_arm, k_fore) < ARM_FACTORS[1]
-            and HAND_FACTORS[0] < k_hand < HAND_FACTORS[1]):
+            and HAND_LENGTH[0] * height < hand < HAND_LENGTH[1] * height):
         return []
     factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
                "thumb": k_hand}

@@ -182,6 +182,32 @@ def test_fitted_elbows_and_wrists_match_the_authors_rigs(name, subject):
                 assert errors[1] > max(0.04, 2 * fitted[side])
 
 
+@pytest.mark.parametrize("name,subject,rounds", [("quaternius_superhero_male_body.obj", "09", 2),
+                                                 ("makehuman_body.obj", "07", 1)])
+def test_arm_fit_does_not_depend_on_the_mesh_density(name, subject, rounds):
+    """The same surface with 4x or 16x the vertices (trimesh's midpoint subdivision, so the
+    vertex density varies over the surface) gives the same fit: arm lengths within 5 % (hands,
+    ended by the last sphere's centroid at the fingertip, within 10 %), fitted elbows and wrists
+    within 1 % of the height."""
+    import trimesh
+
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    mesh = load_mesh(mesh_path(name))
+    vertices, faces = mesh.vertices, triangulate(mesh.face_offsets, mesh.face_vertices)
+    for _ in range(rounds):
+        vertices, faces = trimesh.remesh.subdivide(vertices, faces)
+    height = np.ptp(mesh.vertices[:, 1])
+    fits = [estimate_alignment(sk, v) for v in (mesh.vertices, vertices)]
+    assert [n for n, _, _ in fits[0].lengths] == [n for n, _, _ in fits[1].lengths] != []
+    for (name_, _, dense), (_, _, plain) in zip(fits[1].lengths, fits[0].lengths):
+        assert abs(dense / plain - 1) < (0.1 if name_[1:] in ("hand", "fingers", "thumb") else 0.05), name_
+    joints = []
+    for a in fits:
+        rig, world = fitted_skeleton(sk, a), aligned_bind_pose(sk, a)
+        joints.append(world[[rig.index(n) for n in ("lradius", "lhand", "rradius", "rhand")], :3, 3])
+    assert np.linalg.norm(joints[1] - joints[0], axis=1).max() < 0.01 * height
+
+
 def edge_stretch(mesh, points):
     """|len / len_rest - 1| over all frames and the mesh's edges longer than 10 % of the median
     edge (marching-cubes slivers of micrometres would dominate a relative measure)."""
