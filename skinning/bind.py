@@ -34,8 +34,8 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
     smooth : int
         Rounds of smoothing over mesh edges after computing (not after loading) weights; the
-        default 2 halves the largest weight jump across an edge (1.0 -> 0.5-0.6 on the shared
-        meshes) where a bone's box ends.
+        default 2 nearly halves the largest weight jump across an edge (0.82-0.91 -> 0.46-0.49
+        on the shared meshes) where a bone's box ends.
     """
     if align not in ("auto", "none"):
         raise MocapskinError(f"--align must be auto or none, not {align!r}")

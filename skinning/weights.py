@@ -14,7 +14,10 @@ The paper's method (its section 2.3), made precise:
   around the bone's start and falling back over ``[1 - blend, 1 + blend]`` around its end, so at
   every joint the parent's weight fades into the child's; across the bone, it fades out linearly
   over the outer ``margin`` part of the box so that the box's wall does not cut the skin;
-* a vertex outside every box goes wholly to its **nearest bone**;
+* a vertex outside every box goes wholly to its **nearest bone**, and whatever the boxes leave
+  of a vertex's unit weight (at a box's fringe, or in the gap in front of a bent joint where the
+  projection falls past one bone's end and before the next one's start) goes to the nearest bone
+  too, so weights stay continuous where a vertex leaves the boxes;
 * at most K influences per vertex (the largest), rows normalised to 1, sorted by decreasing
   weight.
 
@@ -90,7 +93,6 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
     _check_k(max_influences)
     bones = bone_segments(starts, ends)
     dist, t = segment_distances(vertices, starts[bones], ends[bones])           # V x B
-    nearest = np.argmin(dist, axis=1)
     # A bone's own vertices: those nearest to it, ties included on both sides (vertices between
     # a bone's end and the next bone's start are equidistant; argmin alone would hand them to
     # one side by rounding noise and break the symmetry of a symmetric body).
@@ -107,13 +109,16 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
     box = radius * (1 + margin)
     radial = np.clip((box - across) / (radius * margin), 0, 1)
     dense_b = along * radial                                                     # V x B
+    # What the boxes leave of a vertex's unit weight goes to its nearest bone: a vertex outside
+    # every box is wholly the nearest bone's, and one at a box's fringe fades into it (rather than
+    # being renormalised onto a bone it barely touches: in front of a bent neck, say, the chin
+    # lies past the lower neck's end and before the upper neck's start).
+    # Equally nearest bones (ties, as above) share it, which keeps a symmetric body's weights symmetric.
+    rest = np.maximum(1.0 - dense_b.sum(axis=1), 0.0) / own.sum(axis=1)
+    dense_b += own * rest[:, None]
     dense = np.zeros((len(vertices), len(joint_names)))
     dense[:, bones] = dense_b
     joints, weights = truncate(dense, max_influences)
-    empty = weights[:, 0] <= 0
-    joints[empty, 0] = bones[nearest[empty]]
-    weights[empty] = 0.0
-    weights[empty, 0] = 1.0
     return SkinWeights(joints=joints, weights=weights, joint_names=tuple(joint_names))
 
 

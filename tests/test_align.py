@@ -219,7 +219,7 @@ def edge_stretch(mesh, points):
     return np.abs(length / rest - 1)
 
 
-STRETCH_BOUND = 2.0
+STRETCH_BOUND = 1.8
 
 
 @pytest.mark.slow
@@ -230,10 +230,11 @@ STRETCH_BOUND = 2.0
 def test_binding_quality_edge_stretch(name, subject, clip):
     """99.9th percentile of edge stretch with LBS over a walk and a run.
 
-    The bound, 2.0, separates a working binding from a broken one by measurement: rigid
+    The bound, 1.8, separates a working binding from a broken one by measurement: rigid
     nearest-bone binding (skin torn at every joint, visibly broken) gives 2.6-6.2 on these clips
-    and meshes; the default binding (arm lengths fitted) gives 0.9-1.6; with the ASF's arm
-    lengths it gave 1.2-2.1, its worst edges at the hands.
+    and meshes; the default binding gives 0.9-1.3, its worst edges at the fingers. Before the
+    arm lengths were fitted it gave 1.2-2.1 (hands), and before a box's leftover weight went to
+    the nearest bone 1.55 on makehuman's walk (a chin pulled onto a clavicle).
     """
     sk = load_asf(cmu_path(f"{subject}.asf"))
     motion = load_amc(cmu_path(f"{clip}.amc"), sk).frames_between(step=2)

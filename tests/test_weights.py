@@ -2,8 +2,8 @@
 paper's projection gradient on a hand-built chain, weight files and smoothing.
 
 Measured on the bundled sample (samples/sample.asf bound to samples/body.obj, 16,478 vertices):
-the largest weight jump across a mesh edge is 1.0 without smoothing and 0.49-0.52 with the
-default 2 rounds.
+the largest weight jump across a mesh edge is 0.57 without smoothing and 0.39 with the default
+2 rounds (1.0 and 0.49-0.52 before a box's leftover weight went to the nearest bone).
 """
 
 from __future__ import annotations
@@ -198,14 +198,15 @@ def largest_edge_jump(w: SkinWeights, edges: np.ndarray) -> float:
 
 
 def test_default_weights_are_smooth_across_edges():
-    """Bound 0.65: measured 0.49-0.52 with the default 2 rounds (1.0 without smoothing, where a
-    bone's box wall or the nearest-bone fallback cuts between two vertices; each round averages a
-    vertex half with its neighbours, so two rounds roughly halve such a step)."""
+    """Bound 0.5: measured 0.39 with the default 2 rounds (0.57 without smoothing, where a
+    bone's box fringe meets the nearest-bone fallback between two vertices; each round averages
+    a vertex half with its neighbours, which lowers such a step; a box wall cutting the skin
+    without the fade gives 1.0)."""
     _, _, _, edges = sample()
     smoothed = largest_edge_jump(sample_binding().weights, edges)
     raw = largest_edge_jump(sample_binding("projection", 0).weights, edges)
-    assert smoothed < 0.65
-    assert smoothed < raw - 0.15
+    assert smoothed < 0.5
+    assert smoothed < raw - 0.1
 
 
 # ----------------------------------------------------------------- the paper's method by hand
@@ -267,6 +268,35 @@ def test_chain_blend_is_linear_anywhere_in_the_zone(t, joint, angle, across):
     child = np.clip((t + W.BLEND) / (2 * W.BLEND), 0, 1)
     assert weight_of(w, first, CHAIN[joint + 1]) == pytest.approx(child, abs=1e-9)
     assert weight_of(w, first, CHAIN[joint]) == pytest.approx(1 - child, abs=1e-9)
+
+
+def rings(start, end, radius, step=0.05, n=16):
+    """Vertices on rings of ``radius`` around the segment start -> end (a tube)."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    axis = (end - start) / np.linalg.norm(end - start)
+    u = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    along = np.arange(0, np.linalg.norm(end - start) + 1e-9, step)
+    return (start + along[:, None, None] * axis
+            + radius * (np.cos(a)[None, :, None] * u + np.sin(a)[None, :, None] * v)).reshape(-1, 3)
+
+
+def test_a_vertex_at_a_box_fringe_keeps_its_nearest_bone():
+    """Outside a bent joint (A up, B forward) a vertex projects past A's end and before B's
+    start, so neither box holds it; a far bone C's box fringe does (radial weight 0.4). The
+    remaining 0.6 goes to its nearest bone (A's end = B's start) instead of all of it going to C
+    by renormalisation (which pulled makehuman's chin onto a clavicle)."""
+    names = ("root", "A", "B", "C")
+    starts = np.array([[0.0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 1.9, -1]])
+    ends = np.array([[0.0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 1.9, 0.5]])
+    tubes = [rings(starts[1], ends[1], 0.3), rings(starts[2], ends[2], 0.3), rings(starts[3], ends[3], 0.5)]
+    vertex = np.array([[0, 1.25, -0.25]])         # 0.354 from the joint, 0.65 = 1.3 radii from C
+    w = W.dense_weights(W.projection_weights(np.concatenate(tubes + [vertex]), starts, ends, names))[-1]
+    # C: along its middle (t = 0.5), radial fade (1.5 r - 1.3 r) / (0.5 r) = 0.4.
+    assert w[3] == pytest.approx(0.4, abs=1e-9)
+    assert w[1] + w[2] == pytest.approx(0.6, abs=1e-9)
 
 
 def test_nearest_weights_on_the_chain():
