@@ -193,9 +193,9 @@ Examples:
               help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
 @click.option("--leg-angle", type=Finite(min=-45, max=90), default=None, metavar="DEG",
               help="Legs in the bind pose, degrees outward from vertical (default: measured; CMU rest 20).")
-@click.option("--limbs", type=click.Choice(["fit", "keep"]), default="fit", show_default=True,
-              help="fit: scale the arm bones to the mesh's elbows, wrists and fingertips and play the motion "
-                   "on those lengths (with --align auto and a measured arm angle); keep: the ASF's lengths.")
+@click.option("--limbs", type=click.Choice(["fit", "keep"]), default=None,
+              help="fit (default with --align auto): scale the arm bones to the mesh's elbows, wrists and "
+                   "fingertips and play the motion on those lengths; keep (default with --align none): the ASF's.")
 @click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
               help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
                    "or a weight file written by --save-weights.")
@@ -223,7 +223,7 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
             click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
                        err=True)
         if save_weights:
-            write_weights(save_weights, binding.weights)
+            write_weights(save_weights, binding.weights, binding.rig(state.skeleton).lengths)
         return state.with_binding(binding, mesh)
 
     return stage

@@ -23,12 +23,13 @@ Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
   its shoulder or hip to those angles; then each limb bone is aimed at the mesh (``aims``);
 * arm lengths (``limbs="fit"``): the arm's centreline is traced from the shoulder to the
   fingertip (centroids of the skin on spheres about the shoulder, :func:`_trace_limb`); the
-  wrist is its narrowest point before the hand widens, the elbow the point dividing
-  shoulder-wrist in the skeleton's own upper-arm : forearm ratio, the fingertip the trace's end.
-  The arm bones are scaled to reach them and the motion is played on those lengths (its joint
-  angles kept: the reach changes). At the height-based scale CMU arms are 1.2-1.6x as long as
-  the shared meshes' and their hands (``hand`` + ``fingers``) a third to a half as long, so with
-  the ASF lengths the elbow and wrist land past the mesh's and the bones leave an A-pose arm.
+  wrist is the far end of its narrowest stretch, the elbow the point dividing shoulder-wrist in
+  the skeleton's own upper-arm : forearm ratio, the fingertip the trace's end. The arm bones are
+  scaled to reach them and aimed at them, and the motion is played on those lengths (its joint
+  angles kept: the reach changes). At the height-based scale CMU arms are 1.15-1.5x as long as
+  the shared meshes' and their hands (``hand`` + ``fingers``) 0.3-0.42 as long, so with the ASF
+  lengths the elbow and wrist land past the mesh's and the bones leave an A-pose arm. A fit that
+  is not plausible for both arms is refused (:func:`_agreed`), the reason kept in ``fit_note``.
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ class Alignment:
         Bone lengths fitted to the mesh (skeleton units) and their factor of the ASF's length:
         they replace the ASF's in the bind pose and in every frame (see :func:`fitted_skeleton`);
         empty: the ASF's lengths.
+    fit_note : str
+        Why the arm lengths were not fitted although asked to ("" when they were, or were not asked).
     """
 
     up: str = "y"
@@ -95,6 +98,7 @@ class Alignment:
     leg_angle: float | None = None
     aims: tuple = ()
     lengths: tuple = ()
+    fit_note: str = ""
 
     @property
     def mesh_from_skeleton(self) -> np.ndarray:
@@ -112,13 +116,16 @@ class Alignment:
         facing = "facing as the skeleton" if self.facing > 0 else "turned 180 deg to face as the skeleton"
         text = (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
-        return text + (f", {self.fitted}" if self.lengths else "")
+        if self.lengths:
+            return f"{text}, {self.fitted}"
+        return f"{text}, ASF arm lengths ({self.fit_note})" if self.fit_note else text
 
     @property
     def fitted(self) -> str:
-        """The fitted lengths as factors of the ASF's: "arms x0.80, hands x2.10" (means of both sides)."""
+        """The fitted lengths as factors of the ASF's, means of both sides: "upper arms x0.66,
+        forearms x0.67, hands x2.63" ("ASF arm lengths" when none were fitted)."""
         if not self.lengths:
-            return "ASF limb lengths"
+            return "ASF arm lengths"
         parts = []
         for label, bones in (("upper arms", ("humerus",)), ("forearms", ("radius", "wrist")),
                              ("hands", ("hand", "fingers", "thumb"))):
@@ -131,10 +138,15 @@ class Alignment:
 def fitted_skeleton(skeleton: Skeleton, alignment: Alignment) -> Skeleton:
     """``skeleton`` with the bone lengths of ``alignment.lengths``: the skeleton that the bind pose
     and the frames of this alignment use (the skeleton itself when nothing was fitted)."""
-    if not alignment.lengths:
+    return _with_lengths(skeleton, alignment.lengths)
+
+
+def _with_lengths(skeleton: Skeleton, fitted) -> Skeleton:
+    """``skeleton`` with the (bone, length, factor) entries of ``fitted`` as its bone lengths."""
+    if not fitted:
         return skeleton
     lengths = np.array(skeleton.lengths, dtype=np.float64)
-    for name, length, _ in alignment.lengths:
+    for name, length, _ in fitted:
         lengths[skeleton.index(name)] = length
     return replace(skeleton, lengths=lengths)
 
@@ -254,11 +266,19 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     o_mesh = o @ (_TURN if facing < 0 else np.eye(3)) @ _CANONICAL[up] if offset is None else np.asarray(offset, float)
     chains = tuple(c for c in _CHAINS if (auto_leg or "femur" not in c[0] and "tibia" not in c[0])
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
-    fit = limbs == "fit" and auto_arm
-    aims, lengths = _aim_limbs(P, skeleton, adapted_bind_pose(skeleton, arm, leg), s, o, height, chains,
-                               fit) if aim else ((), ())
-    if aims:   # report the angles the limbs ended with: the upper arm's, and hip to ankle
-        fitted = fitted_skeleton(skeleton, Alignment(lengths=lengths))
+    pose = adapted_bind_pose(skeleton, arm, leg)
+    fit = limbs == "fit" and aim and arm is not None and all(side + b in skeleton.names for side in "lr"
+                                                              for b in ARM_BONES)
+    aims, fits = _aim_limbs(P, skeleton, pose, s, o, height, chains, arm if fit and auto_arm else None) \
+        if aim else ((), {})
+    if fit and not auto_arm:              # a pinned arm angle: fit along the pinned arms (not aimed)
+        for name in ARMS:
+            fits[name] = _fit_arm(P, skeleton, name, s * pose[skeleton.index(name), :3, 3] + o, arm, s, height)
+    lengths, fit_note = _agreed(fits) if fit else ((), "")
+    if fits and not lengths and auto_arm:   # the fit was refused: aim the arms with the ASF lengths
+        aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
+    if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
+        fitted = _with_lengths(skeleton, lengths)
         final = adapted_bind_pose(fitted, arm, leg)
         for name, direction in aims:
             final = _turn_subtree(fitted, final, skeleton.index(name), np.asarray(direction))
@@ -266,13 +286,14 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         leg = _limb_angles(fitted, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
-                     aims=aims, lengths=lengths)
+                     aims=aims, lengths=lengths, fit_note=fit_note)
 
 
 #: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
+#: A hand (reach ()) is aimed only at a fitted arm's fingertip.
 _CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)),
-           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")),
-           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")))
+           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")), ("lhand", ()),
+           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")), ("rhand", ()))
 #: The shoulder joint sits this far (fraction of the height) below the top of the skin above it.
 SHOULDER_DEPTH = 0.035
 
@@ -287,15 +308,17 @@ def _limb_angles(skeleton, world, roots, tips, vertical) -> float:
     return float(np.degrees(np.mean(angles)))
 
 
-def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> tuple:
+def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None) -> tuple:
     """Aim each limb bone (in order down the chain) at the centroid of the mesh vertices on a
     sphere around its start, at the radius of the far end: the limb's cross-section there.
-    With ``fit``, each arm's bone lengths are first fitted (:func:`_fit_arm`) once its shoulder
-    is placed.
+    With ``fit_angle`` (the arms' angle below horizontal), each arm's bone lengths are first
+    fitted (:func:`_fit_arm`) once its shoulder is placed, and the arm is aimed with them.
 
-    Returns (aims, lengths): the (bone, direction) pairs and the fitted (bone, length, factor).
+    Returns (aims, fits): the (bone, direction) pairs, and per fitted arm root the result of
+    :func:`_fit_arm`; a fitted arm's humerus, radius and hand are aimed at its located elbow,
+    wrist and fingertip.
     """
-    aims, lengths = [], []
+    aims, fits, targets = [], {}, {}
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
     for name, reach_bones in chains:
         if name not in skeleton.names:
@@ -303,6 +326,19 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> t
         j = skeleton.index(name)
         side = 1.0 if name.startswith("l") else -1.0
         start = s * world[j, :3, 3] + o
+        if fit_angle is not None and name in ARMS:
+            fits[name] = _fit_arm(P, skeleton, name, start, fit_angle, s, height)
+            fitted, _, located = fits[name]
+            if fitted:
+                skeleton = _with_lengths(skeleton, fitted)
+                world = _relink(skeleton, world)
+                targets.update(located)
+        if name in targets or reach_bones == ():     # a fitted arm: aim at its located joints
+            if name in targets:
+                direction = targets[name] - start
+                aims.append((name, direction / np.linalg.norm(direction)))
+                world = _turn_subtree(skeleton, world, j, direction)
+            continue
         if reach_bones is None:                        # clavicle: put the shoulder inside the arm's root
             end = s * bone_ends(skeleton, world)[j] + o
             column = P[np.abs(P[:, 0] - end[0]) < 0.01 * height]
@@ -318,12 +354,6 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> t
             continue
         current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
         current = current / np.linalg.norm(current)
-        if fit and name in ARMS:
-            fitted = _fit_arm(P, skeleton, name, start, current, s, height)
-            lengths.extend(fitted)
-            if fitted:
-                skeleton = fitted_skeleton(skeleton, Alignment(lengths=tuple(fitted)))
-                world = _relink(skeleton, world)
         radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
         dist = np.linalg.norm(P - start, axis=1)
         ahead = (P - start) @ current
@@ -336,7 +366,7 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> t
         direction = P[shell].mean(0) - start
         aims.append((name, direction / np.linalg.norm(direction)))
         world = _turn_subtree(skeleton, world, j, direction)
-    return tuple(aims), tuple(lengths)
+    return tuple(aims), fits
 
 
 #: Arm tracing, as fractions of the mesh height: the step between spheres, their shells' half
@@ -345,35 +375,60 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit=False) -> t
 TRACE_STEP = 0.01
 TRACE_WIDTH = 0.01
 TRACE_RADIUS = 0.06
+#: The farthest a traced limb reaches from its start (fraction of the height).
+TRACE_REACH = 0.6
+#: The trace keeps the given direction out to HEADING_FROM (fraction of the height: past the
+#: armpit, where the torso beside the arm would pull it in), then follows its centres, the
+#: heading measured over HEADING_STEPS steps (one step is too noisy).
+HEADING_FROM = 0.12
 HEADING_STEPS = 2
-#: The wrist is sought on the trace between these fractions of its length from the shoulder.
+#: The trace stops when its centre comes back this far toward the midline (fraction of the
+#: height): it has left the arm for the torso, or the hand curls back.
+TRACE_RETURN = 0.03
+#: The wrist is sought on the trace between these fractions of its length from the shoulder; it
+#: is the far end of the narrowest stretch (cross-sections within WRIST_FLAT of the narrowest),
+#: where the hand starts to widen, which the hand must do by HAND_WIDENS.
 WRIST_WINDOW = (0.45, 0.9)
-#: Fitted arm factors (of the ASF's lengths) or a hand length (wrist to fingertip, of the height;
-#: people: about 0.11) outside these ranges mean the trace went astray: the ASF lengths are kept.
-ARM_FACTORS = (0.5, 2.0)
-HAND_LENGTH = (0.04, 0.2)
+WRIST_FLAT = 0.1
+HAND_WIDENS = 1.3
+#: Plausible figures, as fractions of the mesh height (people: shoulder to wrist about 0.3, wrist
+#: to fingertip about 0.11); a fit outside them, or one whose arms disagree by more than
+#: ARM_AGREEMENT, is refused and the ASF lengths are kept.
+ARM_REACH = (0.18, 0.42)
+HAND_LENGTH = (0.05, 0.16)
+ARM_AGREEMENT = 0.2
+#: The bones of an arm below the clavicle (without the side's l/r): fitted together.
+ARM_BONES = ("humerus", "radius", "wrist", "hand", "fingers", "thumb")
 
 
-def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height: float) -> tuple:
+def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height: float, side: float = 0.0) -> tuple:
     """Follow a limb from ``start`` along ``direction``: on spheres about ``start`` of growing
-    radius, the centroid of the vertices near the predicted centre, until none are left.
+    radius, the centroid of the vertices near the predicted centre, until none are left or (for
+    ``side`` +1/-1, the limb's side along X) the centre turns back toward the midline.
 
     Returns (centres (n, 3): the start first, spreads (n - 1,): the largest standard deviation of
     each sphere's vertices about their centroid, the cross-section's half-width).
     """
     step, width, near = TRACE_STEP * height, TRACE_WIDTH * height, TRACE_RADIUS * height
     dist = np.linalg.norm(P - start, axis=1)
+    reach = dist < TRACE_REACH * height                  # one cut instead of a full scan per sphere
+    P, dist = P[reach], dist[reach]
     centres, spreads = [np.asarray(start, dtype=np.float64)], []
     heading = direction / np.linalg.norm(direction)
+    furthest = 0.0
     r = 0.04 * height
-    while r < height:
+    while r < TRACE_REACH * height:
         last = centres[-1]
         predicted = last + heading * max(r - np.linalg.norm(last - start), step)
         ring = P[(np.abs(dist - r) < width) & (np.linalg.norm(P - predicted, axis=1) < near)]
         if len(ring) < 3:
             break
         centre = ring.mean(0)
-        if len(centres) > HEADING_STEPS:                      # heading over a baseline, not one step
+        lateral = side * (centre[0] - start[0])
+        if side and lateral < furthest - TRACE_RETURN * height:
+            break
+        furthest = max(furthest, lateral)
+        if r > HEADING_FROM * height and len(centres) > HEADING_STEPS:   # over a baseline, not one step
             back = centre - centres[-HEADING_STEPS]
             if np.linalg.norm(back) > 0:
                 heading = back / np.linalg.norm(back)
@@ -385,8 +440,9 @@ def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height:
 
 
 def _locate_wrist(centres: np.ndarray, spreads: np.ndarray) -> int | None:
-    """Index into ``centres`` of the wrist: the narrowest cross-section in :data:`WRIST_WINDOW`
-    of the trace, provided the hand beyond it is at least 30 % wider; None when it is not."""
+    """Index into ``centres`` of the wrist: past the narrowest cross-section in
+    :data:`WRIST_WINDOW` of the trace, the last one still within :data:`WRIST_FLAT` of it; None
+    when the trace is too short or the hand beyond does not widen by :data:`HAND_WIDENS`."""
     if len(spreads) < 10:
         return None
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])[1:]
@@ -395,27 +451,34 @@ def _locate_wrist(centres: np.ndarray, spreads: np.ndarray) -> int | None:
     if len(window) == 0:
         return None
     i = window[np.argmin(smooth[window])]
-    if smooth[i:].max() < 1.3 * smooth[i]:
+    if smooth[i:].max() < HAND_WIDENS * smooth[i]:
         return None
+    narrow = smooth[i]
+    while i + 1 < len(smooth) and smooth[i + 1] <= (1 + WRIST_FLAT) * narrow:
+        i += 1
     return int(i) + 1                                     # spreads[k] belongs to centres[k + 1]
 
 
-def _fit_arm(P, skeleton: Skeleton, name: str, start, direction, s: float, height: float) -> list:
+def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, height: float) -> tuple:
     """Arm bone lengths that reach the mesh's elbow, wrist and fingertip from the shoulder
-    ``start`` (canonical mesh frame); [] when the arm cannot be traced or the result is implausible.
+    ``start`` (canonical mesh frame), tracing the arm from ``angle`` degrees below horizontal.
 
-    Returns [(bone, length in skeleton units, factor of the ASF length)] for the side's humerus,
-    radius, wrist (the forearm, one factor), hand, fingers and thumb (the hand, one factor).
+    Returns (fitted, reason, targets): fitted is [(bone, length in skeleton units, factor of the
+    ASF length)] for the side's humerus, radius and wrist (the forearm, one factor), hand,
+    fingers and thumb (the hand, one factor), or [] with the reason when the arm cannot be
+    traced or the result is implausible; targets maps the humerus, radius and hand to the
+    located elbow, wrist and fingertip (canonical mesh frame) that they point at.
     """
     side = name[0]
-    bones = {b: side + b for b in ("humerus", "radius", "wrist", "hand", "fingers", "thumb")}
-    if not all(b in skeleton.names for b in bones.values()):
-        return []
+    arm = "left" if side == "l" else "right"
+    bones = {b: side + b for b in ARM_BONES}
     length = {b: float(skeleton.lengths[skeleton.index(n)]) for b, n in bones.items()}
-    centres, spreads = _trace_limb(P, start, direction, height)
+    lateral = 1.0 if side == "l" else -1.0
+    a = np.radians(angle)
+    centres, spreads = _trace_limb(P, start, np.array([lateral * np.cos(a), -np.sin(a), 0.0]), height, lateral)
     w = _locate_wrist(centres, spreads)
     if w is None or w < 3:
-        return []
+        return [], f"no wrist found on the {arm} arm", {}
     wrist, tip = centres[w], centres[-1]
     upper, fore = length["humerus"], length["radius"] + length["wrist"]
     # The elbow divides shoulder -> wrist in the skeleton's own upper-arm : forearm ratio.
@@ -423,16 +486,32 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, direction, s: float, heigh
     e = np.argmin(np.abs(np.linalg.norm(candidates - start, axis=1) * fore
                          - np.linalg.norm(wrist - candidates, axis=1) * upper))
     elbow = candidates[e]
+    reach = (np.linalg.norm(elbow - start) + np.linalg.norm(wrist - elbow)) / height
+    hand = np.linalg.norm(tip - wrist) / height
+    if not ARM_REACH[0] < reach < ARM_REACH[1]:
+        return [], f"{arm} shoulder to wrist {reach:.2f} of the height, expected {ARM_REACH[0]}-{ARM_REACH[1]}", {}
+    if not HAND_LENGTH[0] < hand < HAND_LENGTH[1]:
+        return [], f"{arm} hand {hand:.2f} of the height, expected {HAND_LENGTH[0]}-{HAND_LENGTH[1]}", {}
     k_arm = np.linalg.norm(elbow - start) / (s * upper)
     k_fore = np.linalg.norm(wrist - elbow) / (s * fore)
-    hand = np.linalg.norm(tip - wrist)
-    k_hand = hand / (s * (length["hand"] + length["fingers"]))
-    if not (ARM_FACTORS[0] < min(k_arm, k_fore) and max(k_arm, k_fore) < ARM_FACTORS[1]
-            and HAND_LENGTH[0] * height < hand < HAND_LENGTH[1] * height):
-        return []
+    k_hand = hand * height / (s * (length["hand"] + length["fingers"]))
     factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
                "thumb": k_hand}
-    return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()]
+    targets = {bones["humerus"]: elbow, bones["radius"]: wrist, bones["hand"]: tip}
+    return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()], "", targets
+
+
+def _agreed(fits: dict) -> tuple:
+    """(lengths, note): both arms' fitted lengths when both were fitted and their lengths agree
+    within :data:`ARM_AGREEMENT`, else () and why not."""
+    reasons = [reason for _, reason, _ in fits.values() if reason]
+    if reasons or len(fits) < 2:
+        return (), "; ".join(reasons) or "arms not traced"
+    left, right = fits[ARMS[0]][0], fits[ARMS[1]][0]
+    for (name, a, _), (_, b, _) in zip(left, right):       # the lengths: the ASF's may differ by side
+        if abs(a / b - 1) > ARM_AGREEMENT:
+            return (), f"the left and right {name[1:]} lengths disagree: {a:.3g} and {b:.3g}"
+    return tuple(left + right), ""
 
 
 def _facing(P: np.ndarray) -> int:

@@ -17,7 +17,7 @@ WEIGHT_METHODS = ("projection", "nearest")
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
-         weights_file: str | None = None, limbs: str = "fit") -> Binding:
+         weights_file: str | None = None, limbs: str | None = None) -> Binding:
     """Align ``mesh`` to ``skeleton`` and weight it.
 
     Parameters
@@ -26,10 +26,10 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         ``"auto"`` measures what is not given (up, facing, scale, offset, arm and leg angles,
         limb aims); ``"none"`` uses the skeleton's rest pose as it is, with only the given
         ``up``/``scale``/``offset`` applied (defaults Y, 1, 0).
-    limbs : str
-        ``"fit"`` (with ``align="auto"`` and a measured arm angle) scales the arm bones to the
-        mesh's elbows, wrists and fingertips, and the frames are played on those lengths;
-        ``"keep"`` keeps the ASF's lengths.
+    limbs : str, optional
+        ``"fit"`` (the default with ``align="auto"``) scales the arm bones to the mesh's elbows,
+        wrists and fingertips, and the frames are played on those lengths; ``"keep"`` (the
+        default with ``align="none"``) keeps the ASF's lengths.
     weights : str
         ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
     smooth : int
@@ -39,9 +39,13 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     """
     if align not in ("auto", "none"):
         raise MocapskinError(f"--align must be auto or none, not {align!r}")
+    if limbs not in (None, "fit", "keep"):
+        raise MocapskinError(f"--limbs must be fit or keep, not {limbs!r}")
+    if limbs == "fit" and align == "none":
+        raise MocapskinError("--limbs fit needs --align auto (it measures the mesh's arms)")
     if align == "auto":
         alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
-                                       arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs)
+                                       arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit")
     else:
         alignment = Alignment(up=up or "y", scale=1.0 if scale is None else float(scale),
                               offset=np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64),
@@ -50,7 +54,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     rig = fitted_skeleton(skeleton, alignment)
     starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
     if weights_file is not None:
-        w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices)
+        w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices, rig.lengths)
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
     elif weights == "projection":
         w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
@@ -62,4 +66,4 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
-                   skeleton=rig if rig is not skeleton else None)
+                   skeleton=rig)

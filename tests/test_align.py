@@ -158,7 +158,7 @@ def author_arm_joints(name):
                                           ("quaternius_superhero_male_body.obj", "131")])
 def test_fitted_elbows_and_wrists_match_the_authors_rigs(name, subject):
     """The fitted arm reaches the elbow and wrist joints of the mesh author's own skeleton, an
-    independent reference: within 3 % of the height (5 cm; measured 0.5-2.5 %). The ASF lengths
+    independent reference: within 3 % of the height (5 cm; measured 0.5-2.1 %). The ASF lengths
     put the CMU wrist 4.7-14 % of the height away (past the makehuman wrist, at its fingertips)."""
     sk = load_asf(cmu_path(f"{subject}.asf"))
     mesh = load_mesh(mesh_path(name))
@@ -186,9 +186,9 @@ def test_fitted_elbows_and_wrists_match_the_authors_rigs(name, subject):
                                                  ("makehuman_body.obj", "07", 1)])
 def test_arm_fit_does_not_depend_on_the_mesh_density(name, subject, rounds):
     """The same surface with 4x or 16x the vertices (trimesh's midpoint subdivision, so the
-    vertex density varies over the surface) gives the same fit: arm lengths within 5 % (hands,
-    ended by the last sphere's centroid at the fingertip, within 10 %), fitted elbows and wrists
-    within 1 % of the height."""
+    vertex density varies over the surface) gives the same fit: arm lengths within 10 % (the
+    trace's step, 1 % of the height, is 7 % of a forearm), fitted elbows and wrists within 1.5 %
+    of the height."""
     import trimesh
 
     sk = load_asf(cmu_path(f"{subject}.asf"))
@@ -200,12 +200,81 @@ def test_arm_fit_does_not_depend_on_the_mesh_density(name, subject, rounds):
     fits = [estimate_alignment(sk, v) for v in (mesh.vertices, vertices)]
     assert [n for n, _, _ in fits[0].lengths] == [n for n, _, _ in fits[1].lengths] != []
     for (name_, _, dense), (_, _, plain) in zip(fits[1].lengths, fits[0].lengths):
-        assert abs(dense / plain - 1) < (0.1 if name_[1:] in ("hand", "fingers", "thumb") else 0.05), name_
+        assert abs(dense / plain - 1) < 0.1, name_
     joints = []
     for a in fits:
         rig, world = fitted_skeleton(sk, a), aligned_bind_pose(sk, a)
         joints.append(world[[rig.index(n) for n in ("lradius", "lhand", "rradius", "rhand")], :3, 3])
-    assert np.linalg.norm(joints[1] - joints[0], axis=1).max() < 0.01 * height
+    assert np.linalg.norm(joints[1] - joints[0], axis=1).max() < 0.015 * height
+
+
+def reposed(skeleton, mesh, degrees):
+    """The mesh with both arms turned ``degrees`` further down (in the frontal plane) about the
+    shoulders of its default binding, by LBS; and the rigid motion of each arm ("l", "r")."""
+    from skinning.kinematics import subtree
+
+    b = bind(skeleton, mesh)
+    transforms = np.tile(np.eye(4), (skeleton.n_joints, 1, 1))
+    moves = {}
+    for side, name in ((1.0, "lhumerus"), (-1.0, "rhumerus")):
+        shoulder = b.bind_world[skeleton.index(name), :3, 3]
+        a = -side * np.radians(degrees)
+        M = np.eye(4)
+        M[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        M[:3, 3] = shoulder - M[:3, :3] @ shoulder
+        transforms[subtree(skeleton, skeleton.index(name))] = M
+        moves[name[0]] = M
+    points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights, transforms[None])
+    return points[0].astype(np.float64), moves
+
+
+@pytest.mark.parametrize("name,subject,degrees", [("quaternius_superhero_male_body.obj", "09", 15),
+                                                  ("quaternius_superhero_male_body.obj", "09", 30),
+                                                  ("quaternius_superhero_male_body.obj", "09", 60),
+                                                  ("makehuman_body.obj", "07", -45),
+                                                  ("makehuman_body.obj", "07", -15),
+                                                  ("makehuman_body.obj", "07", 30)])
+def test_arm_fit_holds_from_t_pose_to_hanging_arms(name, subject, degrees):
+    """Both shared meshes re-posed by LBS with their arms 3-79 degrees below horizontal: the fit
+    finds the authors' elbows and wrists, moved with the arms, within 3 % of the height (measured
+    0.5-1.8 %; before the trace kept its heading past the armpit, arms 15-45 degrees down
+    slid into the torso and the fit was refused)."""
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    mesh = load_mesh(mesh_path(name))
+    vertices, moves = reposed(sk, mesh, degrees)
+    a = estimate_alignment(sk, vertices)
+    assert a.lengths, a.describe()
+    rig, world = fitted_skeleton(sk, a), aligned_bind_pose(sk, a)
+    height = np.ptp(mesh.vertices[:, 1])
+    truth = author_arm_joints(name)
+    for side in "lr":
+        M = moves[side]
+        for joint, key in (("radius", "elbow"), ("hand", "wrist")):
+            expected = M[:3, :3] @ truth[side][key] + M[:3, 3]
+            assert np.linalg.norm(world[rig.index(side + joint), :3, 3] - expected) < 0.03 * height, (side, key)
+
+
+def test_pinned_arm_angle_still_fits_the_arms():
+    sk = load_asf(cmu_path("07.asf"))
+    mesh = load_mesh(mesh_path("makehuman_body.obj"))
+    auto = estimate_alignment(sk, mesh.vertices)
+    pinned = estimate_alignment(sk, mesh.vertices, arm_angle=auto.arm_angle)
+    assert pinned.lengths and pinned.arm_angle == auto.arm_angle
+    # The pinned arms are not aimed (nor their clavicles), so the shoulder and the lengths differ a
+    # little; the arms are shorter than CMU's and the hands longer, as with the measured angle.
+    for name, _, factor in pinned.lengths:
+        assert (factor > 1.5) if name[1:] in ("hand", "fingers", "thumb") else (0.5 < factor < 0.95), name
+    assert estimate_alignment(sk, mesh.vertices, limbs="keep").lengths == ()
+
+
+def test_a_mesh_without_arms_keeps_the_asf_lengths_and_says_why():
+    """A capsule of human height has no arms to trace: the ASF lengths stay and the summary says why."""
+    import trimesh
+
+    sk = load_asf(cmu_path("07.asf"))
+    capsule = trimesh.creation.capsule(height=1.4, radius=0.15, count=[24, 24])
+    a = estimate_alignment(sk, capsule.vertices @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]).T)
+    assert a.lengths == () and "ASF arm lengths (" in a.describe()
 
 
 def edge_stretch(mesh, points):

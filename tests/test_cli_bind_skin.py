@@ -143,6 +143,31 @@ def test_saved_weights_reproduce_the_skinning(tmp_path, default):
     np.testing.assert_allclose(second["influence_weights"], first["influence_weights"], rtol=0, atol=1e-15)
 
 
+def test_weights_saved_for_other_bone_lengths_are_refused(tmp_path):
+    """Weights saved with the ASF's arm lengths (--limbs keep) do not fit the default binding's
+    fitted arms: a one-line error naming the bones, exit 1, nothing written. The same file loads
+    with --limbs keep, and a file without bone_lengths (another tool's) loads either way."""
+    weights = tmp_path / "keep.npz"
+    export(tmp_path / "a.npz", bind=("--limbs", "keep", "--save-weights", weights))
+    with np.load(weights, allow_pickle=False) as data:
+        assert data["bone_lengths"].shape == (31,)
+        unrecorded = {key: data[key] for key in ("joint_names", "influence_joints", "influence_weights")}
+    result = CliRunner().invoke(cli, [*PARSE, "bind", BODY, "--weights", str(weights), "skin", "export", "npz",
+                                      str(tmp_path / "x.npz")])
+    assert result.exit_code == 1, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "weights made for other bone lengths" in lines[0] and "humerus" in lines[0]
+    assert not (tmp_path / "x.npz").exists()
+    export(tmp_path / "b.npz", bind=("--limbs", "keep", "--weights", weights))
+    np.savez(tmp_path / "other.npz", **unrecorded)
+    export(tmp_path / "c.npz", bind=("--weights", tmp_path / "other.npz"))
+
+
+def test_limbs_fit_needs_auto_alignment():
+    result = CliRunner().invoke(cli, [*PARSE, "bind", BODY, "--align", "none", "--limbs", "fit"])
+    assert result.exit_code == 1 and "--limbs fit needs --align auto" in result.output
+
+
 def test_chunking_does_not_change_the_results(tmp_path, default):
     chunked = export(tmp_path / "c.npz", skin=("--chunk-frames", "4"))
     assert set(chunked) == set(default)

@@ -51,7 +51,7 @@ def sample_binding(weights: str = "projection", smooth: int = 2, max_influences:
 
 def bones_of(binding, skeleton) -> tuple:
     """(starts, ends) (J, 3) of the bound bind pose, copies."""
-    return binding.bind_world[:, :3, 3].copy(), bone_ends(skeleton, binding.bind_world).copy()
+    return binding.bind_world[:, :3, 3].copy(), bone_ends(binding.rig(skeleton), binding.bind_world).copy()
 
 
 def check_invariants(w: SkinWeights, n_vertices: int, k: int, joint_names: tuple, starts, ends) -> None:

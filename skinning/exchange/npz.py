@@ -7,6 +7,7 @@ key                shape, dtype           meaning
 =================  =====================  =============================================
 joint_names        (J,) str               root first, then topological order
 parents            (J,) int64             parent index, -1 for the root
+bone_lengths       (J,) float64           bone lengths the frames use (``length_unit``)
 joint_world        (F, J, 4, 4) float64   world-from-bone ``[R_j C_j | start_j]``
 bind_world         (J, 4, 4) float64      the same in the bind (rest) pose
 frame_numbers      (F,) int64             AMC frame numbers
@@ -17,7 +18,9 @@ length_unit        () str                 ``"m"`` or ``"asf"``
 With a bound mesh (see the README): ``rest_vertices`` (V, 3), ``faces`` (T, 3) triangulated,
 ``influence_joints`` (V, K) int64, ``influence_weights`` (V, K) float64, and per skinning
 method ``vertices_<method>`` (F, V, 3) float32 (``normals_<method>`` with normals); then
-``joint_world`` and ``bind_world`` are in the mesh's coordinates.
+``joint_world`` and ``bind_world`` are in the mesh's coordinates (their 3x3 blocks carry the
+alignment's scale, so a bone there is ``scale * bone_lengths`` long) and ``bone_lengths`` are
+those of the binding's skeleton (arms fitted to the mesh with ``bind --limbs fit``).
 
 Per-frame arrays are streamed: each is spooled to a temporary file chunk by chunk and copied
 into the archive, so memory does not grow with the number of frames.
