@@ -20,7 +20,8 @@ Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
 * arm angle: from each shoulder joint to the centroid of the far end of that arm's vertices,
   degrees below horizontal; leg angle: from each hip joint to the centroid of that leg's ankle
   region, degrees outward from vertical. The bind pose rotates each arm and leg subtree about
-  its shoulder or hip to those angles; then each limb bone is aimed at the mesh (``aims``);
+  its shoulder or hip to those angles; then each limb bone is aimed at the mesh (``aims``),
+  the toes at their foot's front (:func:`_fit_toes`);
 * arm lengths (``limbs="fit"``): the arm's centreline is traced from the shoulder to the
   fingertip (centroids of the skin on spheres about the shoulder, :func:`_trace_limb`); the
   wrist is the far end of its narrowest stretch, the elbow the point dividing shoulder-wrist in
@@ -128,7 +129,7 @@ class Alignment:
             return "ASF arm lengths"
         parts = []
         for label, bones in (("upper arms", ("humerus",)), ("forearms", ("radius", "wrist")),
-                             ("hands", ("hand", "fingers", "thumb"))):
+                             ("hands", ("hand", "fingers", "thumb")), ("toes", ("toes",))):
             factors = [f for name, _, f in self.lengths if name[1:] in bones]
             if factors:
                 parts.append(f"{label} x{np.mean(factors):.2f}")
@@ -264,7 +265,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         if auto_leg:
             leg = _measure_leg(P, canon, skeleton, height)
     o_mesh = o @ (_TURN if facing < 0 else np.eye(3)) @ _CANONICAL[up] if offset is None else np.asarray(offset, float)
-    chains = tuple(c for c in _CHAINS if (auto_leg or "femur" not in c[0] and "tibia" not in c[0])
+    chains = tuple(c for c in _CHAINS if (auto_leg or not any(k in c[0] for k in ("femur", "tibia", "foot")))
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
     pose = adapted_bind_pose(skeleton, arm, leg)
     fit = limbs == "fit" and aim and arm is not None and all(side + b in skeleton.names for side in "lr"
@@ -277,6 +278,13 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     lengths, fit_note = _agreed(fits) if fit else ((), "")
     if fits and not lengths and auto_arm:   # the fit was refused: aim the arms with the ASF lengths
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
+    if aim and auto_leg:                  # toes: at the front of the mesh's feet (no longer, with fit)
+        final = adapted_bind_pose(_with_lengths(skeleton, lengths), arm, leg)
+        for name, direction in aims:
+            final = _turn_subtree(skeleton, final, skeleton.index(name), np.asarray(direction))
+        toe_aims, toe_lengths = _fit_toes(P, _with_lengths(skeleton, lengths), final, s, o, height,
+                                          shorten=limbs == "fit")
+        aims, lengths = aims + toe_aims, lengths + toe_lengths
     if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
         fitted = _with_lengths(skeleton, lengths)
         final = adapted_bind_pose(fitted, arm, leg)
@@ -291,9 +299,12 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
 
 #: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
 #: A hand (reach ()) is aimed only at a fitted arm's fingertip.
-_CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)),
+_CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("lfoot", ("lfoot",)),
+           ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)), ("rfoot", ("rfoot",)),
            ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")), ("lhand", ()),
            ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")), ("rhand", ()))
+#: A shin is aimed at its cross-section this far down (of the tibia's length), above the foot.
+SHIN_REACH = 0.85
 #: The shoulder joint sits this far (fraction of the height) below the top of the skin above it.
 SHOULDER_DEPTH = 0.035
 
@@ -355,10 +366,12 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
         current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
         current = current / np.linalg.norm(current)
         radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
+        if "tibia" in name:        # the sphere through the ankle also cuts the top of the foot in front
+            radius *= SHIN_REACH
         dist = np.linalg.norm(P - start, axis=1)
         ahead = (P - start) @ current
         # Legs: this side of the midline; arms: beyond the shoulder (not the chest beside it).
-        reference = start[0] if "femur" not in name and "tibia" not in name else centre_x
+        reference = centre_x if any(k in name for k in ("femur", "tibia", "foot")) else start[0]
         shell = ((np.abs(dist - radius) < 0.015 * height) & (ahead > 0.7 * radius)
                  & (side * (P[:, 0] - reference) > 0.02 * height))
         if shell.sum() < 8:
@@ -397,6 +410,9 @@ HAND_WIDENS = 1.3
 ARM_REACH = (0.18, 0.42)
 HAND_LENGTH = (0.05, 0.16)
 ARM_AGREEMENT = 0.2
+#: Feet: the skin below FOOT_BAND of the height above the floor; a toe's cap: within TOE_CAP of its tip.
+FOOT_BAND = 0.06
+TOE_CAP = 0.01
 #: The bones of an arm below the clavicle (without the side's l/r): fitted together.
 ARM_BONES = ("humerus", "radius", "wrist", "hand", "fingers", "thumb")
 
@@ -499,6 +515,35 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
                "thumb": k_hand}
     targets = {bones["humerus"]: elbow, bones["radius"]: wrist, bones["hand"]: tip}
     return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()], "", targets
+
+
+def _fit_toes(P, skeleton: Skeleton, world, s: float, o, height: float, shorten: bool = True) -> tuple:
+    """Each toes bone is aimed at the centroid of its foot's front cap (the skin within
+    :data:`TOE_CAP` of the vertex farthest along the toes: one toe's tip, as a line to the
+    centroid of several toes would pass between them), and shortened to end there when it
+    reaches further (with ``shorten``). Returns (aims, lengths) as in :class:`Alignment`."""
+    aims, lengths = (), ()
+    floor = P[:, 1].min()
+    centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
+    for side, name in ((1.0, "ltoes"), (-1.0, "rtoes")):
+        if name not in skeleton.names:
+            continue
+        j = skeleton.index(name)
+        start, end = s * world[j, :3, 3] + o, s * bone_ends(skeleton, world)[j] + o
+        length = np.linalg.norm(end - start)
+        foot = P[(P[:, 1] < floor + FOOT_BAND * height) & (side * (P[:, 0] - centre_x) > 0)]
+        if length <= 0 or len(foot) < 8:
+            continue
+        along = (foot - start) @ ((end - start) / length)
+        front = foot[np.argmax(along)]                # the longest toe's tip: its cap, not all toes'
+        tip = foot[np.linalg.norm(foot - front, axis=1) < TOE_CAP * height].mean(0)
+        reach = np.linalg.norm(tip - start)
+        if reach <= 0:
+            continue
+        aims += ((name, (tip - start) / reach),)
+        if shorten and reach < length:                # past the front of the foot: shorten
+            lengths += ((name, float(skeleton.lengths[j]) * reach / length, float(reach / length)),)
+    return aims, lengths
 
 
 def _agreed(fits: dict) -> tuple:

@@ -17,6 +17,7 @@ from skinning.kinematics import bone_ends, motion_world
 from conftest import MESHES, SAMPLES, cmu_path
 
 LEGS = ["lfemur", "ltibia", "rfemur", "rtibia"]
+FEET = ["lfoot", "rfoot"]
 SPINE = ["lowerback", "upperback", "thorax", "lowerneck", "upperneck"]
 ARMS = ["lhumerus", "lradius", "rhumerus", "rradius"]
 
@@ -105,15 +106,19 @@ def test_z_up_and_turned_meshes_are_recognised():
     np.testing.assert_allclose(world, expected, atol=1e-9)
 
 
-@pytest.mark.parametrize("name,subject", [("makehuman_body.obj", "07"), ("quaternius_superhero_male_body.obj", "09")])
-def test_legs_and_spine_lie_inside_the_shared_meshes(name, subject):
+@pytest.mark.parametrize("name", ["makehuman_body.obj", "quaternius_superhero_male_body.obj"])
+@pytest.mark.parametrize("subject", ["07", "09", "16", "131"])
+def test_legs_feet_and_spine_lie_inside_the_shared_meshes(name, subject):
+    """(The toes, fingers and thumbs are left out: a CMU toe or finger bone stands for several
+    separate toes or fingers and its line passes between them.)"""
     sk = load_asf(cmu_path(f"{subject}.asf"))
     mesh = load_mesh(mesh_path(name))
-    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), LEGS + SPINE) == []
+    assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), LEGS + FEET + SPINE) == []
 
 
-def test_arms_lie_inside_the_t_pose_mesh():
-    sk = load_asf(cmu_path("09.asf"))
+@pytest.mark.parametrize("subject", ["07", "09", "16", "131"])
+def test_arms_lie_inside_the_t_pose_mesh(subject):
+    sk = load_asf(cmu_path(f"{subject}.asf"))
     mesh = load_mesh(mesh_path("quaternius_superhero_male_body.obj"))
     assert outside_bones(sk, mesh, estimate_alignment(sk, mesh.vertices), ARMS) == []
 
