@@ -22,15 +22,16 @@ Measurements (all in a canonical frame: Y up, facing +Z, left = +X):
   region, degrees outward from vertical. The bind pose rotates each arm and leg subtree about
   its shoulder or hip to those angles; then each limb bone is aimed at the mesh (``aims``),
   the toes at their foot's front (:func:`_fit_toes`);
-* arm lengths (``limbs="fit"``): the arm's centreline is traced from the shoulder to the
-  fingertip (centroids of the skin on spheres about the shoulder, :func:`_trace_limb`); the
-  wrist is the far end of its narrowest stretch, the elbow the point dividing shoulder-wrist in
-  the skeleton's own upper-arm : forearm ratio, the fingertip the trace's end. The arm bones are
-  scaled to reach them and aimed at them, and the motion is played on those lengths (its joint
-  angles kept: the reach changes). At the height-based scale CMU arms are 1.15-1.5x as long as
-  the shared meshes' and their hands (``hand`` + ``fingers``) 0.3-0.42 as long, so with the ASF
-  lengths the elbow and wrist land past the mesh's and the bones leave an A-pose arm. A fit that
-  is not plausible for both arms is refused (:func:`_agreed`), the reason kept in ``fit_note``.
+* arm lengths (``limbs="fit"``): the arm's centreline is traced from the shoulder to the fingertip
+  (centroids of the skin on spheres about the shoulder, :func:`_trace_limb`); the wrist is the
+  far end of its narrowest stretch, the elbow the point dividing shoulder-wrist in the
+  skeleton's own upper-arm : forearm ratio, the fingertip the trace's end. The arm bones are
+  scaled to reach them (upper arm and forearm aimed at them), and the motion is played on those
+  lengths (its joint angles kept: the reach changes). At the height-based scale CMU arms are
+  1.15-1.5x as long as the shared meshes' and their hands (``hand`` + ``fingers``) 0.3-0.42 as
+  long, so with the ASF lengths the elbow and wrist land past the mesh's and the bones leave an
+  A-pose arm. A fit that is not plausible for both arms is refused (:func:`_agreed`), the reason
+  kept in ``fit_note``.
 """
 
 from __future__ import annotations
@@ -298,11 +299,10 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
 
 
 #: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
-#: A hand (reach ()) is aimed only at a fitted arm's fingertip.
 _CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("lfoot", ("lfoot",)),
            ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)), ("rfoot", ("rfoot",)),
-           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")), ("lhand", ()),
-           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")), ("rhand", ()))
+           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")),
+           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")))
 #: A shin is aimed at its cross-section this far down (of the tibia's length), above the foot.
 SHIN_REACH = 0.85
 #: The shoulder joint sits this far (fraction of the height) below the top of the skin above it.
@@ -326,8 +326,8 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
     fitted (:func:`_fit_arm`) once its shoulder is placed, and the arm is aimed with them.
 
     Returns (aims, fits): the (bone, direction) pairs, and per fitted arm root the result of
-    :func:`_fit_arm`; a fitted arm's humerus, radius and hand are aimed at its located elbow,
-    wrist and fingertip.
+    :func:`_fit_arm`; a fitted arm's humerus and radius are aimed at its located elbow and
+    wrist (its hand, left straight on, reaches the fingertip's distance).
     """
     aims, fits, targets = [], {}, {}
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
@@ -344,11 +344,10 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
                 skeleton = _with_lengths(skeleton, fitted)
                 world = _relink(skeleton, world)
                 targets.update(located)
-        if name in targets or reach_bones == ():     # a fitted arm: aim at its located joints
-            if name in targets:
-                direction = targets[name] - start
-                aims.append((name, direction / np.linalg.norm(direction)))
-                world = _turn_subtree(skeleton, world, j, direction)
+        if name in targets:                          # a fitted arm: aim at its located joints
+            direction = targets[name] - start
+            aims.append((name, direction / np.linalg.norm(direction)))
+            world = _turn_subtree(skeleton, world, j, direction)
             continue
         if reach_bones is None:                        # clavicle: put the shoulder inside the arm's root
             end = s * bone_ends(skeleton, world)[j] + o
@@ -482,8 +481,9 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
     Returns (fitted, reason, targets): fitted is [(bone, length in skeleton units, factor of the
     ASF length)] for the side's humerus, radius and wrist (the forearm, one factor), hand,
     fingers and thumb (the hand, one factor), or [] with the reason when the arm cannot be
-    traced or the result is implausible; targets maps the humerus, radius and hand to the
-    located elbow, wrist and fingertip (canonical mesh frame) that they point at.
+    traced or the result is implausible; targets maps the humerus and radius to the located
+    elbow and wrist (canonical mesh frame) that they point at. (Aiming the hand at the
+    fingertip too raised the edge stretch at the fingers by a third on the shared meshes.)
     """
     side = name[0]
     arm = "left" if side == "l" else "right"
@@ -513,7 +513,7 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
     k_hand = hand * height / (s * (length["hand"] + length["fingers"]))
     factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
                "thumb": k_hand}
-    targets = {bones["humerus"]: elbow, bones["radius"]: wrist, bones["hand"]: tip}
+    targets = {bones["humerus"]: elbow, bones["radius"]: wrist}
     return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()], "", targets
 
 

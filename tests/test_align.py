@@ -306,7 +306,7 @@ def test_binding_quality_edge_stretch(name, subject, clip):
 
     The bound, 1.8, separates a working binding from a broken one by measurement: rigid
     nearest-bone binding (skin torn at every joint, visibly broken) gives 2.6-6.2 on these clips
-    and meshes; the default binding gives 0.9-1.3, its worst edges at the fingers. Before the
+    and meshes; the default binding gives 1.0-1.3, its worst edges at the fingers. Before the
     arm lengths were fitted it gave 1.2-2.1 (hands), and before a box's leftover weight went to
     the nearest bone 1.55 on makehuman's walk (a chin pulled onto a clavicle).
     """
