@@ -59,6 +59,8 @@ def render(state: Pipeline, path: str, **options) -> None:
     with _progress(frames, "render", state.progress) as bar:
         summary = render_frames(request, state.skeleton, state.motion, state.binding, state.methods or ("lbs", "dqbs"),
                                 progress=bar.update)
+    for warning in summary.warnings:
+        click.echo(f"warning: {warning}", err=True)
     if not state.quiet:
         rate = summary.frames / summary.seconds if summary.seconds > 0 else float("inf")
         click.echo(f"render {path}: {summary.frames} frames, {summary.files} files, {summary.bytes:,} bytes, "

@@ -42,6 +42,7 @@ class Summary:
     bytes: int = 0
     skipped: int = 0
     seconds: float = 0.0
+    warnings: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -215,7 +216,7 @@ VIDEO_EXTENSIONS = (".mp4", ".gif")
 def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tuple, progress=None) -> Summary:
     """Render the skinned frames, one panel per method (plus a difference panel), to a video or
     a directory of ``frame_{frame:05d}.png``; returns what was written."""
-    from skinning.exchange.video import VideoWriter, png_bytes
+    from skinning.exchange.video import GIF_MAX_FPS, VideoWriter, png_bytes
     from skinning.render import Renderer
 
     if binding is None or not methods:
@@ -238,6 +239,11 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
         focus = skeleton.index(request.focus)
     unit_to_mm = 1000.0 * skeleton.metres_per_unit / binding.scale
     video = os.path.splitext(request.path)[1].lower() in VIDEO_EXTENSIONS
+    warnings = ()
+    if request.path.lower().endswith(".gif") and fps > GIF_MAX_FPS:
+        every = int(-(-fps // GIF_MAX_FPS))
+        warnings = (f"{request.path}: a GIF plays at most {GIF_MAX_FPS} fps, so these {fps:g} fps play "
+                    f"{fps / GIF_MAX_FPS:.1f}x slow; render every {every}th frame (--every {every}) or an .mp4",)
     files = None
     if video:
         ensure_directory(os.path.dirname(os.path.abspath(request.path)))
@@ -278,6 +284,7 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
     else:
         summary.files, summary.bytes, summary.skipped = files.files, files.bytes, len(files.skip)
     summary.seconds = time.perf_counter() - started
+    summary.warnings = warnings
     return summary
 
 

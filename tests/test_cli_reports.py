@@ -54,6 +54,23 @@ def test_render_mp4_has_every_frame(tmp_path):
     one_line_error(again)                                  # exists: needs --force
 
 
+@needs_gl()
+def test_a_gif_faster_than_gif_allows_warns_and_plays_at_50_fps(tmp_path):
+    """GIF delays are whole centiseconds and players show < 2 cs as 10 cs: a 120 fps clip
+    becomes 20 ms frames (2.4x slow), with a warning naming --every 3; --every 3 (40 fps, 25 ms
+    a frame) alternates 30 and 20 ms so that the clip keeps its length, and does not warn."""
+    from PIL import Image, ImageSequence
+
+    for every, frames, total, warned in ((1, 12, 240, True), (3, 4, 100, False)):
+        out = tmp_path / f"e{every}.gif"
+        result = run(*STRESS, "--frames", "1:13", *BIND, "render", out, "--size", "48x36", "--every", every)
+        assert result.exit_code == 0, result.output
+        assert ("warning:" in result.output and "--every 3" in result.output) == warned, result.output
+        with Image.open(out) as gif:
+            delays = [frame.info["duration"] for frame in ImageSequence.Iterator(gif)]
+        assert len(delays) == frames and sum(delays) == total and min(delays) >= 20, delays
+
+
 def test_render_needs_skinned_frames(tmp_path):
     one_line_error(run(*STRESS, "render", tmp_path / "x.mp4"))
     one_line_error(run(*STRESS, *BIND, "render", tmp_path / "x.mp4", "--focus", "nosuchjoint"))

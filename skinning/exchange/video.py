@@ -102,14 +102,24 @@ class _Mp4:
             os.unlink(self.tmp)
 
 
+#: The fastest a GIF plays: its delays are whole centiseconds, and players show delays under
+#: 2 cs as 10 cs, so frames are kept at least 20 ms.
+GIF_MAX_FPS = 50
+
+
 class _Gif:
     """Animated GIF through Pillow: each frame quantised to its own 256-colour palette as it
     arrives (1 byte a pixel held until close; GIF is for short clips)."""
 
     def __init__(self, path: str, fps: float):
         self.frames = []
-        # GIF delays are whole centiseconds and players treat < 2 cs as 10 cs: keep >= 20 ms.
-        self.duration_ms = max(20, int(round(1000.0 / fps / 10.0)) * 10)
+        self.fps = min(float(fps), GIF_MAX_FPS)
+
+    def delays_ms(self, n: int) -> list:
+        """Whole-centisecond delays of ``n`` frames whose running sum keeps to the frame rate
+        (at 40 fps: 30, 20, 30, 20 ... ms), each at least 20 ms."""
+        ends = np.round(np.arange(1, n + 1) * 100.0 / self.fps) * 10
+        return np.diff(ends, prepend=0.0).astype(int).tolist()
 
     def append(self, image: np.ndarray) -> None:
         from PIL import Image
@@ -121,8 +131,8 @@ class _Gif:
             raise MocapskinError(f"{path}: no frames to write")
         first, *rest = self.frames
         with atomic_open(path, "wb") as handle:
-            first.save(handle, format="GIF", save_all=True, append_images=rest, duration=self.duration_ms, loop=0,
-                       optimize=False)
+            first.save(handle, format="GIF", save_all=True, append_images=rest,
+                       duration=self.delays_ms(len(self.frames)), loop=0, optimize=False)
         self.frames = []
 
     def abort(self) -> None:
