@@ -278,6 +278,11 @@ def export_cmd(fmt, path, pattern, resume, force, normals):
     return stage
 
 
+#: Largest panel side: software OpenGL (OSMesa) renders up to 16384, and three panels of 8192
+#: pixels make a 24576-pixel-wide frame.
+MAX_PANEL = 8192
+
+
 def _size_option(ctx, param, text):
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -285,6 +290,8 @@ def _size_option(ctx, param, text):
         raise click.BadParameter(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}") from None
     if w < 16 or h < 16:
         raise click.BadParameter(f"a panel must be at least 16x16 pixels, got {text!r}")
+    if w > MAX_PANEL or h > MAX_PANEL:
+        raise click.BadParameter(f"a panel may be at most {MAX_PANEL}x{MAX_PANEL} pixels, got {text!r}")
     return w, h
 
 
@@ -295,7 +302,7 @@ Examples:
   ... skin render walk.gif --size 320x240 --every 4""")
 @click.argument("path", type=click.Path())
 @click.option("--size", default="640x480", show_default=True, callback=_size_option, metavar="WxH",
-              help="Size of one panel (made even).")
+              help="Size of one panel (made even), 16x16 to 8192x8192.")
 @click.option("--view", type=click.Choice(["front", "side", "three-quarter", "top"]), default="front",
               show_default=True, help="Camera direction, relative to the character's facing.")
 @click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,

@@ -456,6 +456,9 @@ class Renderer:
             self._offscreen = _new_offscreen(self._pr, self.width, self.height)
         except MocapskinError:
             raise
+        except MemoryError:
+            raise MocapskinError(f"not enough memory for a {self.width}x{self.height} frame: "
+                                 "use a smaller --size") from None
         except Exception as error:  # ctypes, GLError, AssertionError, RuntimeError, ... from the platform
             raise MocapskinError(no_context_message(gl, _reason(error))) from None
         self._closed = False

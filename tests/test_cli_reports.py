@@ -71,6 +71,13 @@ def test_a_gif_faster_than_gif_allows_warns_and_plays_at_50_fps(tmp_path):
         assert len(delays) == frames and sum(delays) == total and min(delays) >= 20, delays
 
 
+@pytest.mark.parametrize("size", ["8x8", "99999x99999", "640", "axb"])
+def test_render_size_out_of_range_is_a_usage_error(tmp_path, size):
+    result = run(*STRESS, "--frames", "1", *BIND, "render", tmp_path / "x", "--size", size)
+    assert result.exit_code == 2 and "--size" in result.output, result.output
+    assert not (tmp_path / "x").exists()
+
+
 def test_render_needs_skinned_frames(tmp_path):
     one_line_error(run(*STRESS, "render", tmp_path / "x.mp4"))
     one_line_error(run(*STRESS, *BIND, "render", tmp_path / "x.mp4", "--focus", "nosuchjoint"))
