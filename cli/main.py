@@ -110,7 +110,7 @@ def _frames_option(ctx, param, text: str | None):
         raise click.BadParameter(f"expected integers in START:STOP:STEP, got {text!r}") from None
     start, stop, step = values
     if len(parts) == 1 and start is not None:
-        stop = start + 1  # a single frame number selects that frame
+        stop = start + 1 if start + 1 != 0 else None  # a single frame number selects that frame (-1: the last)
     if step is not None and step < 1:
         raise click.BadParameter(f"STEP must be at least 1, got {step}")
     return start, stop, step or 1
@@ -120,7 +120,8 @@ def _frames_option(ctx, param, text: str | None):
 @click.argument("asf", type=click.Path(dir_okay=False))
 @click.argument("amc", type=click.Path(dir_okay=False))
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
-              help="AMC frame numbers to keep, Python-slice style (STOP excluded). Default: all.")
+              help="AMC frame numbers to keep, Python-slice style (STOP excluded; negative numbers count "
+                   "from the end: -120: is the last second). Default: all.")
 @click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
               help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
 @click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,

@@ -137,20 +137,28 @@ class Motion:
     def frames_between(self, start: int | None = None, stop: int | None = None, step: int = 1,
                        source: str = "motion") -> Motion:
         """Frames by AMC frame number with Python-slice semantics: ``start <= n < stop``,
-        every ``step``-th frame counted from ``start`` (or from the first frame).
+        every ``step``-th frame counted from ``start`` (or from the first frame). A negative
+        ``start`` or ``stop`` counts from the end, as in Python: ``-5`` is the last frame
+        number + 1 - 5, so ``start=-5`` keeps the last five frames of a contiguous clip.
 
         Raises MocapskinError (naming ``source``) when ``step < 1`` or no frame is selected.
         """
         if step < 1:
             raise MocapskinError(f"{source}: frame step must be at least 1, got {step}")
         n = self.frame_numbers
+        given = (start, stop)
+        if start is not None and start < 0:          # clamped to the first frame, as slices are
+            start = max(int(n[-1]) + 1 + start, int(n[0]))
+        if stop is not None and stop < 0:
+            stop = int(n[-1]) + 1 + stop
         first = n[0] if start is None else start
         keep = n >= first
         if stop is not None:
             keep &= n < stop
         keep &= (n - first) % step == 0
         if not keep.any():
-            raise MocapskinError(f"{source}: no frames in {start}:{stop}:{step} "
+            wanted = ":".join("" if v is None else str(v) for v in given)
+            raise MocapskinError(f"{source}: no frames in {wanted}:{step} "
                                  f"(the motion has frames {n[0]}..{n[-1]})")
         return self.select(np.flatnonzero(keep))
 

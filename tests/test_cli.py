@@ -60,6 +60,15 @@ def test_info_on_cmu():
     assert "1918" in result.output and "15.98 s" in result.output
 
 
+@pytest.mark.parametrize("frames,expected", [("-3:", [358, 359, 360]), ("-1", [360]), ("5", [5]),
+                                             ("-10:-4:3", [351, 354])])
+def test_frames_option_counts_negative_numbers_from_the_end(tmp_path, frames, expected):
+    out = tmp_path / "f.npz"
+    result = CliRunner().invoke(cli, ["parse", ASF, WALK, "--frames", frames, "export", "npz", str(out)])
+    assert result.exit_code == 0, result.output
+    assert np.load(out)["frame_numbers"].tolist() == expected
+
+
 ERRORS = [
     (["export", "npz", "{tmp}/x.npz"], "put 'parse ASF AMC' before it"),
     (["parse", "{tmp}/missing.asf", WALK], "missing.asf: cannot read file"),

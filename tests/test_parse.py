@@ -207,6 +207,10 @@ def test_frames_selection_by_number():
     assert motion.frames_between(2, 9, 3).frame_numbers.tolist() == [2, 5, 8]
     assert motion.frames_between(None, 3).frame_numbers.tolist() == [1, 2]
     np.testing.assert_allclose(np.degrees(motion.frames_between(4, 5).angles[:, 1, 0]), [4])
+    # Negative numbers count from the end, as Python slices of the frame list do.
+    frames = list(range(1, 11))
+    for start, stop, step in ((-3, None, 1), (None, -8, 1), (-6, -1, 2), (-1, None, 1), (-20, None, 3)):
+        assert motion.frames_between(start, stop, step).frame_numbers.tolist() == frames[start:stop:step]
 
 
 def test_fk_batches_equal_single_frames():
