@@ -21,7 +21,7 @@ class _Silent:
         pass
 
 
-def _progress(length: int, label: str, show: bool | None):
+def progress_bar(length: int, label: str, show: bool | None):
     """A bar on stderr: shown when stderr is a terminal (or ``show`` is True), never when False."""
     if show is False or (show is None and not sys.stderr.isatty()):
         return _Silent()
@@ -39,7 +39,7 @@ def export(state: Pipeline, fmt: str, path: str, pattern=None, resume=False, for
     request = Request(fmt=fmt, path=path, stem=stem, pattern=pattern, resume=resume, force=force, normals=normals,
                       chunk_frames=state.chunk_frames)
     methods = state.methods if state.binding is not None else ()
-    with _progress(state.motion.n_frames, f"export {fmt}", state.progress) as bar:
+    with progress_bar(state.motion.n_frames, f"export {fmt}", state.progress) as bar:
         summary = run(request, state.skeleton, state.motion, state.binding if methods else None, methods,
                       progress=bar.update)
     if not state.quiet:
@@ -56,7 +56,7 @@ def render(state: Pipeline, path: str, **options) -> None:
     state.require_binding("render")
     request = RenderRequest(path=path, chunk_frames=state.chunk_frames, **options)
     frames = -(-state.motion.n_frames // request.every)
-    with _progress(frames, "render", state.progress) as bar:
+    with progress_bar(frames, "render", state.progress) as bar:
         summary = render_frames(request, state.skeleton, state.motion, state.binding, state.methods or ("lbs", "dqbs"),
                                 progress=bar.update)
     for warning in summary.warnings:

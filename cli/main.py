@@ -210,6 +210,7 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
     """Load a skin mesh (OBJ, PLY, OFF, STL, GLB/GLTF), align it to the skeleton, weight it."""
 
     def stage(state: Pipeline) -> Pipeline:
+        from cli.exporting import progress_bar
         from skinning.bind import WEIGHT_METHODS, bind
         from skinning.exchange.meshes import load_mesh
         from skinning.weights import save_weights as write_weights
@@ -217,9 +218,11 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         state.require_motion("bind")
         loaded = load_mesh(mesh)
         method, weights_file = (weights, None) if weights in WEIGHT_METHODS else ("projection", weights)
-        binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
-                       arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
-                       max_influences=influences, weights_file=weights_file, limbs=limbs)
+        rounds = smooth if weights_file is None else 0
+        with progress_bar(rounds, "bind: smoothing", state.progress if rounds >= 50 else False) as bar:
+            binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
+                           arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
+                           max_influences=influences, weights_file=weights_file, limbs=limbs, progress=bar.update)
         if not state.quiet:
             click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
                        err=True)

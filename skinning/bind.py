@@ -17,7 +17,7 @@ WEIGHT_METHODS = ("projection", "nearest")
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
-         weights_file: str | None = None, limbs: str | None = None) -> Binding:
+         weights_file: str | None = None, limbs: str | None = None, progress=None) -> Binding:
     """Align ``mesh`` to ``skeleton`` and weight it.
 
     Parameters
@@ -36,6 +36,8 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         Rounds of smoothing over mesh edges after computing (not after loading) weights; the
         default 2 nearly halves the largest weight jump across an edge (0.82-0.91 -> 0.46-0.49
         on the shared meshes) where a bone's box ends.
+    progress : callable, optional
+        Called with 1 after each smoothing round.
     """
     if align not in ("auto", "none"):
         raise MocapskinError(f"--align must be auto or none, not {align!r}")
@@ -63,7 +65,8 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     else:
         raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
     if smooth and weights_file is None:
-        w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth)
+        w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
+                                        progress=progress)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
                    skeleton=rig)

@@ -144,9 +144,10 @@ def dense_weights(weights: SkinWeights) -> np.ndarray:
 
 
 def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
-                   max_influences: int | None = None) -> SkinWeights:
+                   max_influences: int | None = None, progress=None) -> SkinWeights:
     """``rounds`` of averaging each vertex's weights with its edge neighbours' (half each), then
-    truncated to K and renormalised. Vertices on no edge keep theirs."""
+    truncated to K and renormalised. Vertices on no edge keep theirs. ``progress(n)``, when
+    given, is called after every round with n = 1."""
     from scipy import sparse
 
     if rounds <= 0:
@@ -165,6 +166,8 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
         averaged = mean @ dense
         averaged[lonely] = dense[lonely]
         dense = 0.5 * dense + 0.5 * averaged
+        if progress is not None:
+            progress(1)
     joints, w = truncate(dense, k)
     return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names)
 

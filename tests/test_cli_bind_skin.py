@@ -163,6 +163,14 @@ def test_weights_saved_for_other_bone_lengths_are_refused(tmp_path):
     export(tmp_path / "c.npz", bind=("--weights", tmp_path / "other.npz"))
 
 
+def test_long_smoothing_shows_a_progress_bar():
+    result = CliRunner().invoke(cli, ["--progress", *PARSE, "bind", BODY, "--smooth", "50"])
+    assert result.exit_code == 0, result.output
+    assert "bind: smoothing" in result.output          # (click draws only the label off a terminal)
+    quiet = CliRunner().invoke(cli, ["--progress", *PARSE, "bind", BODY])           # 2 rounds: no bar
+    assert quiet.exit_code == 0 and "smoothing" not in quiet.output
+
+
 def test_limbs_fit_needs_auto_alignment():
     result = CliRunner().invoke(cli, [*PARSE, "bind", BODY, "--align", "none", "--limbs", "fit"])
     assert result.exit_code == 1 and "--limbs fit needs --align auto" in result.output
