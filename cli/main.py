@@ -226,8 +226,10 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         if not state.quiet:
             click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
                        err=True)
+        for warning in binding.warnings:
+            click.echo(f"warning: {warning}", err=True)
         if save_weights:
-            write_weights(save_weights, binding.weights, binding.rig(state.skeleton).lengths)
+            write_weights(save_weights, binding.weights)
         return state.with_binding(binding, mesh)
 
     return stage

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from skinning import weights as skin_weights
@@ -55,18 +57,27 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     bind_world = aligned_bind_pose(skeleton, alignment)
     rig = fitted_skeleton(skeleton, alignment)
     starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
+    metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
+    refitted = tuple(name for name, _, _ in alignment.lengths)
+    warnings = ()
     if weights_file is not None:
-        w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices, rig.lengths)
+        w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted)
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
+        if w.bone_metres is None and refitted:
+            warnings = (f"{weights_file} does not say which bone lengths its weights were made for, and this "
+                        f"binding fitted {', '.join(sorted({n[1:] for n in refitted}))} to the mesh: if they were "
+                        "made with the ASF's lengths (an older mocapskin, or --limbs keep), bind with --limbs keep",)
     elif weights == "projection":
         w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
     elif weights == "nearest":
         w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
     else:
         raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
+    if weights_file is None:
+        w = replace(w, bone_metres=metres)
     if smooth and weights_file is None:
         w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
                                         progress=progress)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
-                   skeleton=rig)
+                   skeleton=rig, warnings=warnings)

@@ -230,11 +230,15 @@ class SkinWeights:
         Non-negative, each row summing to 1.
     joint_names : tuple of J str
         The skeleton's joint names the indices refer to.
+    bone_metres : (J,) float64 or None
+        Bone lengths in metres of the skeleton the weights were made for (weight files record
+        them, see ``weights.load_weights``); None when not known (another tool's file).
     """
 
     joints: np.ndarray
     weights: np.ndarray
     joint_names: tuple
+    bone_metres: np.ndarray | None = None
 
     @property
     def n_influences(self) -> int:
@@ -262,6 +266,8 @@ class Binding:
     skeleton : Skeleton or None
         The skeleton the bind pose and the frames use: the parsed one with bone lengths fitted
         to the mesh (the joint angles of the motion are played on it); None: the parsed one.
+    warnings : tuple of str
+        What a user should know about this binding (the CLI prints them).
     """
 
     mesh: Mesh
@@ -273,6 +279,7 @@ class Binding:
     facing: int = 1
     scale: float = 1.0
     skeleton: Skeleton | None = None
+    warnings: tuple = ()
 
     def rig(self, parsed: Skeleton) -> Skeleton:
         """The skeleton whose bones drive this binding: its own, else ``parsed``."""

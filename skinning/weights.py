@@ -169,7 +169,7 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
         if progress is not None:
             progress(1)
     joints, w = truncate(dense, k)
-    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names)
+    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names, bone_metres=weights.bone_metres)
 
 
 def with_influences(weights: SkinWeights, k: int) -> SkinWeights:
@@ -178,30 +178,32 @@ def with_influences(weights: SkinWeights, k: int) -> SkinWeights:
     if weights.n_influences == k:
         return weights
     joints, w = truncate(dense_weights(weights), k)
-    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names)
+    return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names, bone_metres=weights.bone_metres)
 
 
 # ---------------------------------------------------------------------------------- files
 
 
-def save_weights(path: str | os.PathLike, weights: SkinWeights, bone_lengths: np.ndarray | None = None) -> None:
+def save_weights(path: str | os.PathLike, weights: SkinWeights) -> None:
     """npz with ``joint_names`` (J,) str, ``influence_joints`` (V, K) int64, ``influence_weights``
-    (V, K) float64 and, when given, ``bone_lengths`` (J,) float64 (the skeleton the weights were
-    made for, see :func:`load_weights`); written atomically."""
+    (V, K) float64 and, when known, ``bone_metres`` (J,) float64 (the bone lengths in metres of
+    the skeleton the weights were made for, see :func:`load_weights`); written atomically."""
     arrays = dict(joint_names=np.asarray(weights.joint_names, dtype=str),
                   influence_joints=weights.joints.astype(np.int64), influence_weights=weights.weights)
-    if bone_lengths is not None:
-        arrays["bone_lengths"] = np.asarray(bone_lengths, dtype=np.float64)
+    if weights.bone_metres is not None:
+        arrays["bone_metres"] = np.asarray(weights.bone_metres, dtype=np.float64)
     with atomic_open(path, "wb") as handle:
         np.savez(handle, **arrays)
 
 
 def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
-                 bone_lengths: np.ndarray | None = None) -> SkinWeights:
+                 bone_metres: np.ndarray | None = None, refitted: tuple = ()) -> SkinWeights:
     """Read a weight file and check it against the skeleton and mesh; joint indices are mapped by
     name, so a file written for the same joints in another order still applies. A file that
-    records ``bone_lengths`` must match the given ones (weights made for an arm fitted to the mesh
-    do not fit the ASF's longer arm, nor the other way round); other tools' files need not."""
+    records ``bone_metres`` must match the given ones (weights made for an arm fitted to the mesh
+    do not fit the ASF's longer arm, nor the other way round); other tools' files need not, and
+    load with ``bone_metres`` None. ``refitted`` names the bones whose lengths the binding may
+    have changed (for the message)."""
     path = os.fspath(path)
     try:
         data = np.load(path, allow_pickle=False)
@@ -211,7 +213,7 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
             names = tuple(str(n) for n in np.atleast_1d(data["joint_names"]))
             joints = np.asarray(data["influence_joints"], dtype=np.int64)
             w = np.asarray(data["influence_weights"], dtype=np.float64)
-            saved_lengths = np.asarray(data["bone_lengths"], dtype=np.float64) if "bone_lengths" in data else None
+            saved = np.asarray(data["bone_metres"], dtype=np.float64) if "bone_metres" in data else None
     except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
         raise MocapskinError(f"{path}: not a mocapskin weight file "
                              f"(needs joint_names, influence_joints, influence_weights): {error}") from None
@@ -229,24 +231,33 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
     if not np.isfinite(w).all() or (w < 0).any():
         raise MocapskinError(f"{path}: weights must be finite and non-negative")
     mapping = np.array([joint_names.index(n) for n in names], dtype=np.int64)
-    if saved_lengths is not None and bone_lengths is not None:
-        _check_lengths(path, names, saved_lengths, np.asarray(bone_lengths, dtype=np.float64)[mapping])
+    if saved is not None:
+        if saved.shape != (len(names),) or not np.isfinite(saved).all():
+            raise MocapskinError(f"{path}: bone_metres must be {len(names)} finite numbers, one per joint")
+        if bone_metres is not None:
+            _check_lengths(path, names, saved, np.asarray(bone_metres, dtype=np.float64)[mapping], refitted)
+        if len(names) == len(joint_names):
+            saved = saved[np.argsort(mapping)]        # into the skeleton's joint order
+        else:
+            saved = None                              # a subset of the joints: lengths incomplete
     joints = mapping[joints]
     well_formed = (np.allclose(w.sum(1), 1.0, atol=1e-9) and (np.diff(w, axis=1) <= 0).all())
     if not well_formed:          # another tool's file: sort, renormalise
         joints, w = truncate(dense_weights(SkinWeights(joints, w, tuple(joint_names))), joints.shape[1])
     if (w.sum(1) <= 0).any():
         raise MocapskinError(f"{path}: vertex {int(np.flatnonzero(w.sum(1) <= 0)[0])} has no weight")
-    return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names))
+    return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names), bone_metres=saved)
 
 
-def _check_lengths(path: str, names: tuple, saved: np.ndarray, current: np.ndarray) -> None:
-    """Raise MocapskinError naming the bones whose saved length differs from the current one."""
-    if saved.shape != current.shape or not np.isfinite(saved).all():
-        raise MocapskinError(f"{path}: bone_lengths must be {len(names)} finite numbers, one per joint")
+def _check_lengths(path: str, names: tuple, saved: np.ndarray, current: np.ndarray, refitted: tuple) -> None:
+    """Raise MocapskinError naming the bones whose saved length (metres) differs from the current one."""
     differ = np.flatnonzero(~np.isclose(saved, current, rtol=1e-6, atol=1e-12))
-    if len(differ):
-        listed = ", ".join(f"{names[i]} {saved[i]:.4g} (now {current[i]:.4g})" for i in differ[:4])
-        raise MocapskinError(f"{path}: weights made for other bone lengths: {listed}"
-                             + (" ..." if len(differ) > 4 else "")
-                             + "; bind with the --limbs (and --align) options they were saved with")
+    if not len(differ):
+        return
+    listed = ", ".join(f"{names[i]} {saved[i]:.4g} m (now {current[i]:.4g} m)" for i in differ[:4])
+    listed += " ..." if len(differ) > 4 else ""
+    if all(names[i] in refitted for i in differ):
+        hint = "bind with the --limbs option they were saved with"
+    else:
+        hint = "they were made for another skeleton"
+    raise MocapskinError(f"{path}: weights made for other bone lengths: {listed}; {hint}")

@@ -145,22 +145,32 @@ def test_saved_weights_reproduce_the_skinning(tmp_path, default):
 
 def test_weights_saved_for_other_bone_lengths_are_refused(tmp_path):
     """Weights saved with the ASF's arm lengths (--limbs keep) do not fit the default binding's
-    fitted arms: a one-line error naming the bones, exit 1, nothing written. The same file loads
-    with --limbs keep, and a file without bone_lengths (another tool's) loads either way."""
+    fitted arms: a one-line error naming the bones and --limbs, exit 1, nothing written. The same
+    file loads with --limbs keep and with the lengths in ASF units (they are recorded in metres);
+    a file that does not record them (another tool's, an older mocapskin's) loads with a warning
+    and is saved again without them (nothing is vouched for that was not known)."""
     weights = tmp_path / "keep.npz"
     export(tmp_path / "a.npz", bind=("--limbs", "keep", "--save-weights", weights))
     with np.load(weights, allow_pickle=False) as data:
-        assert data["bone_lengths"].shape == (31,)
+        assert data["bone_metres"].shape == (31,)
         unrecorded = {key: data[key] for key in ("joint_names", "influence_joints", "influence_weights")}
     result = CliRunner().invoke(cli, [*PARSE, "bind", BODY, "--weights", str(weights), "skin", "export", "npz",
                                       str(tmp_path / "x.npz")])
     assert result.exit_code == 1, result.output
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "weights made for other bone lengths" in lines[0] and "humerus" in lines[0]
+    assert "--limbs" in lines[0]
     assert not (tmp_path / "x.npz").exists()
     export(tmp_path / "b.npz", bind=("--limbs", "keep", "--weights", weights))
+    in_asf_units = run("parse", ASF, WALK, "--frames", "1:40:3", "--units", "asf", "bind", BODY, "--limbs", "keep",
+                       "--weights", weights)
+    assert in_asf_units.exit_code == 0, in_asf_units.output
     np.savez(tmp_path / "other.npz", **unrecorded)
-    export(tmp_path / "c.npz", bind=("--weights", tmp_path / "other.npz"))
+    again = tmp_path / "again.npz"
+    result = run(*PARSE, "bind", BODY, "--weights", tmp_path / "other.npz", "--save-weights", again)
+    assert result.exit_code == 0 and "warning:" in result.output and "--limbs keep" in result.output
+    with np.load(again, allow_pickle=False) as data:
+        assert "bone_metres" not in data.files
 
 
 def test_long_smoothing_shows_a_progress_bar():

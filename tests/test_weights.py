@@ -325,6 +325,35 @@ def test_save_then_load_round_trips(tmp_path):
         np.testing.assert_allclose(W.dense_weights(loaded), W.dense_weights(w), rtol=0, atol=1e-15)
 
 
+def test_recorded_bone_lengths_are_checked_by_name(tmp_path):
+    """A file records its skeleton's bone lengths in metres; loading checks them joint by joint
+    (in the file's joint order) and says whether the difference is in the bones a binding
+    fits (use the same --limbs) or elsewhere (another skeleton)."""
+    skeleton, mesh, _, _ = sample()
+    w = sample_binding().weights
+    metres = w.bone_metres
+    assert metres is not None and metres.shape == (skeleton.n_joints,)
+    path = tmp_path / "w.npz"
+    W.save_weights(path, w)
+    loaded = W.load_weights(path, skeleton.names, mesh.n_vertices, metres)
+    np.testing.assert_array_equal(loaded.bone_metres, metres)
+    arm = skeleton.index("lhumerus")
+    other = metres.copy()
+    other[arm] *= 0.8
+    with pytest.raises(MocapskinError, match="lhumerus.*--limbs"):
+        W.load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=("lhumerus",))
+    with pytest.raises(MocapskinError, match="lhumerus.*another skeleton"):
+        W.load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=())
+    # The file in another joint order: mapped by name, the same check.
+    order = np.random.default_rng(1).permutation(skeleton.n_joints)
+    inverse = np.argsort(order)
+    np.savez(tmp_path / "p.npz", joint_names=np.asarray(skeleton.names)[order], influence_joints=inverse[w.joints],
+             influence_weights=w.weights, bone_metres=metres[order])
+    shuffled = W.load_weights(tmp_path / "p.npz", skeleton.names, mesh.n_vertices, metres)
+    np.testing.assert_array_equal(shuffled.bone_metres, metres)
+    np.testing.assert_array_equal(shuffled.joints, w.joints)
+
+
 def test_save_then_load_round_trips_exactly(tmp_path):
     skeleton, mesh, _, _ = sample()
     for binding in (sample_binding(), sample_binding("nearest", 0)):
