@@ -184,7 +184,7 @@ Examples:
 @click.argument("mesh", type=click.Path(dir_okay=False))
 @click.option("--align", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
               help="auto: find up axis, facing, scale, offset, arm and leg angles; none: use the skeleton's "
-                   "rest pose with only --up/--scale/--offset.")
+                   "rest pose with only --up/--scale/--offset (and --arm-angle/--leg-angle) applied.")
 @click.option("--up", type=click.Choice(["y", "z"]), default=None, help="The mesh's up axis (default: measured).")
 @click.option("--scale", type=Finite(min=0, min_open=True), default=None,
               help="Mesh units per skeleton unit (default: mesh height against skeleton height).")
@@ -196,7 +196,8 @@ Examples:
               help="Legs in the bind pose, degrees outward from vertical (default: measured; CMU rest 20).")
 @click.option("--limbs", type=click.Choice(["fit", "keep"]), default=None,
               help="fit (default with --align auto): scale the arm bones to the mesh's elbows, wrists and "
-                   "fingertips and play the motion on those lengths; keep (default with --align none): the ASF's.")
+                   "fingertips (and shorten toes to its feet) and play the motion on those lengths; keep (default "
+                   "with --align none): the ASF's.")
 @click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
               help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
                    "or a weight file written by --save-weights.")

@@ -118,9 +118,9 @@ class Alignment:
         facing = "facing as the skeleton" if self.facing > 0 else "turned 180 deg to face as the skeleton"
         text = (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
-        if self.lengths:
-            return f"{text}, {self.fitted}"
-        return f"{text}, ASF arm lengths ({self.fit_note})" if self.fit_note else text
+        if self.fit_note:
+            text += f", ASF arm lengths ({self.fit_note})"
+        return f"{text}, {self.fitted}" if self.lengths else text
 
     @property
     def fitted(self) -> str:
@@ -227,7 +227,8 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     are (the CLI's ``--up --scale --offset --arm-angle --leg-angle``), the rest measured.
     ``aim`` re-aims the limb bones at the mesh's limb cross-sections (see :class:`Alignment`);
     ``limbs="fit"`` also fits the arm bones' lengths to the mesh's elbows, wrists and fingertips
-    (with ``aim`` and a measured arm angle), ``"keep"`` keeps the ASF's.
+    (with ``aim`` and a measured arm angle; with a pinned one ``fit_note`` says why not) and
+    shortens toes that reach past the feet; ``"keep"`` keeps the ASF's lengths.
 
     Raises MocapskinError when the mesh is too small or degenerate to measure.
     """
@@ -270,13 +271,17 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
     pose = adapted_bind_pose(skeleton, arm, leg)
     fit = limbs == "fit" and aim and arm is not None and all(side + b in skeleton.names for side in "lr"
-                                                              for b in ARM_BONES)
+                                                              for b in ARM_BONES[:4])
     aims, fits = _aim_limbs(P, skeleton, pose, s, o, height, chains, arm if fit and auto_arm else None) \
         if aim else ((), {})
-    if fit and not auto_arm:              # a pinned arm angle: fit along the pinned arms (not aimed)
-        for name in ARMS:
-            fits[name] = _fit_arm(P, skeleton, name, s * pose[skeleton.index(name), :3, 3] + o, arm, s, height)
-    lengths, fit_note = _agreed(fits) if fit else ((), "")
+    lengths, fit_note = _agreed(fits) if fit and auto_arm else ((), "")
+    if fit and not auto_arm:
+        # A pinned arm angle keeps the arms (and clavicles) as posed, so the shoulders are not in
+        # the mesh's arms and a trace from them measures the wrong lengths.
+        fit_note = "the arm angle is pinned; the fit needs the measured one"
+    elif limbs == "fit" and aim and arm is not None and not fit:
+        missing = [side + b for side in "lr" for b in ARM_BONES[:4] if side + b not in skeleton.names]
+        fit_note = f"the skeleton has no {', '.join(missing)}" if missing else ""
     if fits and not lengths and auto_arm:   # the fit was refused: aim the arms with the ASF lengths
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
     if aim and auto_leg:                  # toes: at the front of the mesh's feet (no longer, with fit)
@@ -291,7 +296,8 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         final = adapted_bind_pose(fitted, arm, leg)
         for name, direction in aims:
             final = _turn_subtree(fitted, final, skeleton.index(name), np.asarray(direction))
-        arm = _limb_angles(fitted, final, ARMS, ("lwrist", "rwrist"), vertical=False) if auto_arm else arm
+        wrists = tuple(w if w in skeleton.names else r for w, r in (("lwrist", "lradius"), ("rwrist", "rradius")))
+        arm = _limb_angles(fitted, final, ARMS, wrists, vertical=False) if auto_arm else arm
         leg = _limb_angles(fitted, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
@@ -364,7 +370,7 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
             continue
         current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
         current = current / np.linalg.norm(current)
-        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones)
+        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones if b in skeleton.names)
         if "tibia" in name:        # the sphere through the ankle also cuts the top of the foot in front
             radius *= SHIN_REACH
         dist = np.linalg.norm(P - start, axis=1)
@@ -412,7 +418,8 @@ ARM_AGREEMENT = 0.2
 #: Feet: the skin below FOOT_BAND of the height above the floor; a toe's cap: within TOE_CAP of its tip.
 FOOT_BAND = 0.06
 TOE_CAP = 0.01
-#: The bones of an arm below the clavicle (without the side's l/r): fitted together.
+#: The bones of an arm below the clavicle (without the side's l/r): fitted together; the first
+#: four are needed, fingers and thumb scaled with the hand when the skeleton has them.
 ARM_BONES = ("humerus", "radius", "wrist", "hand", "fingers", "thumb")
 
 
@@ -487,7 +494,7 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
     """
     side = name[0]
     arm = "left" if side == "l" else "right"
-    bones = {b: side + b for b in ARM_BONES}
+    bones = {b: side + b for b in ARM_BONES if side + b in skeleton.names}
     length = {b: float(skeleton.lengths[skeleton.index(n)]) for b, n in bones.items()}
     lateral = 1.0 if side == "l" else -1.0
     a = np.radians(angle)
@@ -510,9 +517,10 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
         return [], f"{arm} hand {hand:.2f} of the height, expected {HAND_LENGTH[0]}-{HAND_LENGTH[1]}", {}
     k_arm = np.linalg.norm(elbow - start) / (s * upper)
     k_fore = np.linalg.norm(wrist - elbow) / (s * fore)
-    k_hand = hand * height / (s * (length["hand"] + length["fingers"]))
+    k_hand = hand * height / (s * (length["hand"] + length.get("fingers", 0.0)))
     factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
                "thumb": k_hand}
+    factors = {b: k for b, k in factors.items() if b in bones}
     targets = {bones["humerus"]: elbow, bones["radius"]: wrist}
     return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()], "", targets
 
@@ -553,8 +561,10 @@ def _agreed(fits: dict) -> tuple:
     if reasons or len(fits) < 2:
         return (), "; ".join(reasons) or "arms not traced"
     left, right = fits[ARMS[0]][0], fits[ARMS[1]][0]
-    for (name, a, _), (_, b, _) in zip(left, right):       # the lengths: the ASF's may differ by side
-        if abs(a / b - 1) > ARM_AGREEMENT:
+    right_length = {name[1:]: length for name, length, _ in right}
+    for name, a, _ in left:                                  # the lengths: the ASF's may differ by side
+        b = right_length.get(name[1:])
+        if b is not None and abs(a / b - 1) > ARM_AGREEMENT:
             return (), f"the left and right {name[1:]} lengths disagree: {a:.3g} and {b:.3g}"
     return tuple(left + right), ""
 

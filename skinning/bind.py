@@ -27,17 +27,18 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     align : str
         ``"auto"`` measures what is not given (up, facing, scale, offset, arm and leg angles,
         limb aims); ``"none"`` uses the skeleton's rest pose as it is, with only the given
-        ``up``/``scale``/``offset`` applied (defaults Y, 1, 0).
+        ``up``/``scale``/``offset`` (defaults Y, 1, 0) and ``arm_angle``/``leg_angle`` applied.
     limbs : str, optional
         ``"fit"`` (the default with ``align="auto"``) scales the arm bones to the mesh's elbows,
-        wrists and fingertips, and the frames are played on those lengths; ``"keep"`` (the
+        wrists and fingertips (and shortens toes reaching past its feet), and the frames are
+        played on those lengths; ``"keep"`` (the
         default with ``align="none"``) keeps the ASF's lengths.
     weights : str
         ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
     smooth : int
         Rounds of smoothing over mesh edges after computing (not after loading) weights; the
-        default 2 nearly halves the largest weight jump across an edge (0.82-0.91 -> 0.46-0.49
-        on the shared meshes) where a bone's box ends.
+        default 2 nearly halves the largest weight jump across an edge (0.77-1.0 -> 0.44-0.55
+        on the shared meshes with four CMU subjects) where a bone's box ends.
     progress : callable, optional
         Called with 1 after each smoothing round.
     """
@@ -47,16 +48,20 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         raise MocapskinError(f"--limbs must be fit or keep, not {limbs!r}")
     if limbs == "fit" and align == "none":
         raise MocapskinError("--limbs fit needs --align auto (it measures the mesh's arms)")
-    if align == "auto":
-        alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
-                                       arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit")
-    else:
-        alignment = Alignment(up=up or "y", scale=1.0 if scale is None else float(scale),
-                              offset=np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64),
-                              arm_angle=arm_angle, leg_angle=leg_angle)
-    bind_world = aligned_bind_pose(skeleton, alignment)
-    rig = fitted_skeleton(skeleton, alignment)
-    starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
+    # Absurd inputs (a stray vertex at 1e200, --scale 1e-200) overflow on the way; the bones are
+    # checked below (weights.bone_segments) and named in one error instead of numpy warnings.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        if align == "auto":
+            alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
+                                           arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit")
+        else:
+            alignment = Alignment(up=up or "y", scale=1.0 if scale is None else float(scale),
+                                  offset=np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64),
+                                  arm_angle=arm_angle, leg_angle=leg_angle)
+        bind_world = aligned_bind_pose(skeleton, alignment)
+        rig = fitted_skeleton(skeleton, alignment)
+        starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
+    skin_weights.bone_segments(starts, ends)
     metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
     refitted = tuple(name for name, _, _ in alignment.lengths)
     warnings = ()

@@ -52,9 +52,27 @@ MIN_BONE = 1e-6
 
 
 def bone_segments(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """(B,) int: the joints whose bones have a length (the root and zero bones carry none)."""
-    length = np.linalg.norm(ends - starts, axis=1)
-    return np.flatnonzero(length > MIN_BONE * max(length.max(initial=0.0), 1e-300))
+    """(B,) int: the joints whose bones have a length (the root and zero bones carry none).
+
+    Raises MocapskinError when the bones are not finite or none has a length."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        length = np.linalg.norm(ends - starts, axis=1)
+    if not np.isfinite(length).all():
+        raise MocapskinError("the bind pose's bones are not finite (a --scale or mesh far too large?)")
+    bones = np.flatnonzero(length > MIN_BONE * max(length.max(initial=0.0), 1e-300))
+    if len(bones) == 0 or length.max() < 1e-150:
+        raise MocapskinError("no bone of the bind pose has a length (a --scale far too small?)")
+    return bones
+
+
+def _distances(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple:
+    """:func:`segment_distances`, raising MocapskinError where they overflow."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist, t = segment_distances(vertices, starts, ends)
+    if not (np.isfinite(dist).all() and np.isfinite(t).all()):
+        raise MocapskinError("the mesh and bones are too far apart or too large to weigh (distances overflow): "
+                             "check the mesh's coordinates and --scale/--offset")
+    return dist, t
 
 
 def truncate(dense: np.ndarray, k: int) -> tuple:
@@ -92,7 +110,7 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
     """
     _check_k(max_influences)
     bones = bone_segments(starts, ends)
-    dist, t = segment_distances(vertices, starts[bones], ends[bones])           # V x B
+    dist, t = _distances(vertices, starts[bones], ends[bones])           # V x B
     # A bone's own vertices: those nearest to it, ties included on both sides (vertices between
     # a bone's end and the next bone's start are equidistant; argmin alone would hand them to
     # one side by rounding noise and break the symmetry of a symmetric body).
@@ -127,7 +145,7 @@ def nearest_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, 
     """Rigid binding: each vertex wholly to its nearest bone (a baseline)."""
     _check_k(max_influences)
     bones = bone_segments(starts, ends)
-    dist, _ = segment_distances(vertices, starts[bones], ends[bones])
+    dist, _ = _distances(vertices, starts[bones], ends[bones])
     joints = np.zeros((len(vertices), max_influences), dtype=np.int64)
     joints[:, 0] = bones[np.argmin(dist, axis=1)]
     weights = np.zeros((len(vertices), max_influences))

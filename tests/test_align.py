@@ -259,17 +259,43 @@ def test_arm_fit_holds_from_t_pose_to_hanging_arms(name, subject, degrees):
             assert np.linalg.norm(world[rig.index(side + joint), :3, 3] - expected) < 0.03 * height, (side, key)
 
 
-def test_pinned_arm_angle_still_fits_the_arms():
+def test_a_pinned_arm_angle_keeps_the_asf_arm_lengths_and_says_why():
+    """A pinned angle keeps the arms and clavicles as posed, so the shoulders are not in the mesh's
+    arms and a trace from them measured lengths 17 % off: the fit is refused, and said so."""
     sk = load_asf(cmu_path("07.asf"))
     mesh = load_mesh(mesh_path("makehuman_body.obj"))
     auto = estimate_alignment(sk, mesh.vertices)
     pinned = estimate_alignment(sk, mesh.vertices, arm_angle=auto.arm_angle)
-    assert pinned.lengths and pinned.arm_angle == auto.arm_angle
-    # The pinned arms are not aimed (nor their clavicles), so the shoulder and the lengths differ a
-    # little; the arms are shorter than CMU's and the hands longer, as with the measured angle.
-    for name, _, factor in pinned.lengths:
-        assert (factor > 1.5) if name[1:] in ("hand", "fingers", "thumb") else (0.5 < factor < 0.95), name
+    assert auto.lengths and pinned.arm_angle == auto.arm_angle
+    assert not any(name[1:] in ("humerus", "radius", "hand") for name, _, _ in pinned.lengths)
+    assert "ASF arm lengths (the arm angle is pinned" in pinned.describe()
     assert estimate_alignment(sk, mesh.vertices, limbs="keep").lengths == ()
+
+
+def test_a_skeleton_without_hands_binds_with_its_arm_lengths():
+    """The sample skeleton without wrists, hands, fingers and thumbs: the arms are aimed (with the
+    radius as the forearm), not fitted, and the summary names the missing bones."""
+    import re
+
+    text = (SAMPLES / "sample.asf").read_text()
+    gone = [side + b for side in "lr" for b in ("wrist", "hand", "fingers", "thumb")]
+    for name in gone:
+        text = re.sub(r"\n\s*begin\n(?:(?!\bend\b).)*?\bname " + name + r"\n.*?\bend\b", "", text, flags=re.S)
+    head, hierarchy = text.split(":hierarchy")
+    kept = []
+    for line in hierarchy.splitlines():              # drop the bones from the parent-child lines
+        words = [w for w in line.split() if w not in gone]
+        if len(words) != 1 or words[0] in ("begin", "end"):
+            kept.append(" ".join(words))
+    from skinning.asfamc import parse_asf
+
+    sk = parse_asf(head + ":hierarchy\n" + "\n".join(kept) + "\n")
+    assert not any(n in sk.names for n in gone)
+    mesh = load_mesh(SAMPLES / "body.obj")
+    a = estimate_alignment(sk, mesh.vertices)
+    assert not any(name[1:] in ("humerus", "radius") for name, _, _ in a.lengths)
+    assert "the skeleton has no lwrist, lhand" in a.describe()
+    assert outside_bones(sk, mesh, a, ARMS) == []
 
 
 def test_a_mesh_without_arms_keeps_the_asf_lengths_and_says_why():

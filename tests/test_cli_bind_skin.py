@@ -199,6 +199,9 @@ ERRORS = [
     ([*PARSE, "bind", "{tmp}/missing.obj", "skin", "export", "npz", "{tmp}/x.npz"], "missing.obj: cannot read file"),
     ([*PARSE, "bind", BODY, "--weights", "{tmp}/small.npz", "skin", "export", "npz", "{tmp}/x.npz"],
      "weights for 100 vertices, the mesh has 16478"),
+    ([*PARSE, "bind", BODY, "--scale", "1e-200", "skin", "export", "npz", "{tmp}/x.npz"],
+     "no bone of the bind pose has a length"),
+    ([*PARSE, "bind", BODY, "--scale", "1e160", "skin", "export", "npz", "{tmp}/x.npz"], "not finite"),
 ]
 
 
