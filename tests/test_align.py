@@ -298,6 +298,23 @@ def test_a_skeleton_without_hands_binds_with_its_arm_lengths():
     assert outside_bones(sk, mesh, a, ARMS) == []
 
 
+def test_a_mesh_with_helper_geometry_aligns_like_the_bare_body():
+    """makehuman's base.obj: the body plus 125 joint-marker cubes inside it and helper meshes
+    (tights, skirt, hair, eyes, teeth) around it, 19,158 vertices; the bare body is its first
+    13,380. Both align to the same up axis and nearly the same scale (the hair adds height),
+    and the arms fit within 10 %."""
+    sk = load_asf(cmu_path("07.asf"))
+    base = estimate_alignment(sk, load_mesh(mesh_path("makehuman_base.obj")).vertices)
+    body = estimate_alignment(sk, load_mesh(mesh_path("makehuman_body.obj")).vertices)
+    assert base.up == body.up == "y" and base.facing == body.facing == 1
+    assert abs(base.scale / body.scale - 1) < 0.03
+    arms = {name: factor for name, _, factor in body.lengths if name[1:] in ("humerus", "radius")}
+    fitted = {name: factor for name, _, factor in base.lengths if name in arms}
+    assert fitted.keys() == arms.keys()
+    for name, factor in arms.items():
+        assert abs(fitted[name] / factor - 1) < 0.1, name
+
+
 def test_a_mesh_without_arms_keeps_the_asf_lengths_and_says_why():
     """A capsule of human height has no arms to trace: the ASF lengths stay and the summary says why."""
     import trimesh
