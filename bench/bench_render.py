@@ -25,6 +25,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from skinning.deform import Behind  # noqa: E402
 from skinning.exchange.meshes import load_mesh  # noqa: E402
 from skinning.exchange.obj import triangulate  # noqa: E402
 from skinning.exchange.video import VideoWriter, write_png  # noqa: E402
@@ -50,24 +51,29 @@ def deformed_frames(vertices: np.ndarray, n_frames: int):
         yield f, [a, b]
 
 
-def run(faces, vertices, n_frames, update, out_dir, video=None):
-    """Render ``n_frames`` frames, writing PNGs to ``out_dir`` (and ``video``); returns seconds
-    per phase and the frame rate."""
+def run(faces, vertices, n_frames, update, out_dir, video=None, behind=False):
+    """Render ``n_frames`` frames, writing PNGs to ``out_dir`` (and ``video``); with ``behind``
+    the writes run on a worker thread as in ``render`` (``encode`` is then the time spent
+    waiting for it). Returns seconds per phase and the frame rate."""
     frames = list(deformed_frames(vertices, n_frames))            # made before the clock starts
     with Renderer(faces, len(vertices), PANELS, size=(640, 480), gl="osmesa", update=update) as renderer:
         renderer.render_frame(frames[0][1], 0, 0.0)               # warm-up: shader compile, first upload
         writer = VideoWriter(video, fps=30) if video else None
         render_s = encode_s = 0.0
         started = time.perf_counter()
-        for f, panels in frames:
-            t0 = time.perf_counter()
-            image = renderer.render_frame(panels, f, f / 30.0)
+        with Behind(depth=2 if behind else 0) as queue:
+            for f, panels in frames:
+                t0 = time.perf_counter()
+                image = renderer.render_frame(panels, f, f / 30.0)
+                t1 = time.perf_counter()
+                if writer is not None:
+                    queue.submit(writer.append, image)
+                else:
+                    queue.submit(write_png, os.path.join(out_dir, f"frame_{f:05d}.png"), image)
+                render_s += t1 - t0
+                encode_s += time.perf_counter() - t1
             t1 = time.perf_counter()
-            if writer is not None:
-                writer.append(image)
-            else:
-                write_png(os.path.join(out_dir, f"frame_{f:05d}.png"), image)
-            render_s += t1 - t0
+            queue.drain()
             encode_s += time.perf_counter() - t1
         if writer is not None:
             t1 = time.perf_counter()
@@ -93,19 +99,21 @@ def main(argv=None):
           f"{len(PANELS)} panels of 640x480, OSMesa, {n} frames")
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [("in-place", "in-place", None), ("in-place", "in-place", os.path.join(tmp, "bench.mp4")),
-                ("mesh", "mesh", None), ("naive", "scene", None)]
-        for label, update, video in rows:
+        rows = [("behind", "in-place", None, True), ("behind", "in-place", os.path.join(tmp, "b.mp4"), True),
+                ("in-place", "in-place", None, False), ("in-place", "in-place", os.path.join(tmp, "i.mp4"), False),
+                ("mesh", "mesh", None, False), ("naive", "scene", None, False)]
+        for label, update, video, behind in rows:
             out = os.path.join(tmp, f"{label}_{'mp4' if video else 'png'}")
             os.makedirs(out, exist_ok=True)
-            r = run(faces, mesh.vertices, n, update, out, video)
+            r = run(faces, mesh.vertices, n, update, out, video, behind)
             kind = "H.264" if video else "PNG"
-            what = {"in-place": "vertex buffers overwritten (glBufferSubData)",
+            what = {"behind": "as render does: in place, written on a worker thread",
+                    "in-place": "vertex buffers overwritten (glBufferSubData), written in line",
                     "mesh": "new mesh nodes each frame", "naive": "new pyrender scene each frame"}[label]
             print(f"  {label:9s}+{kind:5s} {r['fps']:6.1f} frames/s   render {r['render_ms']:5.1f} ms"
-                  f"  encode {r['encode_ms']:5.1f} ms   ({what})")
+                  f"  {'wait' if behind else 'encode'} {r['encode_ms']:5.1f} ms   ({what})")
             results[f"{label}_{kind.lower().replace('.', '')}_fps"] = r["fps"]
-    best = min(results["in-place_png_fps"], results["in-place_h264_fps"])
+    best = min(results["behind_png_fps"], results["behind_h264_fps"])
     speedup = results["in-place_png_fps"] / results["naive_png_fps"]
     print(f"  in-place vs naive (PNG): {speedup:4.2f}x;  target >= {TARGET_FPS:g} frames/s with encoding: "
           f"{'PASS' if best >= TARGET_FPS else 'FAIL'} ({best:.1f})")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinning import stream
-from skinning.deform import prefetch
+from skinning.deform import Behind, prefetch
 from skinning.errors import MocapskinError
 from skinning.exchange.npz import skeleton_arrays, write_npz
 from skinning.exchange.obj import ObjFrames, normal_vertices, triangulate
@@ -216,7 +216,7 @@ VIDEO_EXTENSIONS = (".mp4", ".gif")
 def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tuple, progress=None) -> Summary:
     """Render the skinned frames, one panel per method (plus a difference panel), to a video or
     a directory of ``frame_{frame:05d}.png``; returns what was written."""
-    from skinning.exchange.video import GIF_MAX_FPS, VideoWriter, png_bytes
+    from skinning.exchange.video import GIF_MAX_FPS, VideoWriter
     from skinning.render import Renderer
 
     if binding is None or not methods:
@@ -264,6 +264,9 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
             low, high = _bounds(skeleton, motion, binding, methods, request.chunk_frames)
             renderer.fit_fixed(low, high)
         writer = stack.enter_context(VideoWriter(request.path, fps)) if video else None
+        # Frames are encoded and written behind the rendering; entered after the writer, so it is
+        # drained (or waited for) before the writer finishes or aborts.
+        behind = stack.enter_context(Behind())
         first = motion.frame_numbers[0]
         for chunk in prefetch(stream.frames(skeleton, motion, binding, methods, None, request.chunk_frames)):
             for i, frame in enumerate(chunk.frame_numbers):
@@ -275,10 +278,11 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
                                               parents=skeleton.parents if request.skeleton else None,
                                               focus=None if focus is None else joints[focus])
                 if writer is not None:
-                    writer.append(image)
+                    behind.submit(writer.append, image)
                 else:
-                    files.write("render", frame, [png_bytes(image)])
+                    behind.submit(_write_png_frame, files, int(frame), image)
             progress(len(chunk.frame_numbers))
+        behind.drain()
     if video:
         summary.files, summary.bytes = 1, os.path.getsize(request.path)
     else:
@@ -286,6 +290,12 @@ def render_frames(request: RenderRequest, skeleton, motion, binding, methods: tu
     summary.seconds = time.perf_counter() - started
     summary.warnings = warnings
     return summary
+
+
+def _write_png_frame(files, frame: int, image: np.ndarray) -> None:
+    from skinning.exchange.video import png_bytes
+
+    files.write("render", frame, [png_bytes(image)])
 
 
 def _bounds(skeleton, motion, binding, methods, chunk_frames) -> tuple:

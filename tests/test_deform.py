@@ -346,3 +346,35 @@ def test_conjugate_is_the_inverse_of_a_unit_quaternion(q):
 
     np.testing.assert_allclose(quat_multiply(q, quat_conjugate(q)), [1.0, 0.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(matrices_from_quats(quat_conjugate(q)), matrices_from_quats(q).T, atol=1e-12)
+
+
+def test_behind_runs_calls_in_order_and_raises_their_errors():
+    import threading
+    import time
+
+    from skinning.deform import Behind, prefetch
+
+    done, threads = [], set()
+
+    def work(i):
+        time.sleep(0.002 * (i % 3))
+        threads.add(threading.get_ident())
+        done.append(i)
+
+    with Behind(depth=2) as behind:
+        for i in range(20):
+            behind.submit(work, i)
+    assert done == list(range(20)) and threading.get_ident() not in threads
+
+    def fail(i):
+        if i == 3:
+            raise ValueError("frame 3")
+        done.append(i)
+
+    done.clear()
+    with pytest.raises(ValueError, match="frame 3"):
+        with Behind(depth=1) as behind:
+            for i in range(10):
+                behind.submit(fail, i)
+    assert done[:3] == [0, 1, 2] and set(done) <= {0, 1, 2, 4}   # in order; at most depth=1 ran after it
+    assert list(prefetch(iter(range(5)))) == [0, 1, 2, 3, 4]
