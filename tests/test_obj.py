@@ -122,6 +122,54 @@ def test_new_vertices_and_normals_replace_only_the_numbers():
         format_obj(mesh, np.full((5, 3), np.nan))
 
 
+NO_NORMALS = """# made by hand
+mtllib body.mtl
+o body
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+vt 0 0
+vt 1 0
+vt 1 1
+g front
+usemtl skin
+s 1
+f 1/1 2/2 3/3 4/3  # a quad with UVs
+o tail
+v 0 0 1
+v 1 0 1
+f -1 -2 3\t
+l 1 2
+"""
+
+
+def test_an_obj_without_normals_gains_them_and_keeps_everything_else():
+    """Frames with skinned normals of an OBJ that has no vn: a vn run after each v run, f
+    corners naming the normal of their vertex (relative indices included, a trailing comment
+    kept), every other line as it was."""
+    from skinning.exchange.obj import ObjFrames
+
+    mesh = parse_obj(NO_NORMALS)
+    assert mesh.normals is None
+    normals = np.tile([0.0, 0.0, 1.0], (mesh.n_vertices, 1))
+    text = b"".join(ObjFrames(mesh, with_normals=True).frame(mesh.vertices + 1.0, normals)).decode()
+    out = parse_obj(text)
+    assert out.n_vertices == mesh.n_vertices and out.normals.shape == (mesh.n_vertices, 3)
+    np.testing.assert_array_equal(out.face_normals, out.face_vertices)
+    np.testing.assert_array_equal(out.face_vertices, mesh.face_vertices)
+    np.testing.assert_array_equal(out.face_uvs, mesh.face_uvs)
+    np.testing.assert_allclose(out.vertices, mesh.vertices + 1.0)
+    kept = [line for line in NO_NORMALS.splitlines() if line.split()[0] not in ("v", "vn", "f")]
+    assert [line for line in text.splitlines() if line.split()[0] not in ("v", "vn", "f")] == kept
+    assert "f 1/1/1 2/2/2 3/3/3 4/3/4  # a quad with UVs" in text and "f -1//-1 -2//-2 3//3\t" in text
+    # Without normals asked, the file is as it was but the coordinates.
+    plain = b"".join(ObjFrames(mesh).frame(mesh.vertices)).decode()
+    assert parse_obj(plain).normals is None
+    assert [line for line in plain.splitlines() if not line.startswith("v ")] == \
+        [line for line in NO_NORMALS.splitlines() if not line.startswith("v ")]
+
+
 def test_write_obj_is_atomic_and_reads_back(tmp_path):
     mesh = parse_obj(OBJ)
     path = tmp_path / "out" / "moved.obj"

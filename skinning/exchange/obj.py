@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import operator
 import os
+import re
 
 import numpy as np
 
@@ -432,22 +433,48 @@ def _format_faces(face_offsets: np.ndarray, face_vertices: np.ndarray, face_uvs:
     return template % tuple(numbers[present].tolist())
 
 
+_CORNER = re.compile(r"(?<=\s)(-?\d+)(?:/(-?\d*))?(?=\s|$)")
+
+
+def _with_vertex_normals(segments: tuple) -> list:
+    """An OBJ template without ``vn`` given one normal per vertex: a ``vn`` run after each ``v``
+    run (so normal k belongs to vertex k, relative indices included) and each ``f`` corner
+    ``v`` / ``v/vt`` naming it (``v//v``, ``v/vt/v``); every other line kept as it was."""
+    out = []
+    for segment in segments:
+        if segment[0] == "v":
+            out += [segment, ("vn", segment[1], segment[2])]
+            continue
+        lines = segment[1].split("\n")
+        for i, line in enumerate(lines):
+            body = line.lstrip()
+            if body[:2] in ("f ", "f\t"):
+                code, hash_, comment = line.partition("#")
+                lines[i] = _CORNER.sub(lambda m: f"{m[1]}/{m[2] or ''}/{m[1]}", code) + hash_ + comment
+        out.append(("text", "\n".join(lines)))
+    return out
+
+
 class ObjFrames:
     """Per-frame OBJ bytes for one mesh: the fixed part (every line but ``v`` / ``vn``) is
     encoded once; a frame formats only its coordinates.
 
     ``normals`` of a frame: (Nn, 3) in the order of the file's ``vn`` lines when the mesh has
-    them (see :func:`normal_vertices`), else (V, 3) per vertex, in which case the mesh is written
-    without its template (v, vt, vn, f; OBJ groups and materials are then not kept) since its
-    ``f`` lines name no normals.
+    them (see :func:`normal_vertices`), else (V, 3) per vertex: an OBJ read without ``vn`` then
+    gains a ``vn`` run after each ``v`` run and normal indices in its ``f`` lines
+    (:func:`_with_vertex_normals`), everything else kept; a mesh from another format is written
+    fresh (v, vt, vn, f).
     """
 
     def __init__(self, mesh: Mesh, with_normals: bool = False):
         self.mesh = mesh
         self.with_normals = with_normals
-        keep_template = mesh.obj_segments is not None and (mesh.normals is not None or not with_normals)
+        keep_template = mesh.obj_segments is not None
         if keep_template:
-            self.pieces = [(s[0], s[1].encode()) if s[0] == "text" else s for s in mesh.obj_segments]
+            segments = mesh.obj_segments
+            if with_normals and mesh.normals is None:
+                segments = _with_vertex_normals(segments)
+            self.pieces = [(s[0], s[1].encode()) if s[0] == "text" else s for s in segments]
         else:
             n_normals = mesh.n_vertices if with_normals else 0
             self.pieces = [("v", 0, mesh.n_vertices)]
