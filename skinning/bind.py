@@ -82,7 +82,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         w = replace(w, bone_metres=metres)
     if smooth and weights_file is None:
         w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
-                                        progress=progress)
+                                        progress=progress, vertices=mesh.vertices)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
                    skeleton=rig, warnings=warnings)

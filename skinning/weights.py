@@ -162,23 +162,41 @@ def dense_weights(weights: SkinWeights) -> np.ndarray:
 
 
 def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
-                   max_influences: int | None = None, progress=None) -> SkinWeights:
+                   max_influences: int | None = None, progress=None, vertices: np.ndarray | None = None) -> SkinWeights:
     """``rounds`` of averaging each vertex's weights with its edge neighbours' (half each), then
     truncated to K and renormalised. Vertices on no edge keep theirs. ``progress(n)``, when
-    given, is called after every round with n = 1."""
+    given, is called after every round with n = 1.
+
+    With ``vertices`` (V, 3), vertices at exactly the same position (a glTF's UV seams, an STL's
+    unshared corners) are smoothed as one: their edges are pooled and they end with the same
+    weights, so the skin does not open along the seam.
+    """
     from scipy import sparse
 
     if rounds <= 0:
         return weights
     k = max_influences or weights.n_influences
     _check_k(k)
-    V = weights.joints.shape[0]
-    e = unique_edges(np.asarray(triangles))
+    triangles = np.asarray(triangles)
+    dense = dense_weights(weights)
+    inverse = None
+    if vertices is not None:
+        _, inverse, counts = np.unique(np.asarray(vertices), axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+        if len(counts) == len(inverse):
+            inverse = None                            # no two vertices coincide
+        else:
+            pooled = np.zeros((len(counts), dense.shape[1]))
+            np.add.at(pooled, inverse, dense)
+            dense = pooled / counts[:, None]
+            triangles = inverse[triangles]
+    V = dense.shape[0]
+    e = unique_edges(triangles)
+    e = e[e[:, 0] != e[:, 1]]                         # a sliver that welding collapsed
     adjacency = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
                                   shape=(V, V)).tocsr()
     degree = np.asarray(adjacency.sum(1)).ravel()
     mean = sparse.diags(np.divide(1.0, degree, out=np.zeros(V), where=degree > 0)) @ adjacency
-    dense = dense_weights(weights)
     lonely = degree == 0
     for _ in range(rounds):
         averaged = mean @ dense
@@ -186,6 +204,8 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
         dense = 0.5 * dense + 0.5 * averaged
         if progress is not None:
             progress(1)
+    if inverse is not None:
+        dense = dense[inverse]
     joints, w = truncate(dense, k)
     return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names, bone_metres=weights.bone_metres)
 

@@ -497,3 +497,27 @@ def test_smoothing_on_a_small_strip_by_hand():
     # vertex 0: neighbours 1 (a), 2 (b) -> a = 0.5 + 0.5 * 1/2; vertex 1: 0 (a), 2, 3 (b) -> a = 0.5 + 0.5 * 1/3
     np.testing.assert_allclose(dense, [[0, 3 / 4, 1 / 4], [0, 2 / 3, 1 / 3], [0, 1 / 3, 2 / 3], [0, 1 / 4, 3 / 4],
                                        [0, 0, 1]], atol=1e-15)
+
+
+def test_coincident_vertices_of_a_gltf_seam_get_the_same_weights():
+    """The Quaternius glTF splits 996 vertices at UV seams (7281 vertices, 6285 positions):
+    smoothing pools each position's edges, so the copies end with the same weights and move
+    together under any motion (unpooled, their weights differed by up to 0.76: the skin opened
+    along the seams)."""
+    from conftest import MESHES, cmu_path
+
+    path = MESHES / "quaternius_superhero_male.glb"
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    skeleton = load_asf(cmu_path("09.asf"))
+    mesh = load_mesh(path)
+    _, first, inverse = np.unique(mesh.vertices, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    copies = np.flatnonzero(first[inverse] != np.arange(mesh.n_vertices))
+    assert len(copies) == 996
+    dense = W.dense_weights(bind(skeleton, mesh).weights)
+    np.testing.assert_array_equal(dense[copies], dense[first[inverse[copies]]])
+    unpooled = W.smooth_weights(bind(skeleton, mesh, smooth=0).weights,
+                                triangulate(mesh.face_offsets, mesh.face_vertices), 2)
+    spread = np.abs(W.dense_weights(unpooled)[copies] - W.dense_weights(unpooled)[first[inverse[copies]]]).sum(1)
+    assert spread.max() > 0.5
