@@ -248,6 +248,18 @@ def mesh_reference(rest: np.ndarray, triangles: np.ndarray, edge_skip: float = E
                          edges=edges[keep], rest_lengths=lengths[keep])
 
 
+def welded_triangles(mesh) -> np.ndarray:
+    """(T, 3) the mesh's fan triangles with each vertex replaced by the first vertex at its exact
+    position, so an STL (every triangle with its own corners) or a glTF split at UV seams is
+    measured as the closed surface it is: volumes, closedness and edges see one surface. (The
+    copies have equal weights and move together; see ``weights.smooth_weights``.)"""
+    triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
+    _, first, inverse = np.unique(np.asarray(mesh.vertices), axis=0, return_index=True, return_inverse=True)
+    if len(first) == mesh.n_vertices:
+        return triangles
+    return first[inverse.ravel()][triangles]
+
+
 def _bone_axes(skeleton: Skeleton, joint_world: np.ndarray) -> tuple:
     """Unit bone directions (..., J, 3) and joint positions (..., J, 3) of a pose (..., J, 4, 4)."""
     starts = joint_world[..., :3, 3]
@@ -330,7 +342,7 @@ def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: floa
     if joints is None:
         joints = tuple(n for n in DEFAULT_JOINTS if n in names)
     rest = np.asarray(binding.mesh.vertices, dtype=np.float64)
-    triangles = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    triangles = welded_triangles(binding.mesh)
     axes, starts = _bone_axes(skeleton, np.asarray(binding.bind_world, dtype=np.float64))
     lengths = np.linalg.norm(bone_ends(skeleton, binding.bind_world) - starts, axis=-1)
     w_joints, w = binding.weights.joints, binding.weights.weights
@@ -499,8 +511,7 @@ def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lb
     methods = _checked_methods(methods)
     skeleton = binding.rig(skeleton)
     regions = joint_regions(skeleton, binding, joints, reach=reach)
-    reference = mesh_reference(binding.mesh.vertices,
-                               triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices))
+    reference = mesh_reference(binding.mesh.vertices, welded_triangles(binding.mesh))
     pairs = list(itertools.combinations(methods, 2))
     bind_world = np.asarray(binding.bind_world, dtype=np.float64)
     for chunk in frames(skeleton, motion, binding, methods, chunk_frames=chunk_frames, backend=backend):
@@ -549,7 +560,7 @@ def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs"
     """
     methods = _checked_methods(methods)
     regions = joint_regions(skeleton, binding, joints, reach=reach)
-    triangles = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    triangles = welded_triangles(binding.mesh)
     blocks = list(iter_rows(skeleton, motion, binding, methods, tuple(r.name for r in regions),
                             chunk_frames=chunk_frames, backend=backend, reach=reach))
     rows = np.concatenate(blocks) if blocks else np.zeros(0, dtype=ROW_DTYPE)

@@ -271,3 +271,28 @@ def test_methods_are_checked():
     for methods in ((), ("lbs", "lbs"), ("lbs", "cors")):
         with pytest.raises(MocapskinError, match="skinning methods"):
             measure(skeleton, lower_motion([[0, 0, 0]]), binding, methods=methods)
+
+
+def test_an_unwelded_copy_of_the_body_measures_like_the_body(sample):
+    """The body as a triangle soup (every triangle with its own three corners, as an STL stores
+    it): smoothing and the metrics see one surface through coincident corners, so it is closed
+    and the whole-mesh volume equals the welded body's to float32 rounding (bound with the same
+    pose, --align none); joint regions, chosen by vertex, count the copied corners several times
+    and move by < 0.005 (of the rest value 1)."""
+    from skinning.exchange.obj import triangulate
+
+    skeleton, mesh = sample
+    triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
+    soup = Mesh(vertices=mesh.vertices[triangles].reshape(-1, 3),
+                face_offsets=np.arange(0, 3 * len(triangles) + 1, 3, dtype=np.int64),
+                face_vertices=np.arange(3 * len(triangles), dtype=np.int64))
+    motion = load_amc(SAMPLES / "stress.amc", skeleton).frames_between(121, 481, 120)
+    welded = measure(skeleton, motion, bind(skeleton, mesh, align="none"), ("lbs",))
+    unwelded = measure(skeleton, motion, bind(skeleton, soup, align="none"), ("lbs",))
+    assert welded.closed and unwelded.closed
+    assert len(welded.rows) == len(unwelded.rows)
+    for column, rtol, atol in (("volume_ratio", 1e-4, 0), ("local_volume_ratio", 0, 5e-3), ("collapse_ratio", 0, 5e-3)):
+        a, b = welded.rows[column], unwelded.rows[column]
+        both = np.isfinite(a)
+        np.testing.assert_array_equal(both, np.isfinite(b))
+        np.testing.assert_allclose(b[both], a[both], rtol=rtol, atol=atol, err_msg=column)
