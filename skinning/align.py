@@ -208,11 +208,17 @@ def aligned_bind_pose(skeleton: Skeleton, alignment: Alignment) -> np.ndarray:
     """(J, 4, 4) bind pose in mesh coordinates: ``mesh_from_skeleton @ adapted_bind_pose``, then
     the limb bones re-aimed (``alignment.aims``), with the fitted lengths (``alignment.lengths``;
     use :func:`fitted_skeleton` for the bone ends of this pose)."""
-    skeleton = fitted_skeleton(skeleton, alignment)
-    world = adapted_bind_pose(skeleton, alignment.arm_angle, alignment.leg_angle)
-    for name, direction in alignment.aims:
-        world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
+    world = _aimed_pose(fitted_skeleton(skeleton, alignment), alignment.arm_angle, alignment.leg_angle,
+                        alignment.aims)
     return alignment.mesh_from_skeleton @ world
+
+
+def _aimed_pose(skeleton: Skeleton, arm_angle, leg_angle, aims) -> np.ndarray:
+    """(J, 4, 4) :func:`adapted_bind_pose` with ``aims`` applied in order (skeleton frame)."""
+    world = adapted_bind_pose(skeleton, arm_angle, leg_angle)
+    for name, direction in aims:
+        world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
+    return world
 
 
 def _joint_extent(points: np.ndarray) -> tuple:
@@ -285,17 +291,13 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     if fits and not lengths and auto_arm:   # the fit was refused: aim the arms with the ASF lengths
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
     if aim and auto_leg:                  # toes: at the front of the mesh's feet (no longer, with fit)
-        final = adapted_bind_pose(_with_lengths(skeleton, lengths), arm, leg)
-        for name, direction in aims:
-            final = _turn_subtree(skeleton, final, skeleton.index(name), np.asarray(direction))
-        toe_aims, toe_lengths = _fit_toes(P, _with_lengths(skeleton, lengths), final, s, o, height,
+        fitted = _with_lengths(skeleton, lengths)
+        toe_aims, toe_lengths = _fit_toes(P, fitted, _aimed_pose(fitted, arm, leg, aims), s, o, height,
                                           shorten=limbs == "fit")
         aims, lengths = aims + toe_aims, lengths + toe_lengths
     if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
         fitted = _with_lengths(skeleton, lengths)
-        final = adapted_bind_pose(fitted, arm, leg)
-        for name, direction in aims:
-            final = _turn_subtree(fitted, final, skeleton.index(name), np.asarray(direction))
+        final = _aimed_pose(fitted, arm, leg, aims)
         wrists = tuple(w if w in skeleton.names else r for w, r in (("lwrist", "lradius"), ("rwrist", "rradius")))
         arm = _limb_angles(fitted, final, ARMS, wrists, vertical=False) if auto_arm else arm
         leg = _limb_angles(fitted, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
