@@ -31,8 +31,8 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     limbs : str, optional
         ``"fit"`` (the default with ``align="auto"``) scales the arm bones to the mesh's elbows,
         wrists and fingertips (and shortens toes reaching past its feet), and the frames are
-        played on those lengths; ``"keep"`` (the
-        default with ``align="none"``) keeps the ASF's lengths.
+        played on those lengths; ``"keep"`` (the default with ``align="none"``) keeps the
+        ASF's lengths.
     weights : str
         ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
     smooth : int
@@ -72,17 +72,17 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
             warnings = (f"{weights_file} does not say which bone lengths its weights were made for, and this "
                         f"binding fitted {', '.join(sorted({n[1:] for n in refitted}))} to the mesh: if they were "
                         "made with the ASF's lengths (an older mocapskin, or --limbs keep), bind with --limbs keep",)
-    elif weights == "projection":
-        w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
-    elif weights == "nearest":
-        w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
     else:
-        raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
-    if weights_file is None:
+        if weights == "projection":
+            w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
+        elif weights == "nearest":
+            w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
+        else:
+            raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
         w = replace(w, bone_metres=metres)
-    if smooth and weights_file is None:
-        w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
-                                        progress=progress, vertices=mesh.vertices)
+        if smooth:
+            w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
+                                            progress=progress, vertices=mesh.vertices)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
                    skeleton=rig, warnings=warnings)

@@ -20,6 +20,16 @@ def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float | np.nda
     return det.sum(axis=-1) / 6.0
 
 
+def coincident(vertices: np.ndarray) -> tuple | None:
+    """Vertices at exactly the same position (a glTF's UV seams, an STL's unshared corners):
+    (first (U,) int: the first vertex at each distinct position, inverse (V,) int: each vertex's
+    position in ``first``), or None when all V positions differ."""
+    _, first, inverse = np.unique(np.asarray(vertices), axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(inverse):
+        return None
+    return first, inverse.ravel()
+
+
 def unique_edges(triangles: np.ndarray) -> np.ndarray:
     """(E, 2) int64 undirected edges of (T, 3) triangles, each once, smaller index first."""
     e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])

@@ -93,7 +93,7 @@ import numpy as np
 from skinning.deform import METHODS
 from skinning.errors import MocapskinError
 from skinning.exchange.obj import triangulate
-from skinning.geometry import signed_volume, unique_edges
+from skinning.geometry import coincident, signed_volume, unique_edges
 from skinning.kinematics import bone_ends
 from skinning.rotations import quats_from_matrices
 from skinning.stream import frames
@@ -254,10 +254,11 @@ def welded_triangles(mesh) -> np.ndarray:
     measured as the closed surface it is: volumes, closedness and edges see one surface. (The
     copies have equal weights and move together; see ``weights.smooth_weights``.)"""
     triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
-    _, first, inverse = np.unique(np.asarray(mesh.vertices), axis=0, return_index=True, return_inverse=True)
-    if len(first) == mesh.n_vertices:
+    copies = coincident(mesh.vertices)
+    if copies is None:
         return triangles
-    return first[inverse.ravel()][triangles]
+    first, inverse = copies
+    return first[inverse][triangles]
 
 
 def _bone_axes(skeleton: Skeleton, joint_world: np.ndarray) -> tuple:

@@ -34,7 +34,7 @@ import numpy as np
 
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open
-from skinning.geometry import segment_distances, unique_edges
+from skinning.geometry import coincident, segment_distances, unique_edges
 from skinning.types import SkinWeights
 
 #: Half-width of the cross-fade at each joint, as a fraction of the bone's length.
@@ -179,17 +179,15 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
     _check_k(k)
     triangles = np.asarray(triangles)
     dense = dense_weights(weights)
+    copies = coincident(vertices) if vertices is not None else None
     inverse = None
-    if vertices is not None:
-        _, inverse, counts = np.unique(np.asarray(vertices), axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
-        if len(counts) == len(inverse):
-            inverse = None                            # no two vertices coincide
-        else:
-            pooled = np.zeros((len(counts), dense.shape[1]))
-            np.add.at(pooled, inverse, dense)
-            dense = pooled / counts[:, None]
-            triangles = inverse[triangles]
+    if copies is not None:                            # smooth each position once: pool its copies
+        first, inverse = copies
+        counts = np.bincount(inverse, minlength=len(first))
+        pooled = np.zeros((len(first), dense.shape[1]))
+        np.add.at(pooled, inverse, dense)
+        dense = pooled / counts[:, None]
+        triangles = inverse[triangles]
     V = dense.shape[0]
     e = unique_edges(triangles)
     e = e[e[:, 0] != e[:, 1]]                         # a sliver that welding collapsed
