@@ -336,7 +336,7 @@ def edge_stretch(mesh, points):
     return np.abs(length / rest - 1)
 
 
-STRETCH_BOUND = 1.8
+STRETCH_BOUND = 1.65
 
 
 @pytest.mark.slow
@@ -347,9 +347,10 @@ STRETCH_BOUND = 1.8
 def test_binding_quality_edge_stretch(name, subject, clip):
     """99.9th percentile of edge stretch with LBS over a walk and a run.
 
-    The bound, 1.8, separates a working binding from a broken one by measurement: rigid
-    nearest-bone binding (skin torn at every joint, visibly broken) gives 2.6-6.2 on these clips
-    and meshes; the default binding gives 1.0-1.3, its worst edges at the fingers. Before the
+    The bound, 1.65, separates a working binding from a broken one by measurement: rigid
+    nearest-bone binding (skin torn at every joint, visibly broken) gives 2.1-6.1 on these clips
+    and meshes; the default binding gives 1.0-1.3, its worst edges at the fingers (1.65 is about
+    the geometric mean of 1.3 and 2.1). Before the
     arm lengths were fitted it gave 1.2-2.1 (hands), and before a box's leftover weight went to
     the nearest bone 1.55 on makehuman's walk (a chin pulled onto a clavicle).
     """
