@@ -25,11 +25,11 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from skinning.deform import Behind  # noqa: E402
 from skinning.exchange.meshes import load_mesh  # noqa: E402
 from skinning.exchange.obj import triangulate  # noqa: E402
 from skinning.exchange.video import VideoWriter, write_png  # noqa: E402
 from skinning.render import Renderer  # noqa: E402
+from skinning.threads import Behind  # noqa: E402
 
 TARGET_FPS = 15.0
 PANELS = ["LBS", "DQBS"]

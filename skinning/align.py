@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from skinning.errors import MocapskinError
+from skinning.geometry import CANONICAL_FROM_MESH, TURN, mesh_from_canonical
 from skinning.kinematics import bind_pose, bone_ends, bone_offsets, subtree
 from skinning.rotations import matrix_rotating
 from skinning.types import Skeleton
@@ -54,11 +55,6 @@ SOLE = 0.015
 ARMS = ("lhumerus", "rhumerus")
 LEGS = ("lfemur", "rfemur")
 
-_CANONICAL = {  # canonical (Y up) from mesh coordinates
-    "y": np.eye(3),
-    "z": np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]),     # Z up, facing -Y -> Y up, facing +Z
-}
-_TURN = np.diag([-1.0, 1.0, -1.0])                                 # 180 degrees about Y
 
 
 @dataclass(frozen=True)
@@ -105,7 +101,7 @@ class Alignment:
     @property
     def mesh_from_skeleton(self) -> np.ndarray:
         """(4, 4) similarity: skeleton world -> mesh coordinates."""
-        R = _CANONICAL[self.up].T @ (_TURN if self.facing < 0 else np.eye(3))
+        R = mesh_from_canonical(self.up, self.facing)
         M = np.eye(4)
         M[:3, :3] = self.scale * R
         M[:3, 3] = self.offset
@@ -246,11 +242,11 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     extent = v.max(0) - v.min(0)
     if up is None:
         up = "y" if extent[1] >= extent[2] else "z"
-    P = v @ _CANONICAL[up].T                                       # canonical: Y up
+    P = v @ CANONICAL_FROM_MESH[up].T                                       # canonical: Y up
     if facing is None:
         facing = _facing(P)
     if facing < 0:
-        P = P @ _TURN.T
+        P = P @ TURN.T
     height = P[:, 1].max() - P[:, 1].min()
     if height <= 0:
         raise MocapskinError("the mesh has no height along its up axis")
@@ -266,13 +262,13 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         if offset is None:
             o = _offset(P, joints, s, skeleton, world, height)
         else:
-            o = (np.asarray(offset, dtype=np.float64) @ _CANONICAL[up].T) @ (_TURN.T if facing < 0 else np.eye(3))
+            o = np.asarray(offset, dtype=np.float64) @ mesh_from_canonical(up, facing)
         canon = s * world[:, :3, 3] + o                                  # joints in canonical mesh frame
         if auto_arm:
             arm = _measure_arm(P, canon, skeleton, s, height)
         if auto_leg:
             leg = _measure_leg(P, canon, skeleton, height)
-    o_mesh = o @ (_TURN if facing < 0 else np.eye(3)) @ _CANONICAL[up] if offset is None else np.asarray(offset, float)
+    o_mesh = o @ mesh_from_canonical(up, facing).T if offset is None else np.asarray(offset, float)
     chains = tuple(c for c in _CHAINS if (auto_leg or not any(k in c[0] for k in ("femur", "tibia", "foot")))
                    and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
     pose = adapted_bind_pose(skeleton, arm, leg)

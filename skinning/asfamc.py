@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
+from skinning.exchange.text import read_text
 from skinning.types import ROTATION_DOFS, Motion, Skeleton
 
 #: Metres per inch: ASF length units are inches / ``:units length``.
@@ -40,15 +41,6 @@ _ROOT_CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz")
 _TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
 _BONE_KEYS = ("begin", "end", "id", "name", "direction", "length", "axis", "dof", "limits", "bodymass", "cofmass")
 _WHITESPACE_TABLE = str.maketrans({",": " ", "(": " ", ")": " "})
-
-
-def read_text(path: str | os.PathLike) -> str:
-    """Read a text file with universal newlines; a missing or unreadable file is a ParseError."""
-    try:
-        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
-            return fh.read()
-    except OSError as error:
-        raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
 
 
 def _number(token: str, source: str, line: int, what: str, allow_inf: bool = False) -> float:

@@ -9,7 +9,7 @@ import numpy as np
 from skinning import weights as skin_weights
 from skinning.align import Alignment, aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.errors import MocapskinError
-from skinning.exchange.obj import triangulate
+from skinning.geometry import triangulate
 from skinning.kinematics import bone_ends
 from skinning.types import Binding, Mesh, Skeleton
 

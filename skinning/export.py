@@ -20,14 +20,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinning import stream
-from skinning.deform import Behind, prefetch
 from skinning.errors import MocapskinError
 from skinning.exchange.npz import skeleton_arrays, write_npz
-from skinning.exchange.obj import ObjFrames, normal_vertices, triangulate
+from skinning.exchange.obj import ObjFrames, normal_vertices
 from skinning.exchange.pc2 import Pc2Writer
 from skinning.exchange.ply import PlyFrames
 from skinning.exchange.sequence import FrameFiles, check_existing, ensure_directory
+from skinning.geometry import triangulate
 from skinning.kinematics import bind_pose
+from skinning.threads import Behind, prefetch
 
 FORMATS = ("obj", "ply", "pc2", "npz")
 PER_FRAME = ("obj", "ply")

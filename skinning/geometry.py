@@ -7,6 +7,22 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Canonical axes (Y up, the character facing +Z) from mesh axes, per up axis of the mesh.
+CANONICAL_FROM_MESH = {
+    "y": np.eye(3),
+    "z": np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]),     # Z up, facing -Y -> Y up, facing +Z
+}
+#: 180 degrees about Y (a character facing -Z of the canonical frame).
+TURN = np.diag([-1.0, 1.0, -1.0])
+
+
+def mesh_from_canonical(up: str = "y", facing: int = 1) -> np.ndarray:
+    """(3, 3) rotation from the canonical frame (Y up, character facing +Z) to mesh axes, for a
+    mesh whose up axis is ``up`` and whose character faces canonical +Z (``facing`` 1) or -Z (-1)."""
+    return CANONICAL_FROM_MESH[up].T @ (TURN if facing < 0 else np.eye(3))
+
+
+
 
 def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float | np.ndarray:
     """Signed volume enclosed by triangles (divergence theorem); exact for closed, outward-
@@ -81,3 +97,64 @@ def segment_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) 
     t = np.einsum("pbi,bi->pb", rel, d) / length2
     closest = np.clip(t, 0.0, 1.0)[..., None] * d[None] - rel
     return np.linalg.norm(closest, axis=-1), t
+
+
+def triangulate(face_offsets: np.ndarray, face_vertices: np.ndarray) -> np.ndarray:
+    """Fan triangulation of CSR faces: face ``(a, b, c, d, ...)`` -> ``(a, b, c), (a, c, d), ...``.
+
+    Parameters
+    ----------
+    face_offsets : (n_faces + 1,) int
+        Start of each face in ``face_vertices``.
+    face_vertices : (N,) int
+        Vertex index per corner.
+
+    Returns
+    -------
+    triangles : (T, 3) int64
+        ``sizes - 2`` triangles per face, in face order (none for a face under 3 corners).
+    """
+    face_offsets = np.asarray(face_offsets, dtype=np.int64)
+    face_vertices = np.asarray(face_vertices, dtype=np.int64)
+    per_face = np.maximum(np.diff(face_offsets) - 2, 0)
+    first = np.repeat(face_offsets[:-1], per_face)  # T: the fan's apex corner
+    fan = np.arange(first.shape[0]) - np.repeat(np.cumsum(per_face) - per_face, per_face)  # T: 0, 1, ... per face
+    corners = np.stack([first, first + fan + 1, first + fan + 2], axis=1)  # T x 3
+    return face_vertices[corners]
+
+
+def normal_accumulator(triangles: np.ndarray, n_vertices: int):
+    """(V, T) float32 sparse matrix summing each triangle's value into its three vertices."""
+    from scipy import sparse
+
+    triangles = np.asarray(triangles, dtype=np.int64)
+    T = triangles.shape[0]
+    rows = triangles.T.reshape(-1)                              # 3T: corner k of every triangle, k-major
+    cols = np.tile(np.arange(T), 3)
+    return sparse.csr_matrix((np.ones(3 * T, dtype=np.float32), (rows, cols)), shape=(n_vertices, T))
+
+
+def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, accumulator=None) -> np.ndarray:
+    """(V, 3) unit vertex normals (float32 for float32 input, else float64): area-weighted
+    triangle normals summed at the vertices (a vertex no triangle uses gets +Y).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    triangles : (T, 3) int
+    accumulator : (V, T) sparse, optional
+        :func:`normal_accumulator` of ``triangles``, to reuse across frames.
+    """
+    v = np.asarray(vertices)
+    v = v if v.dtype in (np.float32, np.float64) else v.astype(np.float64)
+    if accumulator is None:
+        accumulator = normal_accumulator(triangles, v.shape[0])
+    a, b, c = v.take(np.ascontiguousarray(np.asarray(triangles).T), axis=0)   # 3 x T x 3: the corners
+    face_normals = np.cross(b - a, c - a)                       # T x 3, length twice the area
+    n = np.asarray(accumulator @ face_normals, dtype=v.dtype)
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))
+    unused = length == 0
+    length[unused] = 1.0
+    n /= length[:, None]
+    n[unused] = (0.0, 1.0, 0.0)
+    return n

@@ -92,8 +92,7 @@ import numpy as np
 
 from skinning.deform import METHODS
 from skinning.errors import MocapskinError
-from skinning.exchange.obj import triangulate
-from skinning.geometry import coincident, signed_volume, unique_edges
+from skinning.geometry import coincident, signed_volume, triangulate, unique_edges
 from skinning.kinematics import bone_ends
 from skinning.rotations import quats_from_matrices
 from skinning.stream import frames

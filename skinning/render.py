@@ -35,6 +35,8 @@ import sys
 import numpy as np
 
 from skinning.errors import MocapskinError
+from skinning.geometry import mesh_from_canonical, normal_accumulator, signed_volume
+from skinning.geometry import vertex_normals as smooth_normals
 
 #: PYOPENGL_PLATFORM values and the Debian package that provides each one's library.
 PLATFORMS = {
@@ -162,41 +164,6 @@ def _new_offscreen(pyrender, width: int, height: int):
 # Geometry and shading (numpy only)
 
 
-def normal_accumulator(faces: np.ndarray, n_vertices: int):
-    """(V, T) float32 sparse matrix summing each triangle's value into its three vertices."""
-    from scipy import sparse
-
-    faces = np.asarray(faces, dtype=np.int64)
-    T = faces.shape[0]
-    rows = faces.T.reshape(-1)                                  # 3T: corner k of every triangle, k-major
-    cols = np.tile(np.arange(T), 3)
-    return sparse.csr_matrix((np.ones(3 * T, dtype=np.float32), (rows, cols)), shape=(n_vertices, T))
-
-
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray, accumulator=None) -> np.ndarray:
-    """(V, 3) float32 unit vertex normals: area-weighted face normals summed at the vertices.
-
-    Parameters
-    ----------
-    vertices : (V, 3) float
-    faces : (T, 3) int
-    accumulator : (V, T) sparse, optional
-        :func:`normal_accumulator` of ``faces``, to reuse across frames.
-    """
-    v = np.asarray(vertices, dtype=np.float32)
-    if accumulator is None:
-        accumulator = normal_accumulator(faces, v.shape[0])
-    a, b, c = v.take(np.ascontiguousarray(np.asarray(faces).T), axis=0)   # 3 x T x 3: the corners
-    face_normals = np.cross(b - a, c - a)                       # T x 3, length twice the area
-    n = np.asarray(accumulator @ face_normals, dtype=np.float32)
-    length = np.sqrt(np.einsum("ij,ij->i", n, n))
-    unused = length == 0
-    length[unused] = 1.0
-    n /= length[:, None]
-    n[unused] = (0.0, 1.0, 0.0)                                 # a vertex no face uses: any unit vector
-    return n
-
-
 def shade(normals: np.ndarray, base_rgb, camera_rotation: np.ndarray) -> np.ndarray:
     """(V, 3) float32 lit colours in [0, 1]: :data:`LIGHTS` (fixed to the camera) and :data:`AMBIENT`.
 
@@ -223,15 +190,6 @@ def shade(normals: np.ndarray, base_rgb, camera_rotation: np.ndarray) -> np.ndar
     return np.clip(rgb, 0.0, 1.0, out=rgb)
 
 
-def mesh_from_canonical(up: str = "y", facing: int = 1) -> np.ndarray:
-    """(3, 3) rotation from the canonical frame (Y up, character facing +Z) to mesh axes."""
-    from skinning.align import Alignment
-
-    if up not in ("y", "z"):
-        raise MocapskinError(f"up axis must be y or z, not {up!r}")
-    return Alignment(up=up, facing=1 if facing >= 0 else -1).mesh_from_skeleton[:3, :3]
-
-
 def look_rotation(direction: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
     """(3, 3) camera-to-world rotation of a camera on ``direction`` from its target (OpenGL
     convention: the camera looks along its -Z, +Y is screen up)."""
@@ -252,6 +210,8 @@ def view_rotation(view: str, up: str = "y", facing: int = 1) -> np.ndarray:
         direction = np.array([np.sin(azimuth) * np.cos(elevation), np.sin(elevation),
                               np.cos(azimuth) * np.cos(elevation)])
         rotation = look_rotation(direction, np.array([0.0, 1.0, 0.0]))
+    if up not in ("y", "z"):
+        raise MocapskinError(f"up axis must be y or z, not {up!r}")
     return mesh_from_canonical(up, facing) @ rotation
 
 
@@ -551,8 +511,7 @@ class Renderer:
         of the enclosed volume at the first frame: back faces are culled, and normals follow
         the winding."""
         self._oriented = True
-        a, b, c = (vertices - vertices.mean(axis=0)).astype(np.float64).take(self.faces.T, axis=0)
-        if np.einsum("ij,ij->", a, np.cross(b, c)) >= 0:
+        if signed_volume(vertices - vertices.mean(axis=0), self.faces) >= 0:
             return
         self.faces = np.ascontiguousarray(self.faces[:, ::-1])
         self._triangles[:self._n_panels] = [self.faces] * self._n_panels

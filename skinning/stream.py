@@ -1,15 +1,17 @@
 """The chain's frame stream: motion -> (mesh-space) joint transforms -> skinned vertices, in chunks.
 
-Every export consumes :func:`frames`; memory holds one chunk (see :data:`deform.CHUNK_BYTES`).
+Every sink consumes :func:`frames` (through :func:`skinning.sinks.run`, which makes the stream
+once per command); memory holds about two chunks per method (see :data:`deform.CHUNK_BYTES`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from skinning import geometry
 from skinning.deform import frames_per_chunk, skin_stream, skinning_transforms
 from skinning.kinematics import forward_kinematics
 from skinning.types import Binding, Motion, Skeleton
@@ -24,23 +26,29 @@ class Chunk:
     frame_numbers : (F_c,) int64
     joint_world : (F_c, J, 4, 4) float64
         In mesh coordinates when a mesh is bound, else the skeleton's world.
-    skinned : dict method -> (points (F_c, V, 3) float32, normals (F_c, N, 3) float32 or None)
-        Empty without a binding. The arrays are reused for the next chunk: copy to keep.
+    points : dict method -> (F_c, V, 3) float32
+        Skinned positions; empty without a binding and methods.
+    normals : dict set -> dict method -> (F_c, N, 3) float32
+        Skinned unit normals per normal set asked of :func:`frames` (``"vertex"``, ``"file"``).
+
+    The arrays are reused two chunks later: copy to keep.
     """
 
     frame_numbers: np.ndarray
     joint_world: np.ndarray
-    skinned: dict
+    points: dict = field(default_factory=dict)
+    normals: dict = field(default_factory=dict)
 
 
 def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, methods: tuple = (),
-           normals=None, chunk_frames: int | None = None, backend: str = "auto") -> Iterator[Chunk]:
+           normals: dict | None = None, chunk_frames: int | None = None, backend: str = "auto") -> Iterator[Chunk]:
     """Yield :class:`Chunk` after chunk over the whole motion.
 
-    ``normals``: None; True for per-vertex normals (:func:`vertex_normals`); or a pair
-    ``(vertex_index (N,) int, rest_normals (N, 3))`` of normals each skinned with the influences
-    of its vertex (an OBJ's ``vn`` list; index -1 for a normal no corner uses). With a binding,
-    the frames are played on its skeleton (:meth:`Binding.rig`: lengths fitted to the mesh).
+    ``normals``: a dict naming the normal sets to skin, each either True (per-vertex normals,
+    :func:`vertex_normals`) or a pair ``(vertex_index (N,) int, rest_normals (N, 3))`` of
+    normals each skinned with the influences of its vertex (an OBJ's ``vn`` list; index -1 for
+    a normal no corner uses). With a binding, the frames are played on its skeleton
+    (:meth:`Binding.rig`: lengths fitted to the mesh).
     """
     if binding is not None:
         skeleton = binding.rig(skeleton)
@@ -59,51 +67,45 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
 
     if binding is None or not methods:
         for sl, world in worlds():
-            yield Chunk(motion.frame_numbers[sl], world, {})
+            yield Chunk(motion.frame_numbers[sl], world)
         return
     mesh, w = binding.mesh, binding.weights
-    if normals is True:
-        normals = (np.arange(mesh.n_vertices), vertex_normals(mesh))
-    pending = []
-    transforms = []
+    pending, queues = [], {name: [] for name in (normals or {})}
 
     def transform_chunks():
         for sl, world in worlds():
             pending.append((sl, world))
-            transforms.append(skinning_transforms(world, binding.bind_world))
-            yield transforms[-1]
+            transforms = skinning_transforms(world, binding.bind_world)
+            for queue in queues.values():
+                queue.append(transforms)
+            yield transforms
 
-    def normal_transform_chunks():
-        while transforms:
-            yield transforms.pop(0)
+    def queued(name):
+        while queues[name]:
+            yield queues[name].pop(0)
 
-    points = skin_stream(methods, mesh.vertices, w.joints, w.weights, transform_chunks(), backend=backend)
-    if normals is None:
-        for skinned in points:
-            sl, world = pending.pop(0)
-            transforms.clear()
-            yield Chunk(motion.frame_numbers[sl], world, skinned)
-        return
-    index = np.maximum(np.asarray(normals[0], dtype=np.int64), 0)
-    normal_stream = skin_stream(methods, mesh.vertices[index], w.joints[index], w.weights[index],
-                                normal_transform_chunks(), normals=np.asarray(normals[1], dtype=np.float64),
-                                backend=backend)
-    for skinned in points:
+    streams, main_normals = {}, None
+    for name, spec in (normals or {}).items():
+        if spec is True:         # per-vertex normals: skinned with the positions, in one kernel call
+            main_normals = name
+            queues.pop(name)
+            continue
+        index, rest = np.maximum(np.asarray(spec[0], dtype=np.int64), 0), spec[1]
+        streams[name] = skin_stream(methods, mesh.vertices[index], w.joints[index], w.weights[index], queued(name),
+                                    normals=np.asarray(rest, dtype=np.float64), backend=backend)
+    rest_normals = None if main_normals is None else vertex_normals(mesh)
+    for skinned in skin_stream(methods, mesh.vertices, w.joints, w.weights, transform_chunks(), normals=rest_normals,
+                               backend=backend):
         sl, world = pending.pop(0)
-        turned = next(normal_stream)
-        yield Chunk(motion.frame_numbers[sl], world, {m: (skinned[m][0], turned[m][1]) for m in methods})
+        turned = {name: {m: arr[1] for m, arr in next(s).items()} for name, s in streams.items()}
+        if main_normals is not None:
+            turned[main_normals] = {m: skinned[m][1] for m in methods}
+        yield Chunk(motion.frame_numbers[sl], world, {m: skinned[m][0] for m in methods}, turned)
 
 
 def vertex_normals(mesh) -> np.ndarray:
-    """(V, 3) unit rest normals: area-weighted face normals summed at the vertices (the file's
-    own normals are per corner and may be split at seams; per-vertex ones follow the skinning)."""
-    from skinning.exchange.obj import triangulate
-
-    tri = triangulate(mesh.face_offsets, mesh.face_vertices)
-    v = mesh.vertices
-    n = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
-    out = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(out, tri[:, k], n)
-    length = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.divide(out, length, out=np.tile([0.0, 1.0, 0.0], (len(v), 1)), where=length > 0)
+    """(V, 3) unit rest normals of a :class:`Mesh` (:func:`geometry.vertex_normals` of its
+    triangulated faces; the file's own normals are per corner and may be split at seams,
+    per-vertex ones follow the skinning)."""
+    triangles = geometry.triangulate(mesh.face_offsets, mesh.face_vertices)
+    return geometry.vertex_normals(np.asarray(mesh.vertices, dtype=np.float64), triangles)

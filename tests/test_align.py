@@ -10,8 +10,7 @@ from skinning.asfamc import load_amc, load_asf
 from skinning.bind import bind
 from skinning.deform import skin, skinning_transforms
 from skinning.exchange.meshes import load_mesh
-from skinning.exchange.obj import triangulate
-from skinning.geometry import points_inside, unique_edges
+from skinning.geometry import points_inside, triangulate, unique_edges
 from skinning.kinematics import bone_ends, motion_world
 
 from conftest import MESHES, SAMPLES, cmu_path

@@ -96,7 +96,8 @@ def test_reordered_frame_takes_the_general_path_and_parses_the_same(tmp_path):
 
 @pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS, ids=[c[1] for c in CMU_CLIPS])
 def test_compiled_scanner_equals_the_python_scanner(subject, clip, frames):
-    from skinning.asfamc import _amc_header, _scan_compiled, _scan_lines, read_text
+    from skinning.asfamc import _amc_header, _scan_compiled, _scan_lines
+    from skinning.exchange.text import read_text
 
     skeleton = load_asf(cmu_path(f"{subject}.asf"))
     text = read_text(cmu_path(f"{clip}.amc"))

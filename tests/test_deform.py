@@ -352,7 +352,7 @@ def test_behind_runs_calls_in_order_and_raises_their_errors():
     import threading
     import time
 
-    from skinning.deform import Behind, prefetch
+    from skinning.threads import Behind, prefetch
 
     done, threads = [], set()
 

@@ -279,7 +279,7 @@ def test_an_unwelded_copy_of_the_body_measures_like_the_body(sample):
     and the whole-mesh volume equals the welded body's to float32 rounding (bound with the same
     pose, --align none); joint regions, chosen by vertex, count the copied corners several times
     and move by < 0.005 (of the rest value 1)."""
-    from skinning.exchange.obj import triangulate
+    from skinning.geometry import triangulate
 
     skeleton, mesh = sample
     triangles = triangulate(mesh.face_offsets, mesh.face_vertices)

@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.meshes import load_mesh
-from skinning.exchange.obj import format_obj, parse_obj, read_obj, triangulate, write_obj
+from skinning.exchange.obj import format_obj, parse_obj, read_obj, write_obj
+from skinning.geometry import triangulate
 from skinning.types import Mesh
 
 from conftest import MESHES

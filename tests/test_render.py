@@ -49,7 +49,7 @@ def gl():
 def body():
     """samples/body.obj as (triangles (T, 3) int, vertices (V, 3) float64); metres, Y up."""
     from skinning.exchange.meshes import load_mesh
-    from skinning.exchange.obj import triangulate
+    from skinning.geometry import triangulate
 
     mesh = load_mesh(SAMPLES / "body.obj")
     return triangulate(mesh.face_offsets, mesh.face_vertices), mesh.vertices

@@ -21,8 +21,7 @@ from skinning.asfamc import load_asf
 from skinning.bind import bind
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import load_mesh
-from skinning.exchange.obj import triangulate
-from skinning.geometry import unique_edges
+from skinning.geometry import triangulate, unique_edges
 from skinning.kinematics import bone_ends
 from skinning.types import SkinWeights
 

@@ -29,10 +29,9 @@ import re
 
 import numpy as np
 
-from skinning.asfamc import read_text
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.atomic import atomic_open
-from skinning.exchange.text import DECIMALS, format_rows
+from skinning.exchange.text import DECIMALS, format_rows, read_text
 from skinning.types import Mesh
 
 #: How :func:`format_obj` writes a coordinate: fixed point with this many decimals.
@@ -514,30 +513,3 @@ def normal_vertices(mesh: Mesh) -> np.ndarray | None:
     used = mesh.face_normals >= 0
     index[mesh.face_normals[used]] = mesh.face_vertices[used]
     return index
-
-
-# --------------------------------------------------------------------------------------- topology
-
-
-def triangulate(face_offsets: np.ndarray, face_vertices: np.ndarray) -> np.ndarray:
-    """Fan triangulation of CSR faces: face ``(a, b, c, d, ...)`` -> ``(a, b, c), (a, c, d), ...``.
-
-    Parameters
-    ----------
-    face_offsets : (n_faces + 1,) int
-        Start of each face in ``face_vertices``.
-    face_vertices : (N,) int
-        Vertex index per corner.
-
-    Returns
-    -------
-    triangles : (T, 3) int64
-        ``sizes - 2`` triangles per face, in face order (none for a face under 3 corners).
-    """
-    face_offsets = np.asarray(face_offsets, dtype=np.int64)
-    face_vertices = np.asarray(face_vertices, dtype=np.int64)
-    per_face = np.maximum(np.diff(face_offsets) - 2, 0)
-    first = np.repeat(face_offsets[:-1], per_face)  # T: the fan's apex corner
-    fan = np.arange(first.shape[0]) - np.repeat(np.cumsum(per_face) - per_face, per_face)  # T: 0, 1, ... per face
-    corners = np.stack([first, first + fan + 1, first + fan + 2], axis=1)  # T x 3
-    return face_vertices[corners]

@@ -9,9 +9,12 @@ rounding is not a tie within 1e-10 of a digit (then the last digit may differ by
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from numba import njit
+
+from skinning.errors import ParseError
 
 #: Digits after the decimal point.
 DECIMALS = 6
@@ -66,3 +69,12 @@ def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIM
     out = np.empty(n * (len(prefix) + k * (decimals + 16) + 1), dtype=np.uint8)
     size = _format(values, np.frombuffer(prefix, dtype=np.uint8), decimals, out)
     return out[:size].tobytes()
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """Read a text file with universal newlines; a missing or unreadable file is a ParseError."""
+    try:
+        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
+            return fh.read()
+    except OSError as error:
+        raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None

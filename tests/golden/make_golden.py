@@ -34,8 +34,8 @@ def render_set(name, clip, frames, options, outdir, swap=False, offset=None):
     from skinning.asfamc import load_amc, load_asf
     from skinning.bind import bind
     from skinning.exchange.meshes import load_mesh
-    from skinning.exchange.obj import triangulate
     from skinning.exchange.video import write_png
+    from skinning.geometry import triangulate
     from skinning.render import Renderer
 
     samples = os.path.join(ROOT, "samples")
