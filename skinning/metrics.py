@@ -1,7 +1,13 @@
 """The paper's artefacts as numbers: LBS volume loss at bent joints ("collapse") and at twists
-(the "candy wrapper"), per method, joint and frame, streamed over :func:`skinning.stream.frames`.
+(the "candy wrapper"), per method, joint and frame, measured chunk by chunk of the pass.
 
-Glossary (mesh coordinates throughout, lengths in the mesh's units):
+:func:`prepare` measures the rest values once (a :class:`Measurement`), :func:`rows_of_chunk`
+turns one :class:`skinning.stream.Chunk` into rows of the table and :class:`Accumulator` keeps
+them (the report's sink, :class:`skinning.report.MetricsSink`, feeds one the chunks of the
+command's pass); :func:`iter_rows` and :func:`measure` make their own :func:`skinning.stream.frames`.
+
+Glossary (mesh coordinates throughout, lengths in the mesh's units but in the table's distances,
+which are metres):
 
 =========  ==================  ==============================================================
 symbol     shape               meaning
@@ -56,8 +62,10 @@ re-aims the limbs, so the skeleton's all-zero pose reads a few degrees there (sa
 rest mesh's; exact when :attr:`MeshReference.closed` (every edge used by exactly two triangles),
 otherwise approximate (the open boundary is closed implicitly through the origin). ``edge_mean``,
 ``edge_p99``: mean and 99th percentile of ``|length / rest length - 1|`` over the unique edges,
-skipping edges shorter than ``EDGE_SKIP`` times the median rest edge. Pair rows: largest and mean
-distance between two methods' positions of the same vertex.
+skipping edges shorter than ``EDGE_SKIP`` times the median rest edge (relative: no unit). Pair
+rows: largest and mean distance between two methods' positions of the same vertex, in metres:
+mesh units times :func:`metres_per_mesh_unit` (the skeleton's metres per unit over the binding's
+scale, mesh units per skeleton unit: 0.1 for a mesh in decimetres).
 
 **The table** (:data:`COLUMNS`, tidy: one row per frame x method x joint):
 
@@ -70,8 +78,8 @@ local_volume_ratio    joint rows
 collapse_ratio        joint rows
 volume_ratio          whole-mesh rows
 edge_mean, edge_p99   whole-mesh rows
-max_distance,         pair rows, mesh units
-mean_distance
+max_distance_m,       pair rows, metres
+mean_distance_m
 ====================  =========================================================================
 
 A column outside its row kind is NaN (an empty cell in :func:`skinning.report.write_csv`). Inside
@@ -85,6 +93,7 @@ edge distortion to a few 1e-5 (a float32 rounding of a 1 mm edge), not to float6
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -117,11 +126,11 @@ ALL = "*"
 
 #: The table's columns, in order; a row of one kind leaves the other kinds' columns NaN.
 COLUMNS = ("frame", "method", "joint", "bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio",
-           "volume_ratio", "edge_mean", "edge_p99", "max_distance", "mean_distance")
+           "volume_ratio", "edge_mean", "edge_p99", "max_distance_m", "mean_distance_m")
 #: Columns filled per row kind: joint rows, whole-mesh rows (joint ``"*"``), pair rows (method ``"a-b"``).
 JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio")
 MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99")
-PAIR_COLUMNS = ("max_distance", "mean_distance")
+PAIR_COLUMNS = ("max_distance_m", "mean_distance_m")
 
 ROW_DTYPE = np.dtype([("frame", np.int64), ("method", "U24"), ("joint", "U32")]
                      + [(name, np.float64) for name in COLUMNS[3:]])
@@ -205,6 +214,8 @@ class Metrics:
         The joints measured, in row order.
     pairs : tuple of str
         The pair labels, ``"a-b"`` for each pair of methods in the given order.
+    metres_per_mesh_unit : float
+        The factor the distances were converted with (mesh units to metres).
     """
 
     rows: np.ndarray
@@ -212,6 +223,7 @@ class Metrics:
     methods: tuple
     joints: tuple
     pairs: tuple
+    metres_per_mesh_unit: float = 1.0
 
     def select(self, method: str | None = None, joint: str | None = None) -> np.ndarray:
         """The rows of one method (or pair label) and/or one joint (``"*"`` for whole-mesh rows)."""
@@ -504,45 +516,137 @@ def _checked_methods(methods) -> tuple:
     return methods
 
 
+def metres_per_mesh_unit(skeleton: Skeleton, binding: Binding) -> float:
+    """Metres per mesh unit: the rig's metres per skeleton unit over the binding's scale (mesh
+    units per skeleton unit); e.g. 0.1 for a mesh in decimetres."""
+    scale = float(binding.scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise MocapskinError(f"the binding's scale must be a positive number of mesh units per skeleton unit, "
+                             f"got {scale}")
+    return float(binding.rig(skeleton).metres_per_unit) / scale
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the rows of a chunk are measured against: made once by :func:`prepare`, then
+    :func:`rows_of_chunk` per chunk of the pass.
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+        The rig the frames are played on (:meth:`Binding.rig`).
+    bind_world : (J, 4, 4) float64
+    methods : tuple of str
+    pairs : tuple of (str, str)
+        Every pair of methods, in the given order.
+    regions : tuple of JointRegion
+    reference : MeshReference
+    metres_per_mesh_unit : float
+        Factor from mesh units to the table's metres (:func:`metres_per_mesh_unit`).
+    """
+
+    skeleton: Skeleton
+    bind_world: np.ndarray
+    methods: tuple
+    pairs: tuple
+    regions: tuple
+    reference: MeshReference
+    metres_per_mesh_unit: float
+
+    @property
+    def joints(self) -> tuple:
+        return tuple(r.name for r in self.regions)
+
+
+def prepare(skeleton: Skeleton, binding: Binding | None, methods=("lbs", "dqbs"), joints=None,
+            reach: float = REACH) -> Measurement:
+    """The rest values of every figure for ``binding`` (see :func:`measure` for the parameters).
+
+    Raises MocapskinError without a binding, for bad methods and for unknown joints.
+    """
+    if binding is None:
+        raise MocapskinError("metrics need skinned frames: put 'bind MESH skin' before 'metrics'")
+    methods = _checked_methods(methods)
+    rig = binding.rig(skeleton)
+    return Measurement(skeleton=rig, bind_world=np.asarray(binding.bind_world, dtype=np.float64), methods=methods,
+                       pairs=tuple(itertools.combinations(methods, 2)),
+                       regions=joint_regions(rig, binding, joints, reach=reach),
+                       reference=mesh_reference(binding.mesh.vertices, welded_triangles(binding.mesh)),
+                       metres_per_mesh_unit=metres_per_mesh_unit(skeleton, binding))
+
+
+def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
+    """The table's rows of one :class:`skinning.stream.Chunk` (its ``points`` hold every
+    method of ``measurement``): (R_c,) structured array of :data:`ROW_DTYPE`, sorted by frame
+    (stable). Keeps no reference to the chunk's arrays."""
+    m, skeleton = measurement, measurement.skeleton
+    missing = [name for name in m.methods if name not in chunk.points]
+    if missing:
+        raise MocapskinError(f"metrics: the frames carry no skinned positions for {', '.join(missing)}")
+    numbers = np.asarray(chunk.frame_numbers)
+    axes, starts = _bone_axes(skeleton, chunk.joint_world)                           # F_c x J x 3
+    angles = {r.name: joint_angles(skeleton, chunk.joint_world, m.bind_world, r.child, r.parent)
+              for r in m.regions}
+    blocks = [np.zeros(0, dtype=ROW_DTYPE)]
+    for lo in range(0, len(numbers), SUB_FRAMES):
+        sl = slice(lo, lo + SUB_FRAMES)
+        n = numbers[sl]
+        points = {name: np.asarray(chunk.points[name][sl], dtype=np.float64) for name in m.methods}
+        for name in m.methods:
+            volume, edge_mean, edge_p99 = mesh_figures(points[name], m.reference)
+            blocks.append(_rows(n, name, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
+            for r in m.regions:
+                local, collapse = region_figures(points[name], r, starts[sl, r.child], axes[sl, r.parent],
+                                                 axes[sl, r.child])
+                bend, twist = angles[r.name]
+                blocks.append(_rows(n, name, r.name, bend_deg=np.degrees(bend[sl]), twist_deg=np.degrees(twist[sl]),
+                                    local_volume_ratio=local, collapse_ratio=collapse))
+        for a, b in m.pairs:
+            largest, mean = pair_figures(points[a], points[b])
+            blocks.append(_rows(n, f"{a}-{b}", ALL, max_distance_m=largest * m.metres_per_mesh_unit,
+                                mean_distance_m=mean * m.metres_per_mesh_unit))
+    rows = np.concatenate(blocks)
+    return rows[np.argsort(rows["frame"], kind="stable")]
+
+
+class Accumulator:
+    """The table, fed chunk after chunk (:meth:`add`); :meth:`metrics` gives the whole of it.
+
+    Memory holds the rows only (per frame a few dozen), never a chunk's vertices.
+    """
+
+    def __init__(self, measurement: Measurement):
+        self.measurement = measurement
+        self.frames = 0
+        self._blocks: list = []
+
+    def add(self, chunk) -> np.ndarray:
+        """Measure one chunk; returns its rows (also kept)."""
+        rows = rows_of_chunk(self.measurement, chunk)
+        self._blocks.append(rows)
+        self.frames += len(chunk.frame_numbers)
+        return rows
+
+    def metrics(self) -> Metrics:
+        m = self.measurement
+        rows = np.concatenate(self._blocks) if self._blocks else np.zeros(0, dtype=ROW_DTYPE)
+        return Metrics(rows=rows, closed=m.reference.closed, methods=m.methods, joints=m.joints,
+                       pairs=tuple(f"{a}-{b}" for a, b in m.pairs), metres_per_mesh_unit=m.metres_per_mesh_unit)
+
+
 def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
               chunk_frames: int | None = None, backend: str = "auto", reach: float = REACH) -> Iterator[np.ndarray]:
-    """Stream the table: one structured array of :data:`ROW_DTYPE` rows per chunk of frames
+    """Stream the table: :func:`rows_of_chunk` of each chunk of :func:`skinning.stream.frames`
     (see :class:`Metrics` for the row kinds). Memory holds one chunk of skinned positions."""
-    methods = _checked_methods(methods)
-    skeleton = binding.rig(skeleton)
-    regions = joint_regions(skeleton, binding, joints, reach=reach)
-    reference = mesh_reference(binding.mesh.vertices, welded_triangles(binding.mesh))
-    pairs = list(itertools.combinations(methods, 2))
-    bind_world = np.asarray(binding.bind_world, dtype=np.float64)
-    for chunk in frames(skeleton, motion, binding, methods, chunk_frames=chunk_frames, backend=backend):
-        numbers = chunk.frame_numbers
-        axes, starts = _bone_axes(skeleton, chunk.joint_world)                       # F_c x J x 3
-        angles = {r.name: joint_angles(skeleton, chunk.joint_world, bind_world, r.child, r.parent)
-                  for r in regions}
-        blocks = []
-        for lo in range(0, len(numbers), SUB_FRAMES):
-            sl = slice(lo, lo + SUB_FRAMES)
-            n = numbers[sl]
-            points = {m: chunk.skinned[m][0][sl].astype(np.float64) for m in methods}
-            for m in methods:
-                volume, edge_mean, edge_p99 = mesh_figures(points[m], reference)
-                blocks.append(_rows(n, m, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
-                for r in regions:
-                    local, collapse = region_figures(points[m], r, starts[sl, r.child], axes[sl, r.parent],
-                                                     axes[sl, r.child])
-                    bend, twist = angles[r.name]
-                    blocks.append(_rows(n, m, r.name, bend_deg=np.degrees(bend[sl]), twist_deg=np.degrees(twist[sl]),
-                                        local_volume_ratio=local, collapse_ratio=collapse))
-            for a, b in pairs:
-                largest, mean = pair_figures(points[a], points[b])
-                blocks.append(_rows(n, f"{a}-{b}", ALL, max_distance=largest, mean_distance=mean))
-        rows = np.concatenate(blocks)
-        yield rows[np.argsort(rows["frame"], kind="stable")]
+    measurement = prepare(skeleton, binding, methods, joints, reach)
+    for chunk in frames(skeleton, motion, binding, measurement.methods, chunk_frames=chunk_frames, backend=backend):
+        yield rows_of_chunk(measurement, chunk)
 
 
 def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
             chunk_frames: int | None = None, backend: str = "auto", reach: float = REACH) -> Metrics:
-    """Measure every frame of ``motion`` skinned onto ``binding`` with each of ``methods``.
+    """Measure every frame of ``motion`` skinned onto ``binding`` with each of ``methods``
+    (an :class:`Accumulator` fed :func:`skinning.stream.frames`).
 
     Parameters
     ----------
@@ -558,11 +662,8 @@ def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs"
     -------
     Metrics
     """
-    methods = _checked_methods(methods)
-    regions = joint_regions(skeleton, binding, joints, reach=reach)
-    triangles = welded_triangles(binding.mesh)
-    blocks = list(iter_rows(skeleton, motion, binding, methods, tuple(r.name for r in regions),
-                            chunk_frames=chunk_frames, backend=backend, reach=reach))
-    rows = np.concatenate(blocks) if blocks else np.zeros(0, dtype=ROW_DTYPE)
-    return Metrics(rows=rows, closed=is_closed(triangles), methods=methods, joints=tuple(r.name for r in regions),
-                   pairs=tuple(f"{a}-{b}" for a, b in itertools.combinations(methods, 2)))
+    accumulator = Accumulator(prepare(skeleton, binding, methods, joints, reach))
+    for chunk in frames(skeleton, motion, binding, accumulator.measurement.methods, chunk_frames=chunk_frames,
+                        backend=backend):
+        accumulator.add(chunk)
+    return accumulator.metrics()

@@ -1,15 +1,19 @@
-"""A report directory of :class:`skinning.metrics.Metrics`: the table, a summary, plots, one page.
+"""A report directory of :class:`skinning.metrics.Metrics`: the table, a summary, plots, one page;
+and :class:`MetricsSink`, the ``metrics DIR`` stage of the one pass (:mod:`skinning.sinks`).
 
-``write_report(metrics, directory)`` writes, each file through a temporary file and a rename:
+``write_report(metrics, directory)`` writes, each file through a temporary file, all renamed
+once every one is complete (a failure leaves the directory as it was):
 
 ==================  ==========================================================================
-metrics.csv         the table, columns :data:`skinning.metrics.COLUMNS`; a cell a row's kind does
-                    not have is empty (never ``nan``)
-summary.json        :func:`summarize`: per method the worst whole-mesh and local volume, the worst
-                    collapse and where (joint, frame), the worst edge distortion; per method pair
-                    the largest distance; whether the mesh is closed (volumes exact)
+metrics.csv         the table, columns :data:`skinning.metrics.COLUMNS` (distances in metres,
+                    ``*_m``); a cell a row's kind does not have is empty (never ``nan``)
+summary.json        :func:`summarize`: per method the lowest and the highest whole-mesh and
+                    local volume ratio and where (joint, frame), the worst collapse and where,
+                    the worst edge distortion; per method pair the largest distance (metres);
+                    whether the mesh is closed (volumes exact)
 volume.png          whole-mesh and local volume ratio over the frames, per method
-collapse_bend.png   collapse ratio against bend angle for elbows, knees and forearms
+collapse_bend.png   collapse ratio against bend angle for elbows, knees and forearms; a group
+                    whose angle does not vary (a twist joint's bend) says so instead of a plot
 collapse_twist.png  the same against twist angle
 worst_frames.png    a table of the worst joints per method, each at its worst frame
 index.html          one page showing the above with the key numbers
@@ -20,25 +24,39 @@ Plots are drawn on matplotlib's Agg canvas directly (no pyplot, no global backen
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import html
 import io
 import json
 import math
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
+from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open
-from skinning.metrics import ALL, COLUMNS, Metrics
+from skinning.metrics import ALL, COLUMNS, Accumulator, Metrics, prepare
+from skinning.sinks import Sink, Summary
 
 #: Joint groups of the angle plots: title and the joints (child bone names) they pool.
 GROUPS = (("elbows", ("lradius", "rradius")), ("knees", ("ltibia", "rtibia")), ("forearms", ("lwrist", "rwrist")))
 #: Joint rows per method in the worst-frames table.
 WORST_ROWS = 5
+#: An angle whose range over the clip is below this (degrees) has no variation: its panel is not plotted.
+MIN_SPAN_DEG = 1.0
+#: The report page's title.
+TITLE = "mocapskin skinning metrics"
 
 FILES = ("metrics.csv", "summary.json", "volume.png", "collapse_bend.png", "collapse_twist.png",
          "worst_frames.png", "index.html")
+
+
+def report_paths(directory: str | os.PathLike) -> dict:
+    """``{name: path}`` of the report files (:data:`FILES`) in ``directory``."""
+    directory = os.fspath(directory)
+    return {name: os.path.join(directory, name) for name in FILES}
 
 
 # ------------------------------------------------------------------------------------- summary
@@ -50,30 +68,45 @@ def _number(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _lowest(rows: np.ndarray, column: str) -> np.ndarray | None:
-    """The row with the smallest finite ``column``, or None."""
+def _extreme(rows: np.ndarray, column: str, highest: bool = False) -> np.ndarray | None:
+    """The row with the smallest (``highest``: largest) finite ``column``, the first of ties; or None."""
     values = rows[column]
-    finite = np.isfinite(values)
-    if not finite.any():
+    finite = np.flatnonzero(np.isfinite(values))
+    if not len(finite):
         return None
-    return rows[np.flatnonzero(finite)[np.argmin(values[finite])]]
+    pick = np.argmax if highest else np.argmin
+    return rows[finite[pick(values[finite])]]
+
+
+def _lowest(rows: np.ndarray, column: str) -> np.ndarray | None:
+    return _extreme(rows, column)
 
 
 def _highest(rows: np.ndarray, column: str) -> np.ndarray | None:
-    values = rows[column]
-    finite = np.isfinite(values)
-    if not finite.any():
+    return _extreme(rows, column, highest=True)
+
+
+def _ratio_entry(row, column: str, joint: bool) -> dict | None:
+    """``{"ratio", "change", ("joint",) "frame"}`` of one row's ratio; ``change = ratio - 1``."""
+    if row is None:
         return None
-    return rows[np.flatnonzero(finite)[np.argmax(values[finite])]]
+    entry = {"ratio": _number(row[column]), "change": _number(row[column] - 1.0)}
+    if joint:
+        entry["joint"] = str(row["joint"])
+    entry["frame"] = int(row["frame"])
+    return entry
 
 
 def summarize(metrics: Metrics) -> dict:
     """The key numbers of ``metrics`` as a JSON-ready dict.
 
-    ``methods[m]``: ``volume`` (smallest whole-mesh ratio, its loss ``1 - ratio`` and frame),
-    ``local_volume`` (smallest local ratio, loss, joint, frame), ``collapse`` (smallest collapse
-    ratio, joint, frame, and the bend and twist there), ``edge_p99`` (largest, frame).
-    ``pairs[a-b]``: ``max_distance`` (largest, frame) and ``mean_distance`` (mean over frames).
+    ``methods[m]``: ``volume`` and ``local_volume``, each ``{"lowest": ..., "highest": ...}``:
+    the row with the smallest ratio (the largest loss) and the one with the largest (the largest
+    gain), each ``{"ratio", "change" (ratio - 1), "frame"}`` (local volumes also ``"joint"``);
+    ``collapse`` (smallest collapse ratio, joint, frame, and the bend and twist there),
+    ``edge_p99`` (largest, frame).
+    ``pairs[a-b]``: ``max_distance_m`` (largest, metres, frame) and ``mean_distance_m`` (mean over
+    frames, metres). ``metres_per_mesh_unit``: the factor the distances were converted with.
     Figures that were never finite are None.
     """
     rows = metrics.rows
@@ -86,21 +119,21 @@ def summarize(metrics: Metrics) -> dict:
         "first_frame": int(frames[0]) if len(frames) else None,
         "last_frame": int(frames[-1]) if len(frames) else None,
         "joints": list(metrics.joints),
+        "distance_unit": "m",
+        "metres_per_mesh_unit": _number(metrics.metres_per_mesh_unit),
         "methods": {},
         "pairs": {},
     }
     for method in metrics.methods:
         mesh = metrics.select(method, ALL)
-        joint_rows = metrics.rows[(rows["method"] == method) & (rows["joint"] != ALL)]
-        entry: dict = {}
-        worst = _lowest(mesh, "volume_ratio")
-        entry["volume"] = None if worst is None else {
-            "ratio": _number(worst["volume_ratio"]), "loss": _number(1.0 - worst["volume_ratio"]),
-            "frame": int(worst["frame"])}
-        worst = _lowest(joint_rows, "local_volume_ratio")
-        entry["local_volume"] = None if worst is None else {
-            "ratio": _number(worst["local_volume_ratio"]), "loss": _number(1.0 - worst["local_volume_ratio"]),
-            "joint": str(worst["joint"]), "frame": int(worst["frame"])}
+        joint_rows = rows[(rows["method"] == method) & (rows["joint"] != ALL)]
+        entry: dict = {
+            "volume": {"lowest": _ratio_entry(_lowest(mesh, "volume_ratio"), "volume_ratio", False),
+                       "highest": _ratio_entry(_highest(mesh, "volume_ratio"), "volume_ratio", False)},
+            "local_volume": {
+                "lowest": _ratio_entry(_lowest(joint_rows, "local_volume_ratio"), "local_volume_ratio", True),
+                "highest": _ratio_entry(_highest(joint_rows, "local_volume_ratio"), "local_volume_ratio", True)},
+        }
         worst = _lowest(joint_rows, "collapse_ratio")
         entry["collapse"] = None if worst is None else {
             "ratio": _number(worst["collapse_ratio"]), "joint": str(worst["joint"]), "frame": int(worst["frame"]),
@@ -111,42 +144,68 @@ def summarize(metrics: Metrics) -> dict:
         out["methods"][method] = entry
     for pair in metrics.pairs:
         pair_rows = metrics.select(pair, ALL)
-        worst = _highest(pair_rows, "max_distance")
+        worst = _highest(pair_rows, "max_distance_m")
+        means = pair_rows["mean_distance_m"]
         out["pairs"][pair] = {
-            "max_distance": None if worst is None else {"value": _number(worst["max_distance"]),
-                                                        "frame": int(worst["frame"])},
-            "mean_distance": _number(np.nanmean(pair_rows["mean_distance"])) if len(pair_rows) else None,
+            "max_distance_m": None if worst is None else {"value": _number(worst["max_distance_m"]),
+                                                          "frame": int(worst["frame"])},
+            "mean_distance_m": _number(np.mean(means[np.isfinite(means)])) if np.isfinite(means).any() else None,
         }
     return out
 
 
-def _ratio_text(entry: dict | None, where: bool) -> str:
-    if entry is None or entry.get("ratio") is None:
+def _change_text(entry: dict | None) -> str:
+    """``-8.8% lradius @121``: an entry of :func:`_ratio_entry` as the change from rest and where."""
+    if entry is None or entry.get("change") is None:
         return "-"
-    text = f"{entry['ratio']:.3f} ({-100 * (1 - entry['ratio']):+.1f}%)"
-    if where:
-        joint = f"{entry['joint']} " if "joint" in entry else ""
-        text += f" {joint}@{entry['frame']}"
+    joint = f"{entry['joint']} " if "joint" in entry else ""
+    return f"{100 * entry['change']:+.1f}% {joint}@{entry['frame']}"
+
+
+def _collapse_text(collapse: dict | None, angles: bool = False) -> str:
+    if collapse is None or collapse["ratio"] is None:
+        return "-"
+    text = f"{collapse['ratio']:.3f} {collapse['joint']} @{collapse['frame']}"
+    if angles and collapse["bend_deg"] is not None and collapse["twist_deg"] is not None:
+        text += f" (bend {collapse['bend_deg']:.0f}, twist {collapse['twist_deg']:.0f} deg)"
     return text
 
 
+#: Columns of the summary table (printed and on the page), after the method.
+SUMMARY_HEADER = ("volume lowest", "volume highest", "local volume lowest", "local volume highest",
+                  "worst collapse ratio")
+SUMMARY_NOTE = "volumes: change from rest at the lowest and the highest ratio, with joint and frame"
+
+
+def _summary_cells(entry: dict, angles: bool = False) -> tuple:
+    volume, local = entry.get("volume") or {}, entry.get("local_volume") or {}
+    return (_change_text(volume.get("lowest")), _change_text(volume.get("highest")),
+            _change_text(local.get("lowest")), _change_text(local.get("highest")),
+            _collapse_text(entry.get("collapse"), angles))
+
+
+def _pair_text(pair: str, entry: dict) -> str | None:
+    largest = entry.get("max_distance_m")
+    if largest is None:
+        return None
+    mean = entry.get("mean_distance_m")
+    return (f"{pair}: largest vertex distance {largest['value']:.4g} m @{largest['frame']}, "
+            f"mean {'-' if mean is None else format(mean, '.4g')} m")
+
+
 def summary_table(summary: dict) -> str:
-    """Plain-text table of :func:`summarize`'s output: per method the worst whole-mesh volume,
-    the worst local volume and the worst collapse ratio, with joint and frame."""
-    header = ("method", "worst volume", "worst local volume", "worst collapse ratio")
-    lines = []
-    for method, entry in summary["methods"].items():
-        collapse = entry.get("collapse")
-        collapse_text = "-" if collapse is None or collapse["ratio"] is None else (
-            f"{collapse['ratio']:.3f} {collapse['joint']} @{collapse['frame']}")
-        lines.append((method, _ratio_text(entry.get("volume"), True), _ratio_text(entry.get("local_volume"), True),
-                      collapse_text))
+    """Plain-text table of :func:`summarize`'s output: per method the lowest and the highest
+    whole-mesh and local volume (change from rest, joint, frame) and the worst collapse ratio;
+    then the distances between methods, in metres."""
+    header = ("method",) + SUMMARY_HEADER
+    lines = [(method,) + _summary_cells(entry) for method, entry in summary["methods"].items()]
     widths = [max(len(row[k]) for row in [header] + lines) for k in range(len(header))]
     text = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in [header] + lines]
+    text.append(SUMMARY_NOTE)
     for pair, entry in summary.get("pairs", {}).items():
-        if entry["max_distance"] is not None:
-            text.append(f"{pair}: largest vertex distance {entry['max_distance']['value']:.4g} "
-                        f"@{entry['max_distance']['frame']}, mean {entry['mean_distance']:.4g}")
+        line = _pair_text(pair, entry)
+        if line:
+            text.append(line)
     if not summary["closed"]:
         text.append("volumes are approximate: the mesh is not closed")
     return "\n".join(text)
@@ -161,21 +220,20 @@ def _cell(value) -> str:
     return str(value)
 
 
+def _write_rows(rows, handle) -> None:
+    blocks = [rows] if isinstance(rows, np.ndarray) else rows
+    writer = csv.writer(handle, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for block in blocks:
+        for row in block.tolist():
+            writer.writerow([_cell(v) for v in row])
+
+
 def write_csv(rows, path: str | os.PathLike) -> None:
     """Write structured rows (an array or an iterable of arrays, e.g. :func:`metrics.iter_rows`)
     as CSV with the :data:`COLUMNS` header; NaN cells are left empty."""
-    blocks = [rows] if isinstance(rows, np.ndarray) else rows
     with atomic_open(path, "w") as handle:
-        writer = csv.writer(handle, lineterminator="\n")
-        writer.writerow(COLUMNS)
-        for block in blocks:
-            for row in block.tolist():
-                writer.writerow([_cell(v) for v in row])
-
-
-def _write_text(path: str, text: str) -> None:
-    with atomic_open(path, "w") as handle:
-        handle.write(text)
+        _write_rows(rows, handle)
 
 
 def _new_figure(width: float, height: float):
@@ -188,11 +246,16 @@ def _new_figure(width: float, height: float):
     return figure
 
 
-def _save(figure, path: str) -> None:
+def _png(figure) -> bytes:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def _save(figure, path: str) -> None:
+    data = _png(figure)
     with atomic_open(path, "wb") as handle:
-        handle.write(buffer.getvalue())
+        handle.write(data)
 
 
 def _colors(methods: tuple) -> dict:
@@ -200,59 +263,134 @@ def _colors(methods: tuple) -> dict:
     return {m: palette[k % len(palette)] for k, m in enumerate(methods)}
 
 
-def plot_volume(metrics: Metrics, path: str) -> None:
-    """Whole-mesh volume ratio per method over the frames, and each group's local volume ratio."""
+def farthest_from_one(ratios: np.ndarray) -> np.ndarray:
+    """Per column of (k, F) ratios the one farthest from 1 (a loss or a gain, whichever is larger),
+    ignoring NaN: (F,) float64, NaN where a column has none."""
+    ratios = np.asarray(ratios, dtype=np.float64).reshape(-1, np.shape(ratios)[-1])
+    deviation = np.where(np.isfinite(ratios), np.abs(ratios - 1.0), -1.0)
+    return ratios[np.argmax(deviation, axis=0), np.arange(ratios.shape[1])]
+
+
+def volume_figure(metrics: Metrics):
+    """Whole-mesh volume ratio per method over the frames, and each group's local volume ratio
+    (of its left and right joint the one farther from 1, so bulges show as well as losses)."""
     figure = _new_figure(9, 6)
     top, bottom = figure.subplots(2, 1, sharex=True)
     colors = _colors(metrics.methods)
     for method in metrics.methods:
         mesh = metrics.select(method, ALL)
-        top.plot(mesh["frame"], mesh["volume_ratio"], color=colors[method], label=method)
+        marker = "o" if len(mesh) == 1 else None
+        top.plot(mesh["frame"], mesh["volume_ratio"], color=colors[method], marker=marker, label=method)
         for (group, names), style in zip(GROUPS, ("-", "--", ":")):
             rows = [metrics.select(method, n) for n in names if n in metrics.joints]
             if not rows:
                 continue
-            local = np.fmin.reduce([r["local_volume_ratio"] for r in rows])
-            bottom.plot(rows[0]["frame"], local, color=colors[method], linestyle=style, label=f"{method} {group}")
+            local = farthest_from_one([r["local_volume_ratio"] for r in rows])
+            bottom.plot(rows[0]["frame"], local, color=colors[method], linestyle=style, marker=marker,
+                        label=f"{method} {group}")
     top.axhline(1.0, color="grey", linewidth=0.8)
     bottom.axhline(1.0, color="grey", linewidth=0.8)
     top.set_ylabel("volume / rest (whole mesh)")
-    bottom.set_ylabel("local volume / rest (min of L, R)")
+    bottom.set_ylabel("local volume / rest\n(of L, R the farther from 1)")
     bottom.set_xlabel("frame")
     note = "" if metrics.closed else " (approximate: mesh not closed)"
     top.set_title("Volume over time" + note)
     top.legend(loc="best")
-    if bottom.lines:
+    if bottom.get_legend_handles_labels()[0]:
         bottom.legend(loc="best", fontsize="small", ncol=2)
-    _save(figure, path)
+    return figure
 
 
-def plot_collapse(metrics: Metrics, path: str, against: str) -> None:
-    """Collapse ratio against ``against`` (``"bend_deg"`` or ``"twist_deg"``) per joint group."""
-    groups = [(g, [n for n in names if n in metrics.joints]) for g, names in GROUPS]
-    groups = [(g, names) for g, names in groups if names]
-    figure = _new_figure(4 * max(1, len(groups)), 3.6)
-    if not groups:
+def plot_volume(metrics: Metrics, path: str) -> None:
+    """Write :func:`volume_figure` as a PNG."""
+    _save(volume_figure(metrics), path)
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One joint group of a collapse plot.
+
+    Attributes
+    ----------
+    group : str
+    joints : tuple of str
+        The group's joints that were measured.
+    low, high : float
+        The range of the angle (degrees) over the group's finite rows (NaN when none).
+    """
+
+    group: str
+    joints: tuple
+    low: float
+    high: float
+
+    @property
+    def varies(self) -> bool:
+        """The angle moves by at least :data:`MIN_SPAN_DEG`: worth a plot."""
+        return bool(self.high - self.low >= MIN_SPAN_DEG)
+
+    def note(self, against: str) -> str:
+        angle = _ANGLE_NAMES[against]
+        if not math.isfinite(self.low):
+            return f"no {angle} measured"
+        return (f"no variation: {angle} {0.5 * (self.low + self.high):.1f} deg in every frame "
+                f"(range {self.high - self.low:.2g} deg)")
+
+
+_ANGLE_NAMES = {"bend_deg": "bend", "twist_deg": "twist"}
+
+
+def collapse_panels(metrics: Metrics, against: str) -> list:
+    """The :class:`Panel` of each joint group of :data:`GROUPS` with a measured joint, for the
+    angle column ``against`` (``"bend_deg"`` or ``"twist_deg"``), over every method's rows."""
+    panels = []
+    rows = metrics.rows
+    for group, names in GROUPS:
+        names = tuple(n for n in names if n in metrics.joints)
+        if not names:
+            continue
+        values = rows[against][np.isin(rows["joint"], names) & np.isin(rows["method"], metrics.methods)]
+        values = values[np.isfinite(values)]
+        low, high = (float(values.min()), float(values.max())) if len(values) else (math.nan, math.nan)
+        panels.append(Panel(group=group, joints=names, low=low, high=high))
+    return panels
+
+
+def collapse_figure(metrics: Metrics, against: str):
+    """Collapse ratio against ``against`` (``"bend_deg"`` or ``"twist_deg"``) per joint group; a
+    group whose angle does not vary (:attr:`Panel.varies`) says so instead of a plot."""
+    panels = collapse_panels(metrics, against)
+    figure = _new_figure(4 * max(1, len(panels)), 3.6)
+    if not panels:
         figure.text(0.5, 0.5, "no elbow, knee or forearm joints measured", ha="center")
-        _save(figure, path)
-        return
-    axes = np.atleast_1d(figure.subplots(1, len(groups), sharey=True))
+        return figure
+    axes = np.atleast_1d(figure.subplots(1, len(panels), sharey=True))
     colors = _colors(metrics.methods)
-    label = "bend (deg)" if against == "bend_deg" else "twist (deg)"
-    for ax, (group, names) in zip(axes, groups):
+    label = f"{_ANGLE_NAMES[against]} (deg)"
+    for ax, panel in zip(axes, panels):
+        ax.set_title(f"{panel.group} ({', '.join(panel.joints)})")
+        if not panel.varies:
+            ax.text(0.5, 0.5, panel.note(against).replace(": ", ":\n", 1), transform=ax.transAxes,
+                    ha="center", va="center")
+            ax.set_xticks([])
+            continue
         for method in metrics.methods:
-            rows = np.concatenate([metrics.select(method, n) for n in names])
+            rows = np.concatenate([metrics.select(method, n) for n in panel.joints])
             ax.scatter(rows[against], rows["collapse_ratio"], s=8, color=colors[method], alpha=0.6, label=method)
         ax.axhline(1.0, color="grey", linewidth=0.8)
         lo, hi = ax.get_xlim()
-        if hi - lo < 10:                     # a joint that never moves this way: show 10 deg, not rounding noise
-            middle = 0.5 * (lo + hi) if abs(lo + hi) > 1e-6 else 0.0
+        if hi - lo < 10:                     # a joint that moves little this way: show 10 deg around it
+            middle = 0.5 * (lo + hi)
             ax.set_xlim(middle - 5, middle + 5)
-        ax.set_title(f"{group} ({', '.join(names)})")
         ax.set_xlabel(label)
+        ax.legend(loc="best")
     axes[0].set_ylabel("collapse ratio (min cross-section radius / rest)")
-    axes[0].legend(loc="best")
-    _save(figure, path)
+    return figure
+
+
+def plot_collapse(metrics: Metrics, path: str, against: str) -> None:
+    """Write :func:`collapse_figure` as a PNG."""
+    _save(collapse_figure(metrics, against), path)
 
 
 def _worst_rows(metrics: Metrics, n: int = WORST_ROWS) -> list:
@@ -271,7 +409,7 @@ def _worst_rows(metrics: Metrics, n: int = WORST_ROWS) -> list:
 WORST_HEADER = ("method", "joint", "frame", "bend deg", "twist deg", "local volume", "collapse")
 
 
-def plot_worst_table(metrics: Metrics, path: str) -> None:
+def worst_table_figure(metrics: Metrics):
     """A small table image of the joint rows with the lowest collapse ratio, per method."""
     rows = _worst_rows(metrics)
     figure = _new_figure(8, 0.6 + 0.28 * (len(rows) + 1))
@@ -285,24 +423,32 @@ def plot_worst_table(metrics: Metrics, path: str) -> None:
     else:
         ax.text(0.5, 0.5, "no joint rows", ha="center", va="center")
     ax.set_title(f"Lowest collapse ratios: the worst {WORST_ROWS} joints per method, at their worst frame")
-    _save(figure, path)
+    return figure
 
 
-def _html(summary: dict, worst: list, title: str) -> str:
+def plot_worst_table(metrics: Metrics, path: str) -> None:
+    """Write :func:`worst_table_figure` as a PNG."""
+    _save(worst_table_figure(metrics), path)
+
+
+def _html(summary: dict, worst: list, title: str, notes: dict | None = None) -> str:
+    """The page; ``notes[png name]``: lines said under that plot (e.g. its panels without variation)."""
     e = html.escape
+    notes = notes or {}
     rows = []
     for method, entry in summary["methods"].items():
-        collapse = entry.get("collapse")
         edge = entry.get("edge_p99")
-        rows.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in (
-            method, _ratio_text(entry.get("volume"), True), _ratio_text(entry.get("local_volume"), True),
-            "-" if collapse is None else f"{collapse['ratio']:.3f} {collapse['joint']} @{collapse['frame']} "
-                                         f"(bend {collapse['bend_deg']:.0f}, twist {collapse['twist_deg']:.0f} deg)",
-            "-" if edge is None else f"{edge['value']:.3f} @{edge['frame']}")) + "</tr>")
-    pairs = "".join(
-        f"<li>{e(p)}: largest vertex distance {v['max_distance']['value']:.4g} at frame {v['max_distance']['frame']},"
-        f" mean {v['mean_distance']:.4g}</li>" for p, v in summary["pairs"].items() if v["max_distance"])
+        cells = (method,) + _summary_cells(entry, angles=True) + (
+            "-" if edge is None or edge["value"] is None else f"{edge['value']:.3f} @{edge['frame']}",)
+        rows.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in cells) + "</tr>")
+    header = "".join(f"<th>{e(h)}</th>" for h in ("method",) + SUMMARY_HEADER + ("worst edge p99",))
+    pairs = "".join(f"<li>{e(line)}</li>" for line in
+                    (_pair_text(p, v) for p, v in summary["pairs"].items()) if line)
     worst_rows = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in worst)
+
+    def said(name):
+        return "".join(f"<p>{e(line)}</p>" for line in notes.get(name, ()))
+
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:1em auto}}table{{border-collapse:collapse}}
@@ -310,32 +456,100 @@ td,th{{border:1px solid #ccc;padding:2px 8px;text-align:left}}img{{max-width:100
 <body><h1>{e(title)}</h1>
 <p>{summary['frames']} frames ({summary['first_frame']}&ndash;{summary['last_frame']});
 joints: {e(', '.join(summary['joints']))}. Volumes are {e(summary['volume_note'])}.</p>
-<table><tr><th>method</th><th>worst volume</th><th>worst local volume</th><th>worst collapse ratio</th>
-<th>worst edge p99</th></tr>{''.join(rows)}</table>
+<table><tr>{header}</tr>{''.join(rows)}</table>
+<p>{e(SUMMARY_NOTE)}; collapse: the smallest cross-section radius over its rest value; edge p99: the
+99th percentile of |length / rest length - 1| over the edges.</p>
 <ul>{pairs}</ul>
-<p>Data: <a href="metrics.csv">metrics.csv</a>, <a href="summary.json">summary.json</a>.</p>
+<p>Data: <a href="metrics.csv">metrics.csv</a> (distances in metres), <a href="summary.json">summary.json</a>.</p>
 <h2>Volume over time</h2><img src="volume.png" alt="volume ratio over time per method">
+{said('volume.png')}
 <h2>Collapse against bend</h2><img src="collapse_bend.png" alt="collapse ratio against bend angle">
+{said('collapse_bend.png')}
 <h2>Collapse against twist</h2><img src="collapse_twist.png" alt="collapse ratio against twist angle">
+{said('collapse_twist.png')}
 <h2>Worst frames</h2><img src="worst_frames.png" alt="table of the worst frames">
 <table><tr>{''.join(f'<th>{e(h)}</th>' for h in WORST_HEADER)}</tr>{worst_rows}</table>
 </body></html>
 """
 
 
-def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = "mocapskin skinning metrics") -> dict:
-    """Write the report files (:data:`FILES`) into ``directory`` (created if needed).
+def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = TITLE) -> dict:
+    """Write the report files (:data:`FILES`) into ``directory`` (created if needed), replacing
+    earlier ones: every file goes to a temporary first, and all are renamed once all are written,
+    so a failure (or Ctrl-C) leaves no file, partial or new, behind.
 
     Returns ``{"summary": summarize(metrics), "files": {name: path}}``.
     """
-    directory = os.fspath(directory)
-    paths = {name: os.path.join(directory, name) for name in FILES}
+    paths = report_paths(directory)
     summary = summarize(metrics)
-    write_csv(metrics.rows, paths["metrics.csv"])
-    _write_text(paths["summary.json"], json.dumps(summary, indent=2) + "\n")
-    plot_volume(metrics, paths["volume.png"])
-    plot_collapse(metrics, paths["collapse_bend.png"], "bend_deg")
-    plot_collapse(metrics, paths["collapse_twist.png"], "twist_deg")
-    plot_worst_table(metrics, paths["worst_frames.png"])
-    _write_text(paths["index.html"], _html(summary, _worst_rows(metrics), title))
+    notes = {f"collapse_{against[:-4]}.png": [f"{p.group}: {p.note(against)}; not plotted"
+                                              for p in collapse_panels(metrics, against) if not p.varies]
+             for against in ("bend_deg", "twist_deg")}
+    with contextlib.ExitStack() as staged:            # renamed when the stack closes without an error
+
+        def create(name: str, mode: str = "w"):
+            return staged.enter_context(atomic_open(paths[name], mode))
+
+        _write_rows(metrics.rows, create("metrics.csv"))
+        create("summary.json").write(json.dumps(summary, indent=2) + "\n")
+        create("volume.png", "wb").write(_png(volume_figure(metrics)))
+        create("collapse_bend.png", "wb").write(_png(collapse_figure(metrics, "bend_deg")))
+        create("collapse_twist.png", "wb").write(_png(collapse_figure(metrics, "twist_deg")))
+        create("worst_frames.png", "wb").write(_png(worst_table_figure(metrics)))
+        create("index.html").write(_html(summary, _worst_rows(metrics), title, notes))
     return {"summary": summary, "files": paths}
+
+
+# --------------------------------------------------------------------------------- the sink
+
+
+class MetricsSink(Sink):
+    """``metrics DIR``: measures every chunk of the pass (:class:`skinning.metrics.Accumulator`:
+    rows only, never vertices across chunks) and writes the report at ``close``.
+
+    Parameters
+    ----------
+    directory : str or PathLike
+        The report directory (created if needed; its report files are overwritten).
+    joints : sequence of str, optional
+        Child bone names of the joints to measure (default: :data:`skinning.metrics.DEFAULT_JOINTS`
+        the skeleton has).
+    title : str
+        The page's title.
+    """
+
+    needs_skin = True
+
+    def __init__(self, directory: str | os.PathLike, joints=None, title: str = TITLE):
+        super().__init__()
+        self.directory = os.fspath(directory)
+        self.joints = None if joints is None else tuple(joints)
+        self.title = title
+        self.label = f"metrics {self.directory}"
+        self._accumulator = None
+
+    def check(self) -> None:
+        if os.path.exists(self.directory) and not os.path.isdir(self.directory):
+            raise MocapskinError(f"{self.label}: {self.directory} exists and is not a directory")
+
+    def plan(self, job) -> list:
+        return list(report_paths(self.directory).values())
+
+    def open(self, context) -> None:
+        self._accumulator = Accumulator(prepare(context.skeleton, context.binding, context.methods, self.joints))
+
+    def write(self, chunk) -> None:
+        self._accumulator.add(chunk)
+
+    def close(self) -> Summary:
+        if self._accumulator is None:
+            raise MocapskinError(f"'{self.label}' was closed without being opened")
+        accumulator, self._accumulator = self._accumulator, None
+        written = write_report(accumulator.metrics(), self.directory, self.title)
+        files = list(written["files"].values())
+        return Summary(label=self.label, frames=accumulator.frames, files=len(files),
+                       bytes=sum(os.path.getsize(p) for p in files), report=summary_table(written["summary"]))
+
+    def abort(self) -> None:
+        # Nothing is on disk before close, and close writes through temporaries it removes itself.
+        self._accumulator = None

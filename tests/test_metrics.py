@@ -1,12 +1,14 @@
 """Skinning artefacts measured: the sample's stress clip (LBS collapses at 150 deg bends and 170 deg
-twists, DQBS does not), neutrality of the rest pose, the report files, and the collapse ratio on
-the two-joint cylinder of test_deform, whose answers are known on paper."""
+twists, DQBS does not), neutrality of the rest pose, the report files, the collapse ratio and the
+distances between methods (in metres) on the two-joint cylinder of test_deform, whose answers are
+known on paper, the summary's extremes against hand-built tables, and the metrics sink."""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -24,12 +26,24 @@ from skinning.metrics import (
     JOINT_COLUMNS,
     MESH_COLUMNS,
     PAIR_COLUMNS,
+    ROW_DTYPE,
+    Metrics,
     capped_triangles,
     capped_volumes,
     is_closed,
     measure,
 )
-from skinning.report import FILES, summarize, summary_table, write_report
+from skinning.report import (
+    FILES,
+    MetricsSink,
+    collapse_figure,
+    collapse_panels,
+    summarize,
+    summary_table,
+    write_report,
+)
+from skinning.sinks import Context, Job, Sink, run
+from skinning.stream import Chunk, frames
 from skinning.types import Binding, Mesh, Motion, Skeleton, SkinWeights
 
 from conftest import SAMPLES
@@ -44,10 +58,16 @@ def sample():
 
 
 @pytest.fixture(scope="module")
-def stress(sample):
+def stress_binding(sample):
     skeleton, mesh = sample
-    motion = load_amc(SAMPLES / "stress.amc", skeleton).frames_between(step=8)
-    return motion, measure(skeleton, motion, bind(skeleton, mesh))
+    return load_amc(SAMPLES / "stress.amc", skeleton).frames_between(step=8), bind(skeleton, mesh)
+
+
+@pytest.fixture(scope="module")
+def stress(sample, stress_binding):
+    skeleton, _ = sample
+    motion, binding = stress_binding
+    return motion, measure(skeleton, motion, binding)
 
 
 def rest_motion(skeleton) -> Motion:
@@ -110,8 +130,8 @@ def test_rest_pose_is_neutral(sample):
     rows = metrics.rows
     for column, neutral, tolerance in (("bend_deg", 0, 1e-6), ("twist_deg", 0, 1e-6),
                                        ("local_volume_ratio", 1, 1e-6), ("collapse_ratio", 1, 1e-6),
-                                       ("volume_ratio", 1, 1e-6), ("max_distance", 0, 1e-6),
-                                       ("mean_distance", 0, 1e-6),
+                                       ("volume_ratio", 1, 1e-6), ("max_distance_m", 0, 1e-6),
+                                       ("mean_distance_m", 0, 1e-6),
                                        # float32 positions: a few ulps on a millimetre edge
                                        ("edge_mean", 0, 1e-5), ("edge_p99", 0, 3e-5)):
         values = rows[column][np.isfinite(rows[column])]
@@ -167,8 +187,11 @@ def test_unknown_joint_is_an_error(sample):
 # --------------------------------------------------------------------- the two-joint cylinder
 
 
-def cylinder_setup():
-    """Skeleton root -> upper (0..1 along X) -> lower (1..2), the cylinder mesh and test_deform's weights."""
+def cylinder_setup(scale: float = 1.0, metres_per_unit: float = 1.0):
+    """Skeleton root -> upper (0..1 along X) -> lower (1..2), the cylinder mesh and test_deform's weights.
+
+    ``scale``: mesh units per skeleton unit (the mesh and the bind pose scaled by it, as an
+    aligned binding is); ``metres_per_unit``: the skeleton's metres per unit."""
     vertices, faces = cylinder()
     names = ("root", "upper", "lower")
     skeleton = Skeleton(
@@ -177,10 +200,13 @@ def cylinder_setup():
         axis_angles=np.zeros((3, 3)), axis_orders=("XYZ",) * 3,
         dofs=(("rx", "ry", "rz"), ("rx", "ry", "rz"), ("rx", "ry", "rz")),
         limits=tuple(np.zeros((3, 2)) for _ in names), root_order=("tx", "ty", "tz", "rx", "ry", "rz"),
-        root_position=np.zeros(3), length_scale=1.0)
+        root_position=np.zeros(3), length_scale=1.0, metres_per_unit=metres_per_unit)
     joints, weights = two_joint_binding(vertices)
-    mesh = Mesh(vertices=vertices, face_offsets=np.arange(0, 3 * len(faces) + 1, 3), face_vertices=faces.ravel())
-    binding = Binding(mesh=mesh, bind_world=bind_pose(skeleton)[0], mesh_from_skeleton=np.eye(4),
+    mesh = Mesh(vertices=scale * vertices, face_offsets=np.arange(0, 3 * len(faces) + 1, 3),
+                face_vertices=faces.ravel())
+    mesh_from_skeleton = np.diag([scale, scale, scale, 1.0])
+    binding = Binding(mesh=mesh, bind_world=mesh_from_skeleton @ bind_pose(skeleton)[0],
+                      mesh_from_skeleton=mesh_from_skeleton, scale=scale,
                       weights=SkinWeights(joints=joints + 1, weights=weights, joint_names=names))
     return skeleton, binding
 
@@ -296,3 +322,270 @@ def test_an_unwelded_copy_of_the_body_measures_like_the_body(sample):
         both = np.isfinite(a)
         np.testing.assert_array_equal(both, np.isfinite(b))
         np.testing.assert_allclose(b[both], a[both], rtol=rtol, atol=atol, err_msg=column)
+
+
+# ------------------------------------------------------------------ distances between methods
+
+
+@pytest.mark.parametrize("scale, metres_per_unit", [(1.0, 1.0), (10.0, 1.0), (10.0, 0.0254 / 0.45)])
+@pytest.mark.parametrize("theta_deg", [120.0, 170.0])
+def test_distances_between_methods_are_metres(scale, metres_per_unit, theta_deg):
+    """A twist by theta about the cylinder's axis at the joint, on paper, per vertex of child share
+    w: LBS moves its radial offset r to r ((1 - w) + w e^{i theta}) (complex plane across the
+    axis), DQBS turns it by phi = 2 atan2(w sin(theta / 2), (1 - w) + w cos(theta / 2)); neither
+    moves it along the axis. In metres r is 0.1 skeleton units, whatever the mesh's unit."""
+    skeleton, binding = cylinder_setup(scale, metres_per_unit)
+    metrics = measure(skeleton, lower_motion([[theta_deg, 0, 0]]), binding, joints=("lower",))
+    vertices, _ = cylinder()
+    w = np.clip((vertices[:, 0] - 0.8) / 0.4, 0, 1)                   # test_deform's cross-fade
+    w[-2:] = 0                                                      # the caps' centres lie on the axis
+    radius = np.where(np.arange(len(vertices)) < len(vertices) - 2, 0.1, 0.0)
+    theta = math.radians(theta_deg)
+    phi = 2 * np.arctan2(w * math.sin(theta / 2), (1 - w) + w * math.cos(theta / 2))
+    distance = radius * np.abs((1 - w) + w * np.exp(1j * theta) - np.exp(1j * phi)) * metres_per_unit
+    pair = metrics.select("lbs-dqbs", ALL)
+    print(f"twist {theta_deg:.0f} deg, mesh scale {scale}: largest distance {pair['max_distance_m'][0]:.6f} m "
+          f"(on paper {distance.max():.6f}), mean {pair['mean_distance_m'][0]:.6f} m ({distance.mean():.6f})")
+    assert metrics.metres_per_mesh_unit == pytest.approx(metres_per_unit / scale)
+    np.testing.assert_allclose(pair["max_distance_m"], distance.max(), rtol=1e-5)
+    np.testing.assert_allclose(pair["mean_distance_m"], distance.mean(), rtol=1e-5)
+    summary = summarize(metrics)
+    assert summary["distance_unit"] == "m"
+    assert summary["pairs"]["lbs-dqbs"]["max_distance_m"]["value"] == pytest.approx(distance.max(), rel=1e-5)
+    assert f"{distance.max():.4g} m" in summary_table(summary)
+
+
+# --------------------------------------------------------- the summary: the largest loss and gain
+
+
+def hand_table(rows) -> np.ndarray:
+    """ROW_DTYPE rows from (frame, method, joint, {column: value}) tuples; other columns NaN."""
+    out = np.zeros(len(rows), dtype=ROW_DTYPE)
+    for name in COLUMNS[3:]:
+        out[name] = np.nan
+    for k, (frame, method, joint, values) in enumerate(rows):
+        out["frame"][k], out["method"][k], out["joint"][k] = frame, method, joint
+        for name, value in values.items():
+            out[name][k] = value
+    return out
+
+
+def hand_metrics() -> Metrics:
+    """Four frames: LBS loses volume, DQBS bulges (+9.7 % whole mesh at frame 3, +9 % at the right
+    elbow at frame 2) and its smallest ratio is a gain; the forearms never bend."""
+    volume = {"lbs": (0.98, 0.95, 1.01, 0.99), "dqbs": (1.00, 1.074, 1.097, 1.02)}
+    local = {("lbs", "lradius"): (1.0, 0.81, 0.90, 1.02), ("lbs", "rradius"): (1.0, 0.85, 1.0, 1.0),
+             ("lbs", "lwrist"): (1.0, 1.0, 0.7, 1.0),
+             ("dqbs", "lradius"): (1.0, 1.05, 0.97, 1.0), ("dqbs", "rradius"): (1.0, 1.09, 1.0, 1.0),
+             ("dqbs", "lwrist"): (1.0, 1.0, 0.99, 1.0)}
+    bend = {"lradius": (0, 60, 150, 10), "rradius": (0, 90, 20, 0), "lwrist": (0, 1e-12, 0, 2e-12)}
+    twist = {"lradius": (0, 0.1, 0.2, 0), "rradius": (0, 0, 0.1, 0), "lwrist": (0, 90, 170, -170)}
+    rows = []
+    for f in range(4):
+        for method in ("lbs", "dqbs"):
+            rows.append((f + 1, method, ALL, {"volume_ratio": volume[method][f], "edge_mean": 0.01, "edge_p99": 0.1}))
+            for joint in ("lradius", "rradius", "lwrist"):
+                rows.append((f + 1, method, joint, {"bend_deg": bend[joint][f], "twist_deg": twist[joint][f],
+                                                    "local_volume_ratio": local[method, joint][f],
+                                                    "collapse_ratio": local[method, joint][f]}))
+        rows.append((f + 1, "lbs-dqbs", ALL, {"max_distance_m": 0.01 * (f + 1), "mean_distance_m": 0.001}))
+    return Metrics(rows=hand_table(rows), closed=True, methods=("lbs", "dqbs"),
+                   joints=("lradius", "rradius", "lwrist"), pairs=("lbs-dqbs",), metres_per_mesh_unit=0.1)
+
+
+def test_summary_reports_the_largest_loss_and_the_largest_gain(tmp_path):
+    metrics = hand_metrics()
+    summary = summarize(metrics)
+    dqbs, lbs = summary["methods"]["dqbs"], summary["methods"]["lbs"]
+    assert dqbs["volume"]["highest"] == {"ratio": 1.097, "change": pytest.approx(0.097), "frame": 3}
+    assert dqbs["volume"]["lowest"] == {"ratio": 1.0, "change": 0.0, "frame": 1}
+    assert lbs["volume"]["lowest"] == {"ratio": 0.95, "change": pytest.approx(-0.05), "frame": 2}
+    assert lbs["volume"]["highest"]["frame"] == 3
+    assert dqbs["local_volume"]["highest"] == {"ratio": 1.09, "change": pytest.approx(0.09), "joint": "rradius",
+                                               "frame": 2}
+    assert dqbs["local_volume"]["lowest"] == {"ratio": 0.97, "change": pytest.approx(-0.03), "joint": "lradius",
+                                              "frame": 3}
+    assert lbs["local_volume"]["lowest"]["joint"] == "lwrist" and lbs["local_volume"]["lowest"]["frame"] == 3
+    assert lbs["local_volume"]["highest"] == {"ratio": 1.02, "change": pytest.approx(0.02), "joint": "lradius",
+                                              "frame": 4}
+    assert summary["pairs"]["lbs-dqbs"] == {"max_distance_m": {"value": 0.04, "frame": 4},
+                                            "mean_distance_m": pytest.approx(0.001)}
+    text = summary_table(summary)
+    print(text)
+    dqbs_line = next(line for line in text.splitlines() if line.startswith("dqbs"))
+    for cell in ("+0.0% @1", "+9.7% @3", "-3.0% lradius @3", "+9.0% rradius @2"):
+        assert cell in dqbs_line
+    assert "largest vertex distance 0.04 m @4" in text
+    result = write_report(metrics, tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text()) == result["summary"]
+    page = (tmp_path / "index.html").read_text()
+    assert "volume highest" in page and "+9.7% @3" in page and "+9.0% rradius @2" in page
+    assert "0.04 m" in page
+
+
+def test_whole_mesh_volume_extremes_match_an_independent_volume(sample, stress_binding, stress):
+    """The lowest and the highest whole-mesh ratio per method, against volumes summed here over
+    the body's fan triangles (a . (b x c) / 6) of the skinned positions."""
+    skeleton, mesh = sample
+    motion, binding = stress_binding
+    _, metrics = stress
+    summary = summarize(metrics)
+    offsets, corners = mesh.face_offsets, mesh.face_vertices
+    triangles = np.array([(corners[a], corners[k], corners[k + 1])
+                          for a, b in zip(offsets[:-1], offsets[1:]) for k in range(a + 1, b - 1)])
+
+    def volume(p):
+        a, b, c = p[..., triangles[:, 0], :], p[..., triangles[:, 1], :], p[..., triangles[:, 2], :]
+        return np.einsum("...ti,...ti->...", a, np.cross(b, c)) / 6.0
+
+    rest = volume(np.asarray(mesh.vertices, dtype=np.float64))
+    ratios = {m: [] for m in metrics.methods}
+    for chunk in frames(skeleton, motion, binding, metrics.methods):
+        for m in metrics.methods:
+            ratios[m].append(volume(chunk.points[m].astype(np.float64)) / rest)
+    for m in metrics.methods:
+        r = np.concatenate(ratios[m])
+        entry = summary["methods"][m]["volume"]
+        print(f"{m}: whole-mesh volume {100 * (r.min() - 1):+.2f}% @{motion.frame_numbers[r.argmin()]} "
+              f"to {100 * (r.max() - 1):+.2f}% @{motion.frame_numbers[r.argmax()]}")
+        assert entry["lowest"]["frame"] == motion.frame_numbers[r.argmin()]
+        assert entry["highest"]["frame"] == motion.frame_numbers[r.argmax()]
+        assert entry["lowest"]["ratio"] == pytest.approx(r.min(), rel=1e-9)
+        assert entry["highest"]["ratio"] == pytest.approx(r.max(), rel=1e-9)
+        assert entry["highest"]["change"] == pytest.approx(r.max() - 1, rel=1e-6)
+    assert summary["methods"]["dqbs"]["volume"]["highest"]["change"] > 0     # DQBS bulges: the summary says so
+
+
+# ---------------------------------------------------------------- plots of an angle that never moves
+
+
+def test_an_angle_that_does_not_vary_is_not_plotted(tmp_path):
+    metrics = hand_metrics()
+    bend = {p.group: p for p in collapse_panels(metrics, "bend_deg")}
+    twist = {p.group: p for p in collapse_panels(metrics, "twist_deg")}
+    assert set(bend) == {"elbows", "forearms"}                        # no knee measured: no panel
+    assert bend["elbows"].varies and (bend["elbows"].low, bend["elbows"].high) == (0, 150)
+    assert not bend["forearms"].varies and "no variation" in bend["forearms"].note("bend_deg")
+    assert twist["forearms"].varies and not twist["elbows"].varies    # elbows twist by 0.2 deg at most
+    figure = collapse_figure(metrics, "bend_deg")
+    elbows, forearms = figure.axes
+    assert len(elbows.collections) == len(metrics.methods)            # one scatter per method
+    assert not forearms.collections and any("no variation" in t.get_text() for t in forearms.texts)
+    write_report(metrics, tmp_path)
+    page = (tmp_path / "index.html").read_text()
+    assert "forearms: no variation: bend 0.0 deg in every frame" in page
+    bend_part, twist_part = page.split("Collapse against twist")
+    assert "elbows: no variation" not in bend_part and "elbows: no variation: twist 0.1 deg" in twist_part
+
+
+def test_the_stress_clips_wrist_does_not_bend(stress):
+    """The sample's wrists turn about their own bone only (``dof ry`` along the bone's axis): on
+    paper no swing, so the forearms' bend panel is not plotted; their twist and the elbows' bend are."""
+    _, metrics = stress
+    bend = {p.group: p for p in collapse_panels(metrics, "bend_deg")}
+    twist = {p.group: p for p in collapse_panels(metrics, "twist_deg")}
+    assert not bend["forearms"].varies and abs(bend["forearms"].high) < 1e-6
+    assert bend["elbows"].varies and bend["knees"].varies and twist["forearms"].varies
+
+
+# ---------------------------------------------------------------------------- the metrics sink
+
+
+def sink_context(skeleton, motion, binding, methods=("lbs", "dqbs")) -> Context:
+    job = Job(stem="clip", methods=methods, frame_numbers=motion.frame_numbers, fps=motion.fps)
+    return Context(job=job, skeleton=skeleton, motion=motion, binding=binding)
+
+
+def cylinder_clip():
+    skeleton, binding = cylinder_setup(scale=10.0)
+    return skeleton, lower_motion(np.linspace([0, 0, 0], [170, 0, 120], 11)), binding
+
+
+def test_metrics_sink_writes_the_report_of_one_pass(tmp_path):
+    skeleton, motion, binding = cylinder_clip()
+    directory = tmp_path / "r"
+    sink = MetricsSink(directory, joints=("lower",))
+    assert sink.label == f"metrics {directory}" and sink.needs_skin
+    context = sink_context(skeleton, motion, binding)
+    assert sink.plan(context.job) == [os.path.join(directory, name) for name in FILES]
+    assert not directory.exists()                                     # planning writes nothing
+    (summary,) = run([sink], context, chunk_frames=4)
+    written = json.loads((directory / "summary.json").read_text())
+    assert written == summarize(measure(skeleton, motion, binding, joints=("lower",), chunk_frames=4))
+    assert summary.label == sink.label and summary.frames == motion.n_frames and summary.files == len(FILES)
+    assert summary.bytes == sum((directory / name).stat().st_size for name in FILES)
+    assert summary.report == summary_table(written)
+    assert written["metres_per_mesh_unit"] == pytest.approx(0.1)
+    with open(directory / "metrics.csv", newline="") as handle:
+        header = next(csv.reader(handle))
+    assert tuple(header) == COLUMNS and "max_distance_m" in header
+
+
+def test_metrics_sink_keeps_rows_not_the_chunks_arrays(tmp_path):
+    """The stream reuses its arrays two chunks later: the sink must not keep them. (Compared with
+    measure in the same chunks: BLAS may round a batch of another size differently in the last bit.)"""
+    skeleton, motion, binding = cylinder_clip()
+    sink = MetricsSink(tmp_path, joints=("lower",))
+    sink.open(sink_context(skeleton, motion, binding))
+    for chunk in frames(skeleton, motion, binding, ("lbs", "dqbs"), chunk_frames=3):
+        own = Chunk(chunk.frame_numbers.copy(), chunk.joint_world.copy(),
+                    {m: p.copy() for m, p in chunk.points.items()})
+        sink.write(own)
+        for array in (own.joint_world, *own.points.values()):
+            array.fill(np.nan)                                        # what a reuse would do
+    sink.close()
+    assert json.loads((tmp_path / "summary.json").read_text()) == summarize(
+        measure(skeleton, motion, binding, joints=("lower",), chunk_frames=3))
+
+
+class Failing(Sink):
+    label = "failing"
+    needs_skin = False
+
+    def write(self, chunk):
+        raise MocapskinError("disk full")
+
+
+def test_metrics_sink_abort_leaves_no_file(tmp_path, monkeypatch):
+    skeleton, motion, binding = cylinder_clip()
+    context = sink_context(skeleton, motion, binding)
+    with pytest.raises(MocapskinError, match="disk full"):
+        run([MetricsSink(tmp_path / "a", joints=("lower",)), Failing()], context)
+    assert not (tmp_path / "a").exists() or not list((tmp_path / "a").iterdir())
+    # A failure while the report is written (the last plot) leaves an earlier report as it was, and
+    # no temporaries.
+    run([MetricsSink(tmp_path / "b", joints=("lower",))], context)
+    before = {name: (tmp_path / "b" / name).read_bytes() for name in FILES}
+    import skinning.report
+
+    def broken(metrics):
+        raise MocapskinError("plot failed")
+
+    monkeypatch.setattr(skinning.report, "worst_table_figure", broken)
+    later = sink_context(skeleton, motion.select(np.arange(5)), binding)
+    with pytest.raises(MocapskinError, match="plot failed"):
+        run([MetricsSink(tmp_path / "b", joints=("lower",))], later)
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == sorted(FILES)
+    assert {name: (tmp_path / "b" / name).read_bytes() for name in FILES} == before
+
+
+def test_metrics_sink_refusals(tmp_path):
+    skeleton, motion, binding = cylinder_clip()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(MocapskinError, match="not a directory"):
+        MetricsSink(tmp_path / "file").check()
+    with pytest.raises(MocapskinError, match="bind MESH skin"):
+        MetricsSink(tmp_path / "r").open(sink_context(skeleton, motion, None, ()))
+    with pytest.raises(MocapskinError, match="unknown joint"):
+        MetricsSink(tmp_path / "r", joints=("elbow",)).open(sink_context(skeleton, motion, binding))
+    assert not (tmp_path / "r").exists()
+
+
+def test_distances_follow_the_binding_scale_not_the_mesh_numbers():
+    """The same cylinder, its mesh in skeleton units or in tenths of them: one table in metres."""
+    skeleton, motion, tenths = cylinder_clip()
+    _, unit = cylinder_setup(1.0)
+    a = measure(skeleton, motion, unit, joints=("lower",))
+    b = measure(skeleton, motion, tenths, joints=("lower",))
+    for name in PAIR_COLUMNS:
+        np.testing.assert_allclose(b.rows[name], a.rows[name], rtol=1e-5, atol=1e-7, err_msg=name)
