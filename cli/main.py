@@ -1,8 +1,10 @@
 """The ``mocapskin`` command: a click group whose stages chain on one command line.
 
-Each command only parses its options and returns a stage, a function ``Pipeline -> Pipeline``;
-the group's result callback runs the stages in the order given (the model is click's
-``imagepipe`` example). Library errors become one line on stderr and exit status 1.
+Each command only parses its options and returns a :class:`cli.pipeline.Stage`; the group's
+result callback checks the whole line, then runs it (the model is click's ``imagepipe``
+example): parse, bind and skin once, and every export, render and metrics stage as a sink of
+one pass over the frames. Library errors become one line on stderr and exit status 1; usage
+errors (options, stage order) exit with 2.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import sys
 
 import click
 
-from cli.pipeline import Pipeline
+from cli.pipeline import Stage, StageOrderError, State
 from skinning.errors import MocapskinError
 
 
@@ -31,10 +33,15 @@ class Finite(click.FloatRange):
 
 EXAMPLES = """
 \b
-Examples:
-  mocapskin info 09.asf 09_12.amc
-  mocapskin parse 09.asf 09_12.amc --frames 1:600:4 export npz out/09_12.npz
-  mocapskin parse 07.asf 07_01.amc bind body.obj skin export npz out/walk.npz
+Examples (from the repository root, on the bundled samples):
+  mocapskin info samples/sample.asf samples/walk.amc
+  mocapskin parse samples/sample.asf samples/walk.amc --frames 1:300:4 export npz out/walk.npz
+  mocapskin parse samples/sample.asf samples/walk.amc bind samples/body.obj skin \\
+      export ply out/ply/ export pc2 out/walk.pc2 render out/walk.mp4 --diff
+\b
+Commands run on their own: info, compare. The others chain in the order
+parse -> bind -> skin -> export / render / metrics; everything after skin is fed
+from one pass over the frames.
 """
 
 
@@ -83,18 +90,32 @@ def cli(quiet, progress):
     """Skin motion capture onto a mesh, in batch.
 
     Stages chain on one command line, in the order parse -> bind -> skin -> export
-    (and info). Run 'mocapskin STAGE --help' for each stage.
+    (and render, metrics): the frames are skinned once and every stage after skin
+    writes from the same pass. Run 'mocapskin STAGE --help' for each stage.
     """
 
 
 @cli.result_callback()
 def run_stages(stages, quiet, progress):
-    state = Pipeline(quiet=quiet, progress=False if quiet else progress)
+    import warnings
+
+    from cli.pipeline import run
+
+    state = State(quiet=quiet, progress=False if quiet else progress)
     try:
-        for stage in stages:
-            state = stage(state)
+        with warnings.catch_warnings():
+            # Library warnings (numpy, trimesh, Pillow) are not messages for the user: every
+            # condition that matters is checked and reported by mocapskin itself.
+            warnings.simplefilter("ignore")
+            run(list(stages), state)
+    except StageOrderError as error:
+        click.echo(f"Error: {error}", err=True)
+        raise click.exceptions.Exit(2) from None
     except MocapskinError as error:
         raise click.ClickException(str(error)) from None
+    except KeyboardInterrupt:
+        click.echo("Error: interrupted; no partial file is left under a final name", err=True)
+        raise click.exceptions.Exit(130) from None
 
 
 def _frames_option(ctx, param, text: str | None):
@@ -130,16 +151,17 @@ def parse_cmd(asf, amc, frames, fps, units):
     """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
     selection = frames
 
-    def stage(state: Pipeline) -> Pipeline:
+    def stage(state: State) -> State:
         from skinning import asfamc
 
-        skeleton = asfamc.load_asf(asf, length_unit=units)
-        motion = asfamc.load_amc(amc, skeleton, fps=fps)
+        state.skeleton = asfamc.load_asf(asf, length_unit=units)
+        motion = asfamc.load_amc(amc, state.skeleton, fps=fps)
         if selection is not None:
             motion = motion.frames_between(*selection, source=amc)
-        return state.with_motion(skeleton, motion, asf, amc)
+        state.motion, state.amc_path = motion, amc
+        return state
 
-    return stage
+    return Stage("parse", "parse", stage)
 
 
 @cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
@@ -150,7 +172,7 @@ def parse_cmd(asf, amc, frames, fps, units):
 def info_cmd(asf, amc, fps):
     """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames."""
 
-    def stage(state: Pipeline) -> Pipeline:
+    def stage(state: State) -> State:
         from cli.summary import describe
         from skinning import asfamc
 
@@ -159,7 +181,7 @@ def info_cmd(asf, amc, fps):
         click.echo(describe(skeleton, asf, motion, amc))
         return state
 
-    return stage
+    return Stage("info", "info", stage)
 
 
 def _offset_option(ctx, param, text):
@@ -210,13 +232,12 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
              save_weights):
     """Load a skin mesh (OBJ, PLY, OFF, STL, GLB/GLTF), align it to the skeleton, weight it."""
 
-    def stage(state: Pipeline) -> Pipeline:
+    def stage(state: State) -> State:
         from cli.exporting import progress_bar
         from skinning.bind import WEIGHT_METHODS, bind
         from skinning.exchange.meshes import load_mesh
-        from skinning.weights import save_weights as write_weights
+        from skinning.exchange.weights import save_weights as write_weights
 
-        state.require_motion("bind")
         loaded = load_mesh(mesh)
         method, weights_file = (weights, None) if weights in WEIGHT_METHODS else ("projection", weights)
         rounds = smooth if weights_file is None else 0
@@ -231,9 +252,10 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
             click.echo(f"warning: {warning}", err=True)
         if save_weights:
             write_weights(save_weights, binding.weights)
-        return state.with_binding(binding, mesh)
+        state.binding = binding
+        return state
 
-    return stage
+    return Stage("bind", "bind", stage)
 
 
 @cli.command("skin", epilog="""\b
@@ -248,41 +270,80 @@ Examples:
 def skin_cmd(methods, normals, chunk_frames):
     """Deform the bound mesh for every frame: linear blend (lbs) and dual quaternion (dqbs) skinning."""
 
-    def stage(state: Pipeline) -> Pipeline:
-        state.require_binding("skin")
-        return state.with_skinning(methods or ("lbs", "dqbs"), normals, chunk_frames)
+    options = {"methods": tuple(dict.fromkeys(methods or ("lbs", "dqbs"))), "normals": normals,
+               "chunk_frames": chunk_frames}
 
-    return stage
+    def stage(state: State) -> State:
+        state.methods, state.normals, state.chunk_frames = options["methods"], normals, chunk_frames
+        return state
+
+    return Stage("skin", "skin", stage, options=options)
 
 
-@cli.command("export", epilog="""\b
+class FormatChoice(click.ParamType):
+    """FORMAT of 'export': a name in the format table (:mod:`skinning.exchange.formats`), loaded
+    only when a command line or its help needs it (the CLI starts without numpy)."""
+
+    name = "format"
+
+    def convert(self, value, param, ctx):
+        from skinning.exchange.formats import formats
+
+        table = formats()
+        if value not in table:
+            self.fail(f"{value!r} is not one of {', '.join(table)}", param, ctx)
+        return value
+
+    def get_metavar(self, param, *args) -> str:
+        from skinning.exchange.formats import formats
+
+        return "[" + "|".join(formats()) + "]"
+
+
+class ExportCommand(StageCommand):
+    """'export', whose help lists the format table."""
+
+    def format_help_text(self, ctx, formatter):
+        from skinning.exchange.formats import formats
+
+        super().format_help_text(ctx, formatter)
+        with formatter.section("Formats"):
+            formatter.write_dl([(f"{f.name} {f.target}", f"{f.summary}. Opens in: {f.opens_in}.")
+                                for f in formats().values()])
+
+
+@cli.command("export", cls=ExportCommand, epilog="""\b
 Examples:
   ... skin export obj out/frames/            one OBJ per frame and method
   ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
   ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
-  ... skin export npz out/walk.npz export ply out/ply/""")
-@click.argument("fmt", metavar="FORMAT", type=click.Choice(["obj", "ply", "pc2", "npz"]))
+  ... skin export npz out/walk.npz export ply out/ply/     (one pass, two outputs)
+  mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz""")
+@click.argument("fmt", metavar="FORMAT", type=FormatChoice())
 @click.argument("path", type=click.Path())
 @click.option("--pattern", default=None,
-              help="File names of obj/ply frames; fields {stem} {method} {frame} {ext}. "
-                   "Default: {stem}_{method}_{frame:05d}.{ext}")
+              help="File names of per-frame formats; fields {stem} {method} {frame} {ext} with plain format "
+                   "specs. Default: {stem}_{method}_{frame:05d}.{ext}")
 @click.option("--resume", is_flag=True, help="Keep files that are already complete; write the rest.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
 @click.option("--normals/--no-normals", default=None,
-              help="Write skinned normals (obj: default when the input OBJ has vn lines; ply/npz: default off).")
+              help="Write skinned normals (obj: always when the input OBJ has vn lines; default: as 'skin "
+                   "--normals').")
 def export_cmd(fmt, path, pattern, resume, force, normals):
-    """Write the chain's frames. FORMAT: obj or ply (a DIRECTORY of files, one per frame and
-    method), pc2 (a point cache FILE per method, for Blender's Mesh Cache), npz (one archive of
-    all arrays, see README). Output is written atomically; existing output needs --force or
-    --resume."""
+    """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
+    written atomically; existing output needs --force or --resume. Formats that need skinned
+    frames (all but npz) need 'bind MESH skin' before them; npz without skin writes the
+    skeleton's frames (and the binding after bind)."""
+    from skinning.exchange.formats import ExportOptions, formats
 
-    def stage(state: Pipeline) -> Pipeline:
-        from cli.exporting import export
-
-        export(state, fmt, path, pattern=pattern, resume=resume, force=force, normals=normals)
-        return state
-
-    return stage
+    if fmt not in formats():       # a FORMAT given as an option default in a test
+        raise click.BadParameter(f"unknown format {fmt!r}")
+    sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
+                                                    normals=normals))
+    if pattern is not None and not formats()[fmt].per_frame:
+        raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
+                                 "method", param_hint="'--pattern'")
+    return Stage("sink", f"export {fmt}", sink=sink)
 
 
 #: Largest panel side: software OpenGL (OSMesa) renders up to 16384, and three panels of 8192
@@ -311,11 +372,15 @@ Examples:
 @click.option("--size", default="640x480", show_default=True, callback=_size_option, metavar="WxH",
               help="Size of one panel (made even), 16x16 to 8192x8192.")
 @click.option("--view", type=click.Choice(["front", "side", "three-quarter", "top"]), default="front",
-              show_default=True, help="Camera direction, relative to the character's facing.")
+              show_default=True, help="Camera direction relative to the character's facing in the bind pose; "
+                                      "it does not turn with the character.")
 @click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,
               help="follow: framing tracks the character smoothly; fixed: one framing for the whole clip.")
 @click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
 @click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
+@click.option("--diff-max", type=Finite(min=0, min_open=True), default=None, metavar="MM",
+              help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
+                   "rounded up to 1, 2, 2.5 or 5 x 10^k; one scale for the whole video].")
 @click.option("--skeleton", "skeleton_overlay", is_flag=True, help="Draw the bones over the mesh.")
 @click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame.")
 @click.option("--fps", type=Finite(min=0.1, max=1000), default=None,
@@ -324,18 +389,15 @@ Examples:
               help="Offscreen OpenGL: osmesa (software, libosmesa6) or egl (a GPU, or Mesa's EGL).")
 @click.option("--resume", is_flag=True, help="PNG frames: keep complete ones, render the rest.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
-def render_cmd(path, size, view, camera, focus, diff, skeleton_overlay, every, fps, gl, resume, force):
+def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay, every, fps, gl, resume, force):
     """Render the skinned frames, one panel per method side by side (LBS | DQBS [| difference]),
     offscreen, to PATH: .mp4 (H.264) or .gif, or a directory of lossless PNG frames."""
 
-    def stage(state: Pipeline) -> Pipeline:
-        from cli.exporting import render
+    from skinning.render.sink import RenderSink
 
-        render(state, path, size=size, view=view, camera=camera, focus=focus, diff=diff,
-               skeleton=skeleton_overlay, every=every, fps=fps, gl=gl, resume=resume, force=force)
-        return state
-
-    return stage
+    sink = RenderSink(path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
+                      every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
+    return Stage("sink", "render", sink=sink)
 
 
 @cli.command("metrics", epilog="""\b
@@ -351,14 +413,9 @@ def metrics_cmd(directory, joints):
     """Measure the artefacts of each skinning method: volume, local volume and collapse per joint, edge
     distortion, distance between methods, against the joints' bend and twist angles."""
 
-    def stage(state: Pipeline) -> Pipeline:
-        from cli.reports import metrics_report
+    from skinning.report import MetricsSink
 
-        state.require_binding("metrics")
-        metrics_report(state, directory, joints or None)
-        return state
-
-    return stage
+    return Stage("sink", "metrics", sink=MetricsSink(directory, joints or None))
 
 
 @cli.command("compare", epilog="""\b
@@ -385,14 +442,14 @@ Exit status: 0 every frame within tolerance, 1 a frame differs or is missing, 2 
 def compare_cmd(expected, actual, max_rms, max_fraction, min_ssim, threshold, out_dir, json_path, junit_path):
     """Compare rendered PNG frames with golden ones: two directories (paired by file name) or two PNGs."""
 
-    def stage(state: Pipeline) -> Pipeline:
+    def stage(state: State) -> State:
         from cli.reports import compare_report
 
         compare_report(expected, actual, max_rms, max_fraction, min_ssim, threshold, out_dir, json_path,
                        junit_path)
         return state
 
-    return stage
+    return Stage("compare", "compare", stage)
 
 
 def main(argv=None):

@@ -1,52 +1,157 @@
-"""The state handed from stage to stage along the chain (plain references, no math)."""
+"""How the chained stages of one command line run (plain references, no math).
+
+Each command returns a :class:`Stage`; :func:`run` then
+
+1. checks the order of the whole line (``parse [bind [skin]] sinks...``, or standalone
+   commands alone) and every sink's options (``Sink.check``) before any work;
+2. runs parse, then plans every sink for the parsed frames (names, ``--force``/``--resume``,
+   colliding patterns, two sinks on one file) before bind, the slow stage;
+3. runs bind and skin, and feeds all sinks from one pass of the frame stream
+   (:func:`skinning.sinks.run`).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import os
+import time
+from dataclasses import dataclass, field
+
+import click
 
 from skinning.errors import MocapskinError
 
-ORDER = "parse -> bind -> skin -> export"
+ORDER = "parse -> bind -> skin -> export/render/metrics"
+STANDALONE = ("info", "compare")
 
 
 class StageOrderError(MocapskinError):
-    """A stage ran before the stage it needs."""
+    """The stages of a command line are not in an order that can run (a usage error: exit 2)."""
 
 
-@dataclass(frozen=True)
-class Pipeline:
-    """What the chain has so far: the parsed skeleton and motion (later: mesh, binding, frames)."""
+@dataclass
+class Stage:
+    """One command of the chain.
 
+    ``kind``: ``parse``, ``bind``, ``skin``, ``sink`` or a standalone command (``info``,
+    ``compare``). ``run(state) -> state`` does the work of parse/bind/skin/standalone stages;
+    a sink stage carries ``sink`` (a :class:`skinning.sinks.Sink`); ``options`` holds what the
+    other stages need to know before the stage runs (skin's methods).
+    """
+
+    kind: str
+    name: str
+    run: object = None
+    sink: object = None
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class State:
+    """What the chain has so far."""
+
+    quiet: bool = False
+    progress: bool | None = None
     skeleton: object = None
     motion: object = None
-    asf_path: str | None = None
     amc_path: str | None = None
     binding: object = None
-    mesh_path: str | None = None
     methods: tuple = ()
     normals: bool = False
     chunk_frames: int | None = None
-    quiet: bool = False
-    progress: bool | None = None
+    notes: list = field(default_factory=list)
 
-    def with_motion(self, skeleton, motion, asf_path, amc_path) -> Pipeline:
-        """A new motion; a binding made for an earlier skeleton does not carry over."""
-        return replace(self, skeleton=skeleton, motion=motion, asf_path=asf_path, amc_path=amc_path,
-                       binding=None, mesh_path=None, methods=())
 
-    def with_binding(self, binding, mesh_path) -> Pipeline:
-        return replace(self, binding=binding, mesh_path=mesh_path)
-
-    def with_skinning(self, methods, normals, chunk_frames) -> Pipeline:
-        return replace(self, methods=tuple(dict.fromkeys(methods)), normals=normals, chunk_frames=chunk_frames)
-
-    def require_binding(self, stage: str) -> None:
-        self.require_motion(stage)
-        if self.binding is None:
-            raise StageOrderError(f"'{stage}' needs a bound mesh: put 'bind MESH' after 'parse' "
+def check_order(stages) -> None:
+    """Raise StageOrderError unless the stages form ``parse [bind [skin]] sink*`` (or are all
+    standalone commands)."""
+    kinds = [s.kind for s in stages]
+    if not kinds:
+        return
+    if any(k in STANDALONE for k in kinds):
+        mixed = [s.name for s in stages if s.kind not in STANDALONE]
+        if mixed:
+            other = next(s.name for s in stages if s.kind in STANDALONE)
+            raise StageOrderError(f"'{other}' runs on its own: give it a command line of its own, not with "
+                                  f"'{mixed[0]}'")
+        return
+    if kinds[0] != "parse":
+        first = stages[0].name
+        raise StageOrderError(f"'{first}' needs a motion: put 'parse ASF AMC' before it (stages run in the order "
+                              f"{ORDER})")
+    rank = {"parse": 0, "bind": 1, "skin": 2, "sink": 3}
+    seen: set = set()
+    for previous, stage in zip(stages, stages[1:]):
+        if stage.kind != "sink" and stage.kind in seen | {previous.kind}:
+            raise StageOrderError(f"'{stage.name}' appears twice: a command line runs one clip "
+                                  f"(stages run in the order {ORDER})")
+        if rank[stage.kind] < rank[previous.kind]:
+            raise StageOrderError(f"'{stage.name}' cannot follow '{previous.name}' (stages run in the order {ORDER})")
+        if stage.kind == "skin" and "bind" not in seen | {previous.kind}:
+            raise StageOrderError(f"'skin' needs a bound mesh: put 'bind MESH' after 'parse' (stages run in the order "
+                                  f"{ORDER})")
+        seen.add(previous.kind)
+    has_skin = "skin" in kinds
+    for stage in stages:
+        if stage.kind == "sink" and stage.sink.needs_skin and not has_skin:
+            missing = "'skin'" if "bind" in kinds else "'bind MESH skin'"
+            raise StageOrderError(f"'{stage.sink.label}' needs skinned frames: put {missing} before it "
                                   f"(stages run in the order {ORDER})")
 
-    def require_motion(self, stage: str) -> None:
-        if self.motion is None:
-            raise StageOrderError(f"'{stage}' needs a motion: put 'parse ASF AMC' before it "
-                                  f"(stages run in the order {ORDER})")
+
+def run(stages, state: State) -> State:
+    """Run a whole command line (see the module docstring)."""
+    from skinning import sinks as sinkmod
+
+    check_order(stages)
+    sinks = [s for s in stages if s.kind == "sink"]
+    for stage in sinks:
+        stage.sink.check()
+    work = [s for s in stages if s.kind != "sink"]
+    planned = False
+    for stage in work:
+        state = stage.run(state)
+        if stage.kind == "parse" and sinks:
+            _plan(sinks, state, stages)
+            planned = True
+    if not sinks:
+        return state
+    if not planned:  # pragma: no cover - check_order puts parse first
+        _plan(sinks, state, stages)
+    from cli.exporting import progress_bar, show_summary
+
+    binding = state.binding
+    skeleton = binding.rig(state.skeleton) if binding is not None else state.skeleton
+    context = sinkmod.Context(job=_job(state, stages), skeleton=skeleton, motion=state.motion, binding=binding)
+    label = " + ".join(dict.fromkeys(s.sink.label.split(" ")[0] for s in sinks))
+    started = time.perf_counter()
+    with progress_bar(state.motion.n_frames, label, state.progress) as bar:
+        summaries = sinkmod.run([s.sink for s in sinks], context, state.chunk_frames, progress=bar.update)
+    seconds = time.perf_counter() - started
+    for summary in summaries:
+        show_summary(summary, state.quiet)
+    if not state.quiet:
+        n = state.motion.n_frames
+        what = f"skinned once ({', '.join(context.methods)})" if context.methods else "one pass"
+        click.echo(f"{n} frames {what} for {len(sinks)} output{'s' if len(sinks) > 1 else ''} in {seconds:.2f} s "
+                   f"({n / max(seconds, 1e-9):.0f} frames/s)", err=True)
+    return state
+
+
+def _job(state: State, stages):
+    from skinning.sinks import Job
+
+    has_skin = any(s.kind == "skin" for s in stages)
+    stem = os.path.splitext(os.path.basename(state.amc_path or "motion"))[0]
+    methods = state.methods if has_skin else ()
+    return Job(stem=stem, methods=methods, frame_numbers=state.motion.frame_numbers, fps=state.motion.fps,
+               normals=state.normals if has_skin else False)
+
+
+def _plan(sinks, state: State, stages) -> None:
+    from skinning import sinks as sinkmod
+
+    skin = next((s for s in stages if s.kind == "skin"), None)
+    if skin is not None:        # the methods are known from the command line before skin runs
+        state.methods, state.normals = skin.options["methods"], skin.options["normals"]
+        state.chunk_frames = skin.options["chunk_frames"]
+    sinkmod.plan([s.sink for s in sinks], _job(state, stages))

@@ -1,4 +1,4 @@
-"""Commands that report rather than export: compare (and metrics)."""
+"""The compare command: its table, reports and exit status (the metrics report is a sink: skinning.report)."""
 
 from __future__ import annotations
 
@@ -32,17 +32,3 @@ def compare_report(expected, actual, max_rms, max_fraction, min_ssim, threshold,
         compare.write_junit(report, junit_path)
     if not report.passed:
         raise click.exceptions.Exit(1)
-
-
-def metrics_report(state, directory: str, joints) -> None:
-    """Measure the chain's frames and write the report directory; print the summary table."""
-    from skinning.metrics import measure
-    from skinning.report import summary_table, write_report
-
-    methods = state.methods or ("lbs", "dqbs")
-    metrics = measure(state.skeleton, state.motion, state.binding, methods, joints, chunk_frames=state.chunk_frames)
-    written = write_report(metrics, directory)
-    click.echo(summary_table(written["summary"]))
-    if not state.quiet:
-        click.echo(f"metrics {directory}: {state.motion.n_frames} frames, {len(metrics.rows)} rows, "
-                   f"{len(written['files'])} files", err=True)

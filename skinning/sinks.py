@@ -130,7 +130,6 @@ class Sink:
     def __init__(self):
         self.normals = None
         self.wanted = None
-        self.started = None
 
     def check(self) -> None:
         """Static validation before any work (no file system changes)."""
@@ -181,7 +180,8 @@ def plan(sinks, job: Job) -> None:
 
 def run(sinks, context: Context, chunk_frames: int | None = None, progress=None) -> list:
     """Open every sink, feed them one pass of the frame stream, close them; returns their
-    :class:`Summary` in order. On any failure every sink is aborted and the error re-raised.
+    :class:`Summary` in order (``seconds``: the time spent in the sink's own calls; skinning
+    overlaps them). On any failure every sink is aborted and the error re-raised.
 
     ``progress(n_frames)`` is called after each chunk of the pass.
     """
@@ -192,10 +192,17 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
     progress = progress or (lambda n: None)
     job, binding = context.job, context.binding
     methods = job.methods if binding is not None else ()
+    busy = [0.0] * len(sinks)
+
+    def timed(k, call, *args):
+        started = time.perf_counter()
+        result = call(*args)
+        busy[k] += time.perf_counter() - started
+        return result
+
     with _aborted_on_error(sinks):
-        for sink in sinks:
-            sink.started = time.perf_counter()
-            sink.open(context)
+        for k, sink in enumerate(sinks):
+            timed(k, sink.open, context)
         normal_sets = _normal_sets(sinks, binding)
         if any(s.needs_prepass for s in sinks):
             for chunk in prefetch(stream.frames(context.skeleton, context.motion, binding, methods,
@@ -213,13 +220,13 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         if motion.n_frames:
             for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
                                                 chunk_frames)):
-                for sink in sinks:
-                    sink.write(chunk)
+                for k, sink in enumerate(sinks):
+                    timed(k, sink.write, chunk)
                 progress(len(chunk.frame_numbers))
         summaries = []
-        for sink in sinks:
-            summary = sink.close()
-            summary.seconds = time.perf_counter() - sink.started
+        for k, sink in enumerate(sinks):
+            summary = timed(k, sink.close)
+            summary.seconds = busy[k]
             summaries.append(summary)
     return summaries
 
@@ -243,8 +250,10 @@ def _normal_sets(sinks, binding) -> dict:
 def _aborted_on_error(sinks):
     try:
         yield
-    except BaseException:
+    except BaseException as error:
         for sink in sinks:
             with contextlib.suppress(Exception):
                 sink.abort()
+        if isinstance(error, OSError):        # a sink that let one through: still one line
+            raise MocapskinError(f"cannot write: {error.strerror or error}") from None
         raise

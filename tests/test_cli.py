@@ -25,7 +25,7 @@ def test_parse_and_export_npz(tmp_path):
     assert result.exit_code == 0, result.output
     data = np.load(out, allow_pickle=False)
     assert set(data.files) == {"joint_names", "parents", "bone_lengths", "joint_world", "bind_world",
-                               "frame_numbers", "fps", "length_unit"}
+                               "frame_numbers", "fps", "length_unit", "metres_per_unit"}
     sk = load_asf(ASF)
     motion = load_amc(WALK, sk).frames_between(10, 100, 5)
     assert data["frame_numbers"].tolist() == list(range(10, 100, 5))
@@ -35,7 +35,7 @@ def test_parse_and_export_npz(tmp_path):
     assert data["joint_world"].shape == (18, 31, 4, 4) and data["joint_world"].dtype == np.float64
     np.testing.assert_array_equal(data["joint_world"], motion_world(sk, motion)[0])
     np.testing.assert_array_equal(data["bind_world"], bind_pose(sk)[0])
-    assert float(data["fps"]) == 120.0 and str(data["length_unit"]) == "m"
+    assert float(data["fps"]) == 120.0 and str(data["length_unit"]) == "m" and float(data["metres_per_unit"]) == 1.0
     assert [p.name for p in out.parent.iterdir()] == ["walk.npz"]  # no temporary left behind
 
 
@@ -45,6 +45,7 @@ def test_options_before_arguments_and_units(tmp_path):
     assert result.exit_code == 0, result.output
     data = np.load(out)
     assert str(data["length_unit"]) == "asf" and float(data["fps"]) == 60.0
+    assert float(data["metres_per_unit"]) == pytest.approx(0.0254 / 0.45)   # the sample ASF's :units length
 
 
 def test_info_prints_a_summary():
@@ -70,7 +71,6 @@ def test_frames_option_counts_negative_numbers_from_the_end(tmp_path, frames, ex
 
 
 ERRORS = [
-    (["export", "npz", "{tmp}/x.npz"], "put 'parse ASF AMC' before it"),
     (["parse", "{tmp}/missing.asf", WALK], "missing.asf: cannot read file"),
     (["parse", ASF, "{tmp}/bad.amc"], "bad.amc:4: bone 'nosuchbone' is not in the skeleton"),
     (["parse", ASF, WALK, "--frames", "5000:6000"], "no frames in 5000:6000"),

@@ -70,11 +70,14 @@ def test_frames_play_on_the_fitted_bone_lengths(default, tmp_path):
         p = parents[j]
         if p > 0:
             np.testing.assert_allclose(np.linalg.norm(world[:, j, :3, 3] - world[:, p, :3, 3], axis=1),
-                                       scale * lengths[p], rtol=1e-9)
-    changed = {sk.names[j] for j in np.flatnonzero(np.abs(lengths - sk.lengths) > 1e-12)}
+                                       lengths[p], rtol=1e-9)      # with a mesh every length is in mesh units
+    assert str(default["length_unit"]) == "mesh"
+    np.testing.assert_allclose(float(default["metres_per_unit"]), sk.metres_per_unit / scale, rtol=1e-12)
+    changed = {sk.names[j] for j in np.flatnonzero(np.abs(lengths / scale - sk.lengths) > 1e-9)}
     assert changed and all(n[1:] in ("humerus", "radius", "wrist", "hand", "fingers", "thumb") for n in changed)
     plain = export(tmp_path / "keep.npz", bind=("--limbs", "keep"))
-    np.testing.assert_array_equal(plain["bone_lengths"], sk.lengths)
+    plain_scale = np.linalg.norm(plain["joint_world"][0, 0, :3, 0])
+    np.testing.assert_allclose(plain["bone_lengths"], plain_scale * sk.lengths, rtol=1e-12)
     # Relative rotations parent -> child are the motion's, whatever the lengths.
     relative = np.linalg.inv(world[:, parents[1:], :3, :3]) @ world[:, 1:, :3, :3]
     plain_relative = np.linalg.inv(plain["joint_world"][:, parents[1:], :3, :3]) @ plain["joint_world"][:, 1:, :3, :3]
@@ -190,12 +193,37 @@ def test_chunking_does_not_change_the_results(tmp_path, default):
     chunked = export(tmp_path / "c.npz", skin=("--chunk-frames", "4"))
     assert set(chunked) == set(default)
     for key in default:
-        np.testing.assert_array_equal(chunked[key], default[key], err_msg=key)
+        if default[key].dtype == np.float64:   # forward kinematics batched differently: last-bit differences
+            np.testing.assert_allclose(chunked[key], default[key], rtol=0, atol=1e-12, err_msg=key)
+        else:
+            np.testing.assert_array_equal(chunked[key], default[key], err_msg=key)
+
+
+ORDER_ERRORS = [
+    ([*PARSE, "skin", "export", "npz", "{tmp}/x.npz"], "'skin' needs a bound mesh: put 'bind MESH' after 'parse'"),
+    (["bind", BODY, "skin", "export", "npz", "{tmp}/x.npz"], "'bind' needs a motion: put 'parse ASF AMC' before it"),
+    ([*PARSE, "export", "npz", "{tmp}/x.npz", "bind", BODY], "'bind' cannot follow 'export npz'"),
+    ([*PARSE, "bind", BODY, "bind", BODY], "'bind' appears twice"),
+    ([*PARSE, "bind", BODY, "render", "{tmp}/x.mp4"], "'render {tmp}/x.mp4' needs skinned frames: put 'skin'"),
+    ([*PARSE, "metrics", "{tmp}/m"], "needs skinned frames: put 'bind MESH skin' before it"),
+    (["info", ASF, *PARSE], "'info' runs on its own"),
+]
+
+
+@pytest.mark.parametrize("args,message", ORDER_ERRORS)
+def test_stage_order_is_a_usage_error_found_before_any_work(tmp_path, args, message):
+    """Exit 2 with one line, before parse (a missing ASF would be found by parse: it is not)."""
+    args = [a.format(tmp=tmp_path) for a in args]
+    args = [str(tmp_path / "missing.asf") if a == str(ASF) else a for a in args]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2, result.output
+    assert message.format(tmp=tmp_path) in result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.output
+    assert not list(tmp_path.iterdir())
 
 
 ERRORS = [
-    ([*PARSE, "skin", "export", "npz", "{tmp}/x.npz"], "'skin' needs a bound mesh: put 'bind MESH' after 'parse'"),
-    (["bind", BODY, "skin", "export", "npz", "{tmp}/x.npz"], "'bind' needs a motion: put 'parse ASF AMC' before it"),
     ([*PARSE, "bind", "{tmp}/missing.obj", "skin", "export", "npz", "{tmp}/x.npz"], "missing.obj: cannot read file"),
     ([*PARSE, "bind", BODY, "--weights", "{tmp}/small.npz", "skin", "export", "npz", "{tmp}/x.npz"],
      "weights for 100 vertices, the mesh has 16478"),

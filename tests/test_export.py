@@ -45,9 +45,9 @@ def ok(*args, quiet=True):
     return result
 
 
-def one_line_error(result, *needles):
-    """Exit status 1 and a single line ``Error: ...`` containing every needle."""
-    assert result.exit_code == 1, result.output
+def one_line_error(result, *needles, status=1):
+    """Exit status 1 (2: a usage error) and a single line ``Error: ...`` containing every needle."""
+    assert result.exit_code == status, result.output
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("Error: "), result.output
     for needle in needles:
@@ -394,8 +394,8 @@ def test_a_killed_export_leaves_only_complete_files_and_resumes(tmp_path, body):
 @pytest.mark.parametrize("chain", [SKIN[:5], SKIN[:7]], ids=["parse", "parse-bind"])
 @pytest.mark.parametrize("fmt", ["obj", "ply", "pc2"])
 def test_export_of_frames_needs_bind_and_skin(tmp_path, chain, fmt):
-    one_line_error(run(*chain, "export", fmt, tmp_path / "out"), f"'export {fmt}'", "bind MESH skin",
-                   "parse -> bind -> skin -> export")
+    result = run(*chain, "export", fmt, tmp_path / "out")
+    one_line_error(result, f"'export {fmt}", "skin", "parse -> bind -> skin -> export", status=2)
     assert names(tmp_path) == set()
 
 
@@ -463,6 +463,11 @@ class _FullDiskOs:
         if self.at == "write" and sum(memoryview(b).nbytes for b in buffers) > self.room:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return os.writev(fd, buffers)
+
+    def pwrite(self, fd, data, position):
+        if self.at == "write" and memoryview(data).nbytes > self.room:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return os.pwrite(fd, data, position)
 
     def replace(self, *args, **kwargs):
         if self.at == "replace":

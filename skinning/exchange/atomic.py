@@ -1,12 +1,99 @@
-"""Write-then-rename: an interrupted write never leaves a truncated file under the final name."""
+"""Write-then-rename: an interrupted write never leaves a truncated file under the final name.
+
+Every output file of the project is first created here, as a **temporary** beside its final
+name: ``.NAME.PID.TOKEN.part`` (PID: the writing process, TOKEN: random), created exclusively
+(``O_CREAT | O_EXCL | O_NOFOLLOW``), so a file or a symbolic link planted at any name is never
+opened, let alone written through. When complete it is renamed over the final name;
+``rename`` replaces a symbolic link found there instead of following it.
+
+A temporary is **stale** when the process in its name is gone (killed, crashed):
+:func:`sweep_stale` removes only those, so two runs into one directory never delete each
+other's work in flight.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
 
 from skinning.errors import MocapskinError
+
+#: Suffix of every temporary (a writer may add more after it, e.g. ".part.mp4").
+PART = ".part"
+_FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+
+
+def _cannot_write(path: str, error: OSError) -> MocapskinError:
+    return MocapskinError(f"{path}: cannot write: {error.strerror or error}")
+
+
+def create_temporary(path: str | os.PathLike, suffix: str = PART) -> tuple:
+    """Create the temporary of ``path`` exclusively: (fd open for writing, temporary path).
+
+    The name is ``.NAME.PID.TOKEN`` + ``suffix`` in ``path``'s directory, which must exist.
+    OS errors become :class:`MocapskinError` naming ``path``.
+    """
+    path = os.fspath(path)
+    directory, name = os.path.split(path)
+    for _ in range(100):
+        tmp = os.path.join(directory, f".{name}.{os.getpid()}.{secrets.token_hex(6)}{suffix}")
+        try:
+            return os.open(tmp, _FLAGS, 0o666), tmp
+        except FileExistsError:
+            continue
+        except OSError as error:
+            raise _cannot_write(path, error) from None
+    raise MocapskinError(f"{path}: cannot write: no free temporary name")  # pragma: no cover
+
+
+def writer_pid(entry: str, name: str) -> int | None:
+    """The writer's pid of directory entry ``entry`` if it is a temporary of file ``name``."""
+    prefix = f".{name}."
+    if not entry.startswith(prefix):
+        return None
+    parts = entry[len(prefix):].split(".")
+    if len(parts) < 3 or not parts[0].isdigit() or "part" not in parts[2:]:
+        return None
+    return int(parts[0])
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:          # another user's live process
+        return True
+    return True
+
+
+def sweep_stale(paths) -> int:
+    """Remove the stale temporaries of ``paths`` (their writer's process is gone); returns how
+    many. Temporaries of live processes (another run writing the same files) are kept."""
+    by_folder: dict = {}
+    for path in paths:
+        folder, name = os.path.split(os.fspath(path))
+        by_folder.setdefault(folder, set()).add(name)
+    removed = 0
+    for folder, names in by_folder.items():
+        try:
+            entries = os.listdir(folder or ".")
+        except OSError:
+            continue
+        for entry in entries:
+            if not entry.startswith("."):
+                continue
+            for name in names:
+                pid = writer_pid(entry, name)
+                if pid is not None and not _alive(pid):
+                    with contextlib.suppress(OSError):
+                        os.unlink(os.path.join(folder, entry))
+                        removed += 1
+                    break
+    return removed
 
 
 @contextlib.contextmanager
@@ -17,42 +104,49 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb"):
     become :class:`MocapskinError` naming the path.
     """
     path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
     try:
-        os.makedirs(directory, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".part", dir=directory)
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     except OSError as error:
-        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
-    with _removed_on_error(tmp, path):
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
+        raise _cannot_write(path, error) from None
+    fd, tmp = create_temporary(path)
+    with removed_on_error(tmp, path):
         with os.fdopen(fd, mode) as handle:
             yield handle
         os.replace(tmp, path)
 
 
 @contextlib.contextmanager
-def _removed_on_error(tmp: str, path: str):
+def removed_on_error(tmp: str, path: str):
     """Delete ``tmp`` if the block fails; OS errors become one MocapskinError naming ``path``."""
     try:
         yield
     except OSError as error:
-        _remove(tmp)
-        raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
+        remove(tmp)
+        raise _cannot_write(path, error) from None
     except BaseException:
-        _remove(tmp)
+        remove(tmp)
         raise
 
 
-def _umask() -> int:
-    """The process's umask (read without changing it for long)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def replace(tmp: str, path: str) -> None:
+    """Rename ``tmp`` over ``path`` (a symbolic link at ``path`` is replaced, not followed)."""
+    os.replace(tmp, path)
 
 
-def _remove(tmp: str) -> None:
+def remove(tmp: str) -> None:
+    """Delete a file if it is there."""
     with contextlib.suppress(OSError):
         os.unlink(tmp)
+
+
+def write_at(fd: int, data, position: int) -> int:
+    """Write all of ``data`` (bytes-like) at ``position`` of open file ``fd`` (``pwrite``, which
+    may write less than asked); returns the position after it."""
+    view = memoryview(data).cast("B")
+    while view.nbytes:
+        written = os.pwrite(fd, view[:1 << 30], position)
+        view, position = view[written:], position + written
+    return position
 
 
 def write_atomic(path: str, buffers) -> int:
@@ -61,15 +155,13 @@ def write_atomic(path: str, buffers) -> int:
 
     Returns the bytes written. OS errors become :class:`MocapskinError` naming the path.
     """
-    directory, name = os.path.split(path)
-    tmp = os.path.join(directory, f".{name}.{os.getpid()}.part")
-    with _removed_on_error(tmp, path):
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    fd, tmp = create_temporary(path)
+    with removed_on_error(tmp, path):
         try:
             total, want = 0, sum(memoryview(b).nbytes for b in buffers)
             views = [memoryview(b).cast("B") for b in buffers]
             while total < want:                      # writev may write less than asked
-                written = os.writev(fd, views)
+                written = os.writev(fd, views[:1024])
                 total += written
                 while views and written >= views[0].nbytes:
                     written -= views[0].nbytes
@@ -80,3 +172,10 @@ def write_atomic(path: str, buffers) -> int:
             os.close(fd)
         os.replace(tmp, path)
     return total
+
+
+def _umask() -> int:
+    """The process's umask (read without changing it for long); for files made by mkstemp (0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from skinning.errors import MocapskinError
+from skinning.exchange.formats import Format, register
+from skinning.exchange.sequence import FrameSequence
 from skinning.types import Mesh
 
 
@@ -19,7 +22,8 @@ class PlyFrames:
         self.with_normals = with_normals
         sizes = mesh.face_sizes
         if sizes.size and sizes.max() > 255:
-            raise ValueError(f"{mesh.source}: a face with {sizes.max()} corners does not fit PLY's uchar count")
+            raise MocapskinError(f"{mesh.source}: a face with {sizes.max()} corners does not fit PLY's corner count "
+                                 "(at most 255): export obj instead")
         header = ["ply", "format binary_little_endian 1.0", f"comment {comment}",
                   f"element vertex {mesh.n_vertices}", "property float x", "property float y", "property float z"]
         if with_normals:
@@ -52,3 +56,17 @@ def _face_block(face_offsets: np.ndarray, face_vertices: np.ndarray) -> bytes:
     indices = np.ascontiguousarray(face_vertices, dtype="<i4").view(np.uint8).reshape(-1, 4)
     out[corner_byte[:, None] + np.arange(4)[None, :]] = indices
     return out.tobytes()
+
+
+class PlySequence(FrameSequence):
+    """``export ply DIR``: one binary PLY per frame and method (normals with ``--normals``)."""
+
+    ext = "ply"
+
+    def encoder(self, mesh, normal_set):
+        return PlyFrames(mesh, with_normals=normal_set is not None).frame
+
+
+register(Format("ply", "DIR", "binary little-endian PLY per frame and method: vertices (+ normals), the mesh's "
+                "faces", "Blender, MeshLab, trimesh, Open3D", PlySequence, per_frame=True))
+

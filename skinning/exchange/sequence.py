@@ -1,26 +1,58 @@
-"""Where a frame sequence goes on disk: file names, overwrite / resume rules, atomic files.
+"""Where outputs go on disk: frame-sequence names, overwrite / resume rules, atomic files.
 
-Names come from a pattern with ``{stem}`` (the motion's name), ``{method}``, ``{frame}`` (the AMC
-frame number; format specs allowed, e.g. ``{frame:05d}``) and ``{ext}``; a pattern may name
-sub-folders of the output directory (``{method}/{frame:04d}.{ext}``). Every file is written
-under a temporary name in the same directory and renamed when complete, so a file that exists
-under its final name is complete: ``resume`` skips those, ``force`` overwrites them, and
-without either an existing output is an error. Both also delete the temporaries an
-interrupted run left behind.
+Names come from a pattern with ``{stem}`` (the motion's name), ``{method}``, ``{frame}`` (the
+frame number) and ``{ext}``; fields take plain format specs only (``{frame:05d}``,
+``{method:>6}``): no attribute or index access, no conversions. A pattern may name sub-folders
+of the output directory (``{method}/{frame:04d}.{ext}``); a sub-folder that is a symbolic link
+is refused (the output directory itself may be one: the user named it). Every file is written
+under an exclusive temporary name in the same directory and renamed when complete
+(:mod:`atomic`), so a file that exists under its final name is complete: ``resume`` skips
+those, ``force`` overwrites them, and without either an existing output is an error. Both
+also delete the stale temporaries an interrupted run left behind (never a live run's).
+
+:class:`FrameSequence` is the sink of every per-frame format (OBJ, PLY): it owns the names and
+the resume logic, and a format only turns one frame into bytes.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import string
+
+import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import write_atomic
+from skinning.exchange.atomic import sweep_stale, write_atomic
+from skinning.sinks import Sink, Summary
 
 DEFAULT_PATTERN = "{stem}_{method}_{frame:05d}.{ext}"
+FIELDS = ("stem", "method", "frame", "ext")
+#: Format specs a field may take: fill/align, sign, zero padding, width, and a type (d for the
+#: frame number, s for text).
+_SPEC = re.compile(r"^(.?[<>=^])?[+\- ]?0?\d{0,4}[ds]?$")
+
+
+def check_pattern(pattern: str, fields=FIELDS) -> None:
+    """Raise MocapskinError unless ``pattern`` uses only ``fields`` with plain format specs."""
+    try:
+        parsed = list(string.Formatter().parse(pattern))
+    except ValueError as error:
+        raise MocapskinError(f"bad --pattern {pattern!r}: {error}") from None
+    for _, name, spec, conversion in parsed:
+        if name is None:
+            continue
+        if name not in fields:
+            raise MocapskinError(f"bad --pattern {pattern!r}: unknown field {{{name}}} "
+                                 f"(fields: {', '.join('{' + f + '}' for f in fields)})")
+        if conversion is not None or not _SPEC.match(spec or "") or "{" in (spec or ""):
+            raise MocapskinError(f"bad --pattern {pattern!r}: {{{name}{'!' + conversion if conversion else ''}"
+                                 f"{':' + spec if spec else ''}}} is not a plain format spec (e.g. {{frame:05d}})")
 
 
 def render_name(pattern: str, **fields) -> str:
-    """``pattern.format(**fields)`` with one clear error for a bad pattern."""
+    """``pattern.format(**fields)`` after :func:`check_pattern`, with one clear error."""
+    check_pattern(pattern, tuple(fields))
     try:
         return pattern.format(**fields)
     except (KeyError, IndexError, ValueError) as error:
@@ -29,15 +61,17 @@ def render_name(pattern: str, **fields) -> str:
 
 def check_existing(paths: list, resume: bool, force: bool) -> set:
     """Which of ``paths`` to skip; raises when outputs exist and neither flag allows it."""
-    existing = [p for p in paths if os.path.exists(p)]
+    existing = [p for p in paths if os.path.lexists(p)]
     if existing and not (resume or force):
         more = f" and {len(existing) - 1} more" if len(existing) > 1 else ""
-        raise MocapskinError(f"{existing[0]}{more} already exist: use --force to overwrite, --resume to keep "
+        verb = "already exist" if existing[1:] else "already exists"
+        raise MocapskinError(f"{existing[0]}{more} {verb}: use --force to overwrite, --resume to keep "
                              "complete files and write the rest")
-    return set(existing) if resume and not force else set()
+    return {p for p in existing if os.path.isfile(p) and not os.path.islink(p)} if resume and not force else set()
 
 
 def ensure_directory(directory: str) -> None:
+    """Create ``directory`` (and its parents) and check that it can be written."""
     try:
         os.makedirs(directory, exist_ok=True)
     except OSError as error:
@@ -46,57 +80,66 @@ def ensure_directory(directory: str) -> None:
         raise MocapskinError(f"{directory}: directory is not writable")
 
 
-def remove_stale_temporaries(paths) -> int:
-    """Delete the temporaries (``.NAME.PID.part``) an interrupted run left beside ``paths``."""
-    by_folder: dict = {}
-    for path in paths:
-        folder, name = os.path.split(path)
-        by_folder.setdefault(folder, set()).add(name)
-    removed = 0
-    for folder, names in by_folder.items():
-        for entry in os.listdir(folder):
-            if entry.startswith(".") and entry.endswith(".part"):
-                stem = entry[1:-len(".part")].rsplit(".", 1)[0]   # drop the pid
-                if stem in names:
-                    try:
-                        os.unlink(os.path.join(folder, entry))
-                        removed += 1
-                    except OSError:
-                        pass
-    return removed
+def refuse_linked_folders(root: str, folder: str) -> None:
+    """Raise MocapskinError when a folder between ``root`` (excluded) and ``folder`` is a
+    symbolic link: a pattern's sub-folders are the tool's own, and are not written through."""
+    relative = os.path.relpath(folder, root)
+    if relative == ".":
+        return
+    current = root
+    for part in relative.split(os.sep):
+        current = os.path.join(current, part)
+        if os.path.islink(current):
+            raise MocapskinError(f"{current}: is a symbolic link; a --pattern sub-folder is not written through "
+                                 "one (remove it, or point the output directory at the target)")
+
+
+def frame_names(directory: str, pattern: str | None, stem: str, methods: tuple, frame_numbers, ext: str) -> dict:
+    """(method, frame) -> path for every frame, checking the pattern: names inside the
+    directory, no two frames with one name. Writes nothing."""
+    pattern = pattern or DEFAULT_PATTERN
+    check_pattern(pattern)
+    names, seen = {}, {}
+    for method in methods:
+        for frame in frame_numbers:
+            name = render_name(pattern, stem=stem, method=method, frame=int(frame), ext=ext)
+            parts = name.replace("\\", "/").split("/")
+            if os.path.isabs(name) or ".." in parts or "" in parts or "." in parts:
+                raise MocapskinError(f"--pattern {pattern!r} must give names inside the directory: {name!r}")
+            if name in seen:
+                raise MocapskinError(f"--pattern {pattern!r} gives {name!r} to both {seen[name]} and "
+                                     f"{method} frame {frame}: add {{frame}} and {{method}}")
+            seen[name] = f"{method} frame {frame}"
+            names[(method, int(frame))] = os.path.join(directory, name)
+    return names
 
 
 class FrameFiles:
     """One file per (method, frame) in ``directory``.
 
     Raises MocapskinError when the pattern gives two frames the same name, when the directory
-    cannot be written, or when outputs exist without ``resume``/``force``.
+    cannot be written, when a pattern sub-folder is a symbolic link, or when outputs exist
+    without ``resume``/``force``. Creates the folders only in :meth:`prepare`.
     """
 
     def __init__(self, directory: str, ext: str, stem: str, methods: tuple, frame_numbers, pattern: str | None,
                  resume: bool = False, force: bool = False):
         self.directory = os.fspath(directory)
-        pattern = pattern or DEFAULT_PATTERN
-        self.names = {}
-        seen = {}
-        for method in methods:
-            for frame in frame_numbers:
-                name = render_name(pattern, stem=stem, method=method, frame=int(frame), ext=ext)
-                parts = name.replace("\\", "/").split("/")
-                if os.path.isabs(name) or ".." in parts or "" in parts:
-                    raise MocapskinError(f"--pattern {pattern!r} must give names inside the directory: {name!r}")
-                if name in seen:
-                    raise MocapskinError(f"--pattern {pattern!r} gives {name!r} to both {seen[name]} and "
-                                         f"{method} frame {frame}: add {{frame}} and {{method}}")
-                seen[name] = f"{method} frame {frame}"
-                self.names[(method, int(frame))] = os.path.join(self.directory, name)
-        for folder in sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory}):
-            ensure_directory(folder)
+        self.resume, self.force = resume, force
+        if os.path.exists(self.directory) and not os.path.isdir(self.directory):
+            raise MocapskinError(f"{self.directory}: exists and is not a directory")
+        self.names = frame_names(self.directory, pattern, stem, methods, frame_numbers, ext)
         self.skip = check_existing(list(self.names.values()), resume, force)
-        if resume or force:
-            remove_stale_temporaries(self.names.values())
         self.files = 0
         self.bytes = 0
+
+    def prepare(self) -> None:
+        """Create the folders; with resume/force, remove stale temporaries."""
+        for folder in sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory}):
+            ensure_directory(folder)
+            refuse_linked_folders(self.directory, folder)
+        if self.resume or self.force:
+            sweep_stale(self.names.values())
 
     def wanted(self, method: str, frame: int) -> bool:
         """False when the file is already complete and being resumed."""
@@ -106,3 +149,63 @@ class FrameFiles:
         """Write one file from a list of bytes-like pieces (joined by the kernel, not copied)."""
         self.bytes += write_atomic(self.names[(method, int(frame))], buffers)
         self.files += 1
+
+
+class FrameSequence(Sink):
+    """The sink of a per-frame format: one file per frame and method in a directory.
+
+    Subclasses set ``ext`` and implement :meth:`encoder` (called at open) returning a function
+    ``(points (V, 3), normals (N, 3) or None) -> list of bytes-like``, and :meth:`normal_set`.
+    """
+
+    ext = "dat"
+
+    def __init__(self, fmt: str, options):
+        super().__init__()
+        self.fmt, self.options = fmt, options
+        self.label = f"export {fmt} {options.path}"
+        self.files = None
+
+    def check(self) -> None:
+        if self.options.pattern is not None:
+            check_pattern(self.options.pattern)
+        if os.path.exists(self.options.path) and not os.path.isdir(self.options.path):
+            raise MocapskinError(f"{self.options.path}: exists and is not a directory (export {self.fmt} "
+                                 "writes a directory of files)")
+
+    def plan(self, job) -> list:
+        o = self.options
+        self.files = FrameFiles(o.path, self.ext, job.stem, job.methods, job.frame_numbers, o.pattern,
+                                resume=o.resume, force=o.force)
+        return list(self.files.names.values())
+
+    def normal_set(self, mesh, normals: bool | None) -> str | None:
+        """Which normal set of the stream this format writes (None, "vertex" or "file")."""
+        return "vertex" if normals else None
+
+    def encoder(self, mesh, normal_set):
+        raise NotImplementedError
+
+    def open(self, context) -> None:
+        job, mesh = context.job, context.binding.mesh
+        normals = self.options.normals if self.options.normals is not None else (job.normals or None)
+        self.normals = self.normal_set(mesh, normals)
+        self.encode = self.encoder(mesh, self.normals)
+        self.methods = job.methods
+        files = self.files
+        self.wanted = np.array([any(files.wanted(m, f) for m in job.methods) for f in job.frame_numbers], dtype=bool)
+        self.frames = len(job.frame_numbers)
+        files.prepare()
+
+    def write(self, chunk) -> None:
+        files = self.files
+        normals = chunk.normals.get(self.normals, {}) if self.normals else {}
+        for method in self.methods:
+            points, turned = chunk.points[method], normals.get(method)
+            for i, frame in enumerate(chunk.frame_numbers):
+                if files.wanted(method, frame):
+                    files.write(method, frame, self.encode(points[i], None if turned is None else turned[i]))
+
+    def close(self) -> Summary:
+        f = self.files
+        return Summary(label=self.label, frames=self.frames, files=f.files, bytes=f.bytes, skipped=len(f.skip))
