@@ -1,0 +1,299 @@
+"""One pass, many outputs: every sink of a command line is fed from one frame stream.
+
+Checked here: a multi-sink command writes exactly the bytes of single-sink commands; the whole
+line is validated before any work; a failing sink stops the command with one line and leaves
+no temporary; kill -9 and --resume give the uninterrupted result; the format table drives the
+CLI; temporaries are exclusive and never written through a planted symbolic link; two runs into
+one directory do not delete each other's work.
+"""
+
+from __future__ import annotations
+
+import errno
+import filecmp
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+from skinning.exchange import atomic, formats
+from skinning.sinks import Sink, Summary
+
+from conftest import SAMPLES
+
+ASF, WALK, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), str(SAMPLES / "body.obj")
+SKIN = ["parse", ASF, WALK, "--frames", "1:25:2", "bind", BODY, "skin"]
+
+
+def run(*args):
+    return CliRunner().invoke(cli, ["-q", *[str(a) for a in args]])
+
+
+def ok(*args):
+    result = run(*args)
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def one_line(result, status, *needles):
+    assert result.exit_code == status, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error: "), result.output
+    for needle in needles:
+        assert needle in lines[0], result.output
+
+
+def files(root) -> dict:
+    """relative path -> bytes of every file under ``root``."""
+    out = {}
+    for folder, _, names in os.walk(root):
+        for name in names:
+            path = os.path.join(folder, name)
+            with open(path, "rb") as handle:
+                out[os.path.relpath(path, root)] = handle.read()
+    return out
+
+
+def test_a_multi_sink_command_writes_the_bytes_of_single_sink_commands(tmp_path):
+    together, alone = tmp_path / "together", tmp_path / "alone"
+    outputs = [("ply", "ply/"), ("obj", "obj/"), ("pc2", "run.pc2"), ("npz", "all.npz")]
+    line = list(SKIN)
+    for fmt, target in outputs:
+        line += ["export", fmt, together / target]
+        ok(*SKIN, "export", fmt, alone / target)
+    ok(*line, "export", "ply", together / "plyn", "--normals")
+    ok(*SKIN, "export", "ply", alone / "plyn", "--normals")
+    a, b = files(together), files(alone)
+    assert a.keys() == b.keys() and len(a) == 3 * 24 + 2 + 1
+    assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]][:3]
+    # and what they hold is the skinning of the frames (the npz against the PC2 and PLY files)
+    with np.load(together / "all.npz", allow_pickle=False) as data:
+        assert data["vertices_lbs"].shape == (12, 16478, 3)
+        raw = a["run_lbs.pc2"][32:]
+        np.testing.assert_array_equal(np.frombuffer(raw, "<f4").reshape(12, -1, 3), data["vertices_lbs"])
+
+
+def test_the_stream_is_skinned_once_for_every_sink(tmp_path, monkeypatch):
+    from skinning import deform
+
+    calls = []
+    original = deform.skin
+
+    def counting(method, *args, **kwargs):
+        calls.append(method)
+        return original(method, *args, **kwargs)
+
+    monkeypatch.setattr(deform, "skin", counting)
+    ok(*SKIN, "--chunk-frames", "5", "export", "ply", tmp_path / "a", "export", "pc2", tmp_path / "b.pc2",
+       "export", "npz", tmp_path / "c.npz")
+    assert sorted(calls) == ["dqbs"] * 3 + ["lbs"] * 3          # 12 frames in chunks of 5: 3 chunks per method
+
+
+def test_the_whole_line_is_checked_before_any_work(tmp_path):
+    missing_mesh = ["parse", ASF, WALK, "--frames", "1:5", "bind", tmp_path / "missing.obj", "skin"]
+    # a colliding pattern is found before bind (the missing mesh is never read) and before any export writes
+    one_line(run(*missing_mesh, "export", "ply", tmp_path / "a", "export", "ply", tmp_path / "b",
+                 "--pattern", "{stem}_{method}.{ext}"), 1, "gives 'walk_lbs.ply' to both")
+    (tmp_path / "exists_dqbs.pc2").write_bytes(b"x")
+    one_line(run(*missing_mesh, "export", "ply", tmp_path / "a", "export", "pc2", tmp_path / "exists.pc2"), 1,
+             "exists_dqbs.pc2 already exists", "--force")
+    one_line(run(*missing_mesh, "export", "npz", tmp_path / "x.npz", "export", "npz", tmp_path / "x.npz"), 1,
+             "would both write")
+    one_line(run(*missing_mesh, "export", "ply", tmp_path / "a", "--pattern", "{stem.__class__.__mro__}"), 1,
+             "unknown field")
+    one_line(run(*missing_mesh, "export", "ply", tmp_path / "a", "--pattern", "{frame!r}.{ext}"), 1,
+             "plain format spec")
+    assert sorted(os.listdir(tmp_path)) == ["exists_dqbs.pc2"]
+
+
+def test_documented_pattern_fields_and_specs_are_accepted(tmp_path):
+    ok(*SKIN, "--method", "lbs", "export", "ply", tmp_path, "--pattern", "{method:>6}/{stem}-{frame:04d}.{ext}")
+    assert sorted(os.listdir(tmp_path / "   lbs"))[:2] == ["walk-0001.ply", "walk-0003.ply"]
+
+
+def test_pc2_without_an_extension_gets_one(tmp_path):
+    ok(*SKIN, "export", "pc2", tmp_path / "run")
+    assert sorted(os.listdir(tmp_path)) == ["run_dqbs.pc2", "run_lbs.pc2"]
+
+
+class _DiskFullAfter:
+    """``os`` of skinning.exchange.atomic whose pwrite (the npz writer's) fails after ``n`` calls."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def pwrite(self, fd, data, position):
+        self.n -= 1
+        if self.n < 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return os.pwrite(fd, data, position)
+
+    def __getattr__(self, name):
+        return getattr(os, name)
+
+
+def test_a_failing_sink_stops_the_command_and_every_sink_removes_its_temporaries(tmp_path, monkeypatch):
+    monkeypatch.setattr(atomic, "os", _DiskFullAfter(16))
+    result = run(*SKIN, "--chunk-frames", "4", "export", "pc2", tmp_path / "run.pc2", "export", "npz",
+                 tmp_path / "all.npz", "export", "ply", tmp_path / "ply")
+    monkeypatch.undo()
+    one_line(result, 1, "all.npz: cannot write: No space left on device")
+    names = [n for _, _, found in os.walk(tmp_path) for n in found]
+    assert not [n for n in names if ".part" in n], names
+    assert names == [], names       # it failed in the first chunk: nothing complete, nothing left
+
+
+class _Dummy(Sink):
+    """A format that records what the pass gives it."""
+
+    needs_skin = True
+    seen: list = []
+
+    def __init__(self, fmt, options):
+        super().__init__()
+        self.label, self.path = f"export {fmt} {options.path}", options.path
+
+    def plan(self, job):
+        return [self.path]
+
+    def write(self, chunk):
+        _Dummy.seen.append((tuple(chunk.frame_numbers), tuple(chunk.points)))
+
+    def close(self):
+        with open(self.path, "w") as handle:
+            handle.write(f"{len(_Dummy.seen)} chunks\n")
+        return Summary(label=self.label, files=1)
+
+
+def test_a_format_registered_in_the_table_is_in_the_cli(tmp_path):
+    formats.register(formats.Format("dummy", "FILE", "a test format", "nothing", _Dummy))
+    try:
+        help_text = CliRunner().invoke(cli, ["export", "--help"]).output
+        assert "dummy FILE" in help_text and "a test format" in help_text
+        assert "dummy" in CliRunner().invoke(cli, ["export", "nosuch", "x"]).output     # the choices name it
+        _Dummy.seen = []
+        ok(*SKIN, "--chunk-frames", "10", "export", "dummy", tmp_path / "d.txt")
+        assert _Dummy.seen == [(tuple(range(1, 20, 2)), ("lbs", "dqbs")), ((21, 23), ("lbs", "dqbs"))]
+        assert (tmp_path / "d.txt").read_text() == "2 chunks\n"
+    finally:
+        formats.unregister("dummy")
+    assert "dummy" not in CliRunner().invoke(cli, ["export", "--help"]).output
+
+
+def test_readme_format_table_is_the_registry():
+    readme = (SAMPLES.parent / "README.md").read_text()
+    assert formats.markdown_table() in readme
+
+
+# ------------------------------------------------------------------------------ temporaries and links
+
+
+def test_a_planted_symlink_at_a_temporary_name_is_never_written_through(tmp_path, monkeypatch):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    tokens = iter(["planted"] + [f"t{i}" for i in range(10_000)])
+    monkeypatch.setattr(atomic.secrets, "token_hex", lambda n: next(tokens))
+    pid = os.getpid()
+    for name in ("walk_lbs_00001.ply", "run_lbs.pc2", "all.npz"):
+        os.symlink(victim, out / f".{name}.{pid}.planted.part")
+    # and at a final name: replaced by the file, the link's target untouched
+    os.symlink(victim, out / "walk_dqbs_00001.ply")
+    for target in ("walk_lbs_00001.ply", "run_lbs.pc2", "all.npz"):
+        tokens = iter(["planted"] + [f"t{i}" for i in range(10_000)])
+        monkeypatch.setattr(atomic.secrets, "token_hex", lambda n, tokens=tokens: next(tokens))
+        fmt = {"ply": "ply", "pc2": "pc2", "npz": "npz"}[target.rsplit(".", 1)[1]]
+        ok(*SKIN, "export", fmt, out / ("" if fmt == "ply" else target), "--force")
+    assert victim.read_text() == "precious\n"
+    assert not os.path.islink(out / "walk_dqbs_00001.ply") and (out / "walk_dqbs_00001.ply").stat().st_size > 1000
+
+
+def test_a_pattern_sub_folder_that_is_a_symlink_is_refused(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    os.symlink(elsewhere, out / "lbs")
+    one_line(run(*SKIN, "--method", "lbs", "export", "ply", out, "--pattern", "{method}/{frame}.{ext}"), 1,
+             "is a symbolic link")
+    assert os.listdir(elsewhere) == []
+
+
+def test_force_sweeps_only_the_temporaries_of_dead_writers(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+        dead_pid = int(dead.stdout)
+        stale = out / f".walk_lbs_00001.ply.{dead_pid}.0a1b.part"
+        live = out / f".walk_lbs_00003.ply.{sleeper.pid}.0a1b.part"
+        mp4_like = out / f".run_lbs.pc2.{dead_pid}.0a1b.part"
+        for path in (stale, live, mp4_like):
+            path.write_bytes(b"partial")
+        ok(*SKIN, "export", "ply", out, "--force", "export", "pc2", out / "run.pc2", "--force")
+        assert not stale.exists() and not mp4_like.exists() and live.exists()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def _mocapskin(*args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "cli.main", "-q", *[str(a) for a in args]],
+                            cwd=SAMPLES.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kwargs)
+
+
+LONG = ["parse", ASF, WALK, "--frames", "1:120", "bind", BODY, "skin", "--chunk-frames", "20"]
+
+
+@pytest.mark.slow
+def test_two_force_runs_into_one_directory_both_complete(tmp_path):
+    line = [*LONG, "export", "ply", tmp_path / "ply", "--force", "export", "npz", tmp_path / "all.npz", "--force"]
+    first = _mocapskin(*line)
+    time.sleep(3)
+    second = _mocapskin(*line)
+    for process in (first, second):
+        _, err = process.communicate(timeout=300)
+        assert process.returncode == 0, err.decode()
+    names = os.listdir(tmp_path / "ply")
+    assert len(names) == 238 and not [n for n in names if n.startswith(".")]
+    with np.load(tmp_path / "all.npz", allow_pickle=False) as data:
+        assert data["vertices_dqbs"].shape == (119, 16478, 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["kill-9", "ctrl-c"])
+def test_kill_and_resume_of_a_multi_sink_command_equals_an_uninterrupted_run(tmp_path, sig):
+    def line(root, *flags):
+        return [*LONG, "export", "ply", root / "ply", *flags, "export", "pc2", root / "run.pc2", *flags,
+                "export", "npz", root / "all.npz", *flags, "export", "obj", root / "obj", *flags]
+
+    ok(*line(tmp_path / "whole"))
+    cut = tmp_path / "cut"
+    process = _mocapskin(*line(cut))
+    deadline = time.time() + 120
+    while time.time() < deadline and len(os.listdir(cut / "obj") if (cut / "obj").exists() else []) < 30:
+        time.sleep(0.05)
+    process.send_signal(sig)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode != 0
+    if sig == signal.SIGINT:
+        assert b"Traceback" not in err and len(err.decode().strip().splitlines()) <= 1, err.decode()
+    # only complete files under final names: every PLY parses, no PC2/npz yet
+    for name in os.listdir(cut / "ply"):
+        if not name.startswith("."):
+            assert (cut / "ply" / name).stat().st_size == (tmp_path / "whole" / "ply" / name).stat().st_size
+    ok(*line(cut, "--resume"))
+    comparison = filecmp.dircmp(tmp_path / "whole", cut)
+    assert not comparison.left_only and not comparison.right_only
+    whole, resumed = files(tmp_path / "whole"), files(cut)
+    assert whole.keys() == resumed.keys()
+    assert [k for k in whole if whole[k] != resumed[k]] == []
+    assert not [k for k in resumed if os.path.basename(k).startswith(".")]
