@@ -11,6 +11,8 @@ SAMPLE_ASF := samples/sample.asf
 
 .DEFAULT_GOAL := help
 MOCAPSKIN := $(VENV)/bin/mocapskin
+# Another apt run (unattended upgrades, a second make) may hold the dpkg lock: wait for it.
+APT_WAIT := -o DPkg::Lock::Timeout=600
 
 .PHONY: help setup osmesa demo still golden regress paper test test-fast test-slow bench lint samples clean
 
@@ -25,7 +27,8 @@ setup: $(STAMP) osmesa  ## create .venv and install everything (idempotent)
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c "import ensurepip" 2>/dev/null || { echo "installing python3-venv ..."; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq python3-venv >/dev/null; }
+	  $$SUDO apt-get $(APT_WAIT) update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq python3-venv >/dev/null; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
 	$(PIP) install --quiet -e '.[dev,render]'
@@ -37,8 +40,9 @@ osmesa:  ## install libosmesa6 with apt-get when it is missing (needs root or su
 	else \
 	  echo "installing libosmesa6 (offscreen OpenGL) ..."; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  ( $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libosmesa6 ) >/dev/null \
-	  || echo "warning: could not install libosmesa6; rendering will be unavailable" >&2; \
+	  ( $$SUDO apt-get $(APT_WAIT) update -qq && \
+	    DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq libosmesa6 ) >/dev/null \
+	  || echo "warning: could not install libosmesa6 (apt-get failed: see above); 'render' will say what is missing" >&2; \
 	fi
 
 demo: setup  ## the main job on the bundled sample: LBS | DQBS | difference video + PLY sequence -> out/

@@ -3,7 +3,7 @@
     python bench/bench_export.py
 
 1. 200 frames of a 50,000-vertex quad mesh: MB/s and frames/s per format (writing only: the
-   frames are computed up front). Targets: PLY and PC2 >= 300 MB/s, OBJ >= 100 MB/s.
+   frames are computed up front). Targets: PLY, PC2 and npz >= 300 MB/s, OBJ >= 100 MB/s.
 2. makehuman_body.obj (13,380 vertices, with UVs and groups kept): OBJ files/s, target >= 250.
 3. The whole chain on 09_12.amc (1,918 frames) with makehuman_body.obj, both methods, to PLY,
    as one `mocapskin` process, parse to last byte: frames/s, target >= 500.
@@ -53,6 +53,7 @@ def write_sequence(kind, mesh, frames, directory):
     writer = ObjFrames(mesh) if kind == "obj" else PlyFrames(mesh)
     numbers = np.arange(1, len(frames) + 1)
     files = FrameFiles(directory, kind, "bench", ("lbs",), numbers, None, force=True)
+    files.prepare()
     t = time.perf_counter()
     for number, points in zip(numbers, frames):
         files.write("lbs", number, writer.frame(points))
@@ -67,28 +68,44 @@ def write_pc2(mesh, frames, path):
     return time.perf_counter() - t, os.path.getsize(path)
 
 
+def write_npz(mesh, frames, path):
+    from skinning.exchange.npz import NpzArchive
+
+    t = time.perf_counter()
+    archive = NpzArchive(path, {"rest_vertices": mesh.vertices}, {"vertices_lbs": (np.float32, (len(frames),
+                                                                                              mesh.n_vertices, 3))})
+    for start in range(0, len(frames), 50):
+        archive.append("vertices_lbs", np.stack(frames[start:start + 50]))
+    size = archive.close()
+    return time.perf_counter() - t, size
+
+
 def main(argv=None):
     os.makedirs(OUT, exist_ok=True)
     try:
         mesh = grid_mesh()
         frames = frames_for(mesh, 200)
         print(f"export  {mesh.n_vertices} vertices, {mesh.n_faces} quads, {len(frames)} frames -> {OUT}")
-        targets = {"obj": 100, "ply": 300, "pc2": 300}
-        for kind in ("ply", "pc2", "obj"):
+        targets = {"obj": 100, "ply": 300, "pc2": 300, "npz": 300}
+        before = {"obj": 250, "ply": 3560, "pc2": 339, "npz": 28}
+        for kind in ("ply", "pc2", "npz", "obj"):
             if kind == "pc2":
                 seconds, size = write_pc2(mesh, frames, os.path.join(OUT, "bench.pc2"))
+            elif kind == "npz":
+                seconds, size = write_npz(mesh, frames, os.path.join(OUT, "bench.npz"))
             else:
                 seconds, size = write_sequence(kind, mesh, frames, os.path.join(OUT, kind))
             mbs = size / seconds / 1e6
             print(f"  {kind}  {mbs:7.0f} MB/s  {len(frames) / seconds:7.0f} frames/s  ({size / 1e6:.0f} MB)  "
-                  f"target >= {targets[kind]} MB/s: {'PASS' if mbs >= targets[kind] else 'FAIL'}")
+                  f"(before: {before[kind]} MB/s)  target >= {targets[kind]} MB/s: "
+                  f"{'PASS' if mbs >= targets[kind] else 'FAIL'}")
             shutil.rmtree(os.path.join(OUT, kind), ignore_errors=True)
         body = os.path.join(SHARED, "meshes", "makehuman_body.obj")
         if os.path.exists(body):
             human = load_mesh(body)
             seconds, size = write_sequence("obj", human, frames_for(human, 200), os.path.join(OUT, "human"))
             rate = 200 / seconds
-            print(f"  makehuman_body.obj: {rate:.0f} OBJ files/s, {size / seconds / 1e6:.0f} MB/s  "
+            print(f"  makehuman_body.obj: {rate:.0f} OBJ files/s (before: 717), {size / seconds / 1e6:.0f} MB/s  "
                   f"target >= 250 files/s: {'PASS' if rate >= 250 else 'FAIL'}")
             chain(body)
         else:
@@ -110,6 +127,7 @@ def chain(body):
         best = seconds if best is None else min(best, seconds)
     rate = 1918 / best
     print(f"  whole chain 09_12 (1918 frames) + makehuman, LBS+DQBS -> PLY: {best:.2f} s, {rate:.0f} frames/s "
+          f"(before: 1.96-3.5 s, 550-980 frames/s) "
           f"({2 * rate:.0f} files/s)  target >= 500 frames/s: {'PASS' if rate >= 500 else 'FAIL'}")
 
 
