@@ -152,5 +152,5 @@ class Pc2Sink(Sink):
 
 
 register(Format("pc2", "FILE", "a point cache per method (FILE_lbs.pc2, FILE_dqbs.pc2, or {method} in FILE)",
-                "Blender (Mesh Cache modifier), 3ds Max, Maya (via plug-ins), Houdini", Pc2Sink))
+                "Blender (Mesh Cache modifier), 3ds Max (Point Cache modifier)", Pc2Sink))
 
