@@ -28,6 +28,7 @@ from collections.abc import Iterable, Iterator
 
 import numpy as np
 
+from skinning.errors import MocapskinError
 from skinning.rotations import (
     dual_quat_apply_normals,
     dual_quat_apply_points,
@@ -177,7 +178,7 @@ def _buffer(out, F, V):
     if out is None:
         return np.empty((F, V, 3), dtype=np.float32)
     if out.shape != (F, V, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous float32 array of shape {(F, V, 3)}")
+        raise MocapskinError(f"out must be a C-contiguous float32 array of shape {(F, V, 3)}")
     return out
 
 
@@ -238,7 +239,7 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     normals : (F, V, 3) float32 unit vectors, or None
     """
     if method not in METHODS:
-        raise ValueError(f"unknown skinning method {method!r} (expected one of {', '.join(METHODS)})")
+        raise MocapskinError(f"unknown skinning method {method!r} (expected one of {', '.join(METHODS)})")
     backend = available_backend() if backend == "auto" else backend
     transforms = np.asarray(transforms, dtype=np.float64)
     rest = np.asarray(rest, dtype=np.float64)
