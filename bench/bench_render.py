@@ -26,8 +26,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from skinning.exchange.meshes import load_mesh  # noqa: E402
-from skinning.exchange.obj import triangulate  # noqa: E402
 from skinning.exchange.video import VideoWriter, write_png  # noqa: E402
+from skinning.geometry import triangulate  # noqa: E402
 from skinning.render import Renderer  # noqa: E402
 from skinning.threads import Behind  # noqa: E402
 
@@ -58,7 +58,7 @@ def run(faces, vertices, n_frames, update, out_dir, video=None, behind=False):
     frames = list(deformed_frames(vertices, n_frames))            # made before the clock starts
     with Renderer(faces, len(vertices), PANELS, size=(640, 480), gl="osmesa", update=update) as renderer:
         renderer.render_frame(frames[0][1], 0, 0.0)               # warm-up: shader compile, first upload
-        writer = VideoWriter(video, fps=30) if video else None
+        writer = VideoWriter(video, fps=30, size=renderer.image_size) if video else None
         render_s = encode_s = 0.0
         started = time.perf_counter()
         with Behind(depth=2 if behind else 0) as queue:

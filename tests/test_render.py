@@ -74,15 +74,15 @@ def test_pyopengl_is_new_enough(gl):
     import OpenGL
     from OpenGL import osmesa
 
-    assert render._version(OpenGL.__version__) >= render.MIN_PYOPENGL, (
+    assert render.platform._version(OpenGL.__version__) >= render.MIN_PYOPENGL, (
         f"PyOpenGL {OpenGL.__version__} < 3.1.5: pyrender's pin came back; run make setup")
     assert hasattr(osmesa, "OSMesaCreateContextAttribs")
 
 
 def test_old_pyopengl_is_refused_with_the_fix(monkeypatch):
-    assert render._version("3.1.10") > render._version("3.1.5")       # not a string comparison
-    assert render._version("3.1.5") == (3, 1, 5)
-    assert render._version("3.1.7rc1") == (3, 1, 7)
+    assert render.platform._version("3.1.10") > render.platform._version("3.1.5")       # not a string comparison
+    assert render.platform._version("3.1.5") == (3, 1, 5)
+    assert render.platform._version("3.1.7rc1") == (3, 1, 7)
     render.check_pyopengl("3.1.5")
     render.check_pyopengl("3.1.10")
     with pytest.raises(MocapskinError, match="make setup"):
@@ -145,7 +145,7 @@ def test_context_failure_is_one_line_naming_the_package(gl, monkeypatch):
     def broken(pyrender, width, height):
         raise RuntimeError("OSMesaCreateContextAttribs returned NULL\n(no software rasteriser)")
 
-    monkeypatch.setattr(render, "_new_offscreen", broken)
+    monkeypatch.setattr(render.platform, "_new_offscreen", broken)
     with pytest.raises(MocapskinError) as caught:
         render.Renderer(np.array([[0, 1, 2]]), 3, ["A"])
     message = str(caught.value)
@@ -303,7 +303,7 @@ def test_diff_panel_colours_where_the_positions_differ(gl, body):
     assert changed[body_left].mean() < 0.02
     # the bar, at the right, runs from the colormap's bottom (0 mm) to its top (100 mm); the
     # body's largest distance (50 mm) stays below the top colour
-    lut = render._colormap_lut("viridis")
+    lut = render.renderer._colormap_lut("viridis")
     strip = _panel(differ, 2, W)[:, W - W // 4:].astype(int)
     top_colour, bottom_colour = (lut[-1] * 255).round(), (lut[0] * 255).round()
     assert (np.abs(strip[:H // 2] - top_colour).sum(axis=2) <= 3).any()
@@ -344,7 +344,8 @@ def test_views_and_close_up_frame_differently(gl, body):
 
 def _camera(mode: str):
     rotation = render.view_rotation("front")
-    return render._Camera(mode, rotation, 4 / 3, np.radians(render.YFOV_DEG), follow_seconds=0.3, zoom_seconds=1.0)
+    return render.camera._Camera(mode, rotation, 4 / 3, np.radians(render.YFOV_DEG), follow_seconds=0.3,
+                                 zoom_seconds=1.0)
 
 
 def test_follow_camera_is_smooth_and_fixed_camera_does_not_move():
@@ -454,3 +455,334 @@ def test_bad_input_is_a_mocapskin_error(gl, body):
         render.Renderer(faces, len(v), ["LBS"], diff=True)
     with pytest.raises(MocapskinError, match="faces use vertices"):
         render.Renderer(faces, 10, ["LBS"])
+
+
+# --- the render sink, driven by skinning.sinks.run -----------------------------------------
+
+METHODS = ("lbs", "dqbs")
+
+
+@pytest.fixture(scope="module")
+def bound():
+    """(skeleton, stress motion, binding) of the bundled samples."""
+    from skinning.asfamc import load_amc, load_asf
+    from skinning.bind import bind
+    from skinning.exchange.meshes import load_mesh
+
+    skeleton = load_asf(SAMPLES / "sample.asf")
+    motion = load_amc(SAMPLES / "stress.amc", skeleton)
+    return skeleton, motion, bind(skeleton, load_mesh(SAMPLES / "body.obj"))
+
+
+def _context(bound, rows):
+    from skinning import sinks
+
+    skeleton, motion, binding = bound
+    motion = motion.select(np.asarray(rows))
+    job = sinks.Job("stress", METHODS, motion.frame_numbers, motion.fps)
+    return sinks.Context(job, binding.rig(skeleton), motion, binding)
+
+
+def _run(context, path, chunk_frames=4, progress=None, **options):
+    """check, plan and run one RenderSink; returns (sink, summary)."""
+    from skinning import sinks
+
+    sink = render.RenderSink(path, **{"size": (64, 48), **options})
+    sink.check()
+    sinks.plan([sink], context.job)
+    (summary,) = sinks.run([sink], context, chunk_frames=chunk_frames, progress=progress)
+    return sink, summary
+
+
+def _files(directory) -> dict:
+    return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
+
+
+#: options and the first of 24 frames of the stress clip (300: the forearm twist; 40: the elbow
+#: bends, the wrist moves 15 cm)
+RESUME_CASES = {
+    "follow-every-diff": ({"camera": "follow", "every": 2, "diff": True}, 300),
+    "follow-focus-skeleton": ({"camera": "follow", "focus": "lwrist", "skeleton": True}, 40),
+    "fixed-diff": ({"camera": "fixed", "diff": True}, 300),
+    "fixed-focus": ({"camera": "fixed", "focus": "lwrist", "every": 2}, 40),
+}
+
+
+@pytest.mark.parametrize("case", list(RESUME_CASES))
+def test_resumed_png_render_is_byte_identical(gl, bound, tmp_path, case):
+    """An interrupted run (Ctrl-C after 8 frames of the pass), resumed, and a run with holes (frames
+    deleted), resumed, give the bytes of an uninterrupted run; only missing frames are drawn."""
+    options, first = RESUME_CASES[case]
+    context = _context(bound, np.arange(first, first + 24))
+    _, summary = _run(context, tmp_path / "full", **options)
+    full = _files(tmp_path / "full")
+    assert summary.frames == len(full) == len(range(0, 24, options.get("every", 1)))
+
+    calls = []
+
+    def interrupt(n):
+        calls.append(n)
+        if sum(calls) >= 8:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _run(context, tmp_path / "cut", progress=interrupt, **options)
+    partial = _files(tmp_path / "cut")
+    assert 0 < len(partial) < len(full) and all(full[name] == data for name, data in partial.items())
+    _, summary = _run(context, tmp_path / "cut", resume=True, **options)
+    assert _files(tmp_path / "cut") == full
+    assert (summary.frames, summary.skipped) == (len(full) - len(partial), len(partial))
+
+    names = sorted(full)
+    for name in (names[0], names[len(names) // 2], names[-2]):
+        (tmp_path / "full" / name).unlink()
+    _, summary = _run(context, tmp_path / "full", resume=True, **options)
+    assert _files(tmp_path / "full") == full
+    assert summary.frames == 3 and summary.files == 3
+
+
+def test_every_nth_frame_matches_the_same_frame_of_a_full_render(gl, bound, tmp_path):
+    """The follow camera is advanced through the frames --every skips: frame k looks the same
+    whether its neighbours are drawn or not."""
+    context = _context(bound, np.arange(100, 120))
+    _run(context, tmp_path / "all")
+    _, summary = _run(context, tmp_path / "third", every=3)
+    third, every = _files(tmp_path / "third"), _files(tmp_path / "all")
+    assert summary.frames == len(third) == 7
+    assert all(every[name] == data for name, data in third.items())
+
+
+def test_diff_scale_is_one_per_render_from_the_prepass(gl, bound, tmp_path):
+    from skinning import stream
+
+    skeleton, motion, binding = bound
+    context = _context(bound, np.arange(290, 340, 5))           # the distance grows with the twist
+    sink, _ = _run(context, tmp_path / "auto", diff=True, size=(96, 72))
+    largest = 0.0
+    for chunk in stream.frames(context.skeleton, context.motion, binding, METHODS):
+        largest = max(largest, float(np.linalg.norm(chunk.points["dqbs"] - chunk.points["lbs"], axis=2).max()))
+    unit_to_mm = 1000.0 * skeleton.metres_per_unit / binding.scale
+    top = render.nice_ceiling(largest * unit_to_mm)
+    assert top > 5 and sink.renderer.diff_max_mm == top
+    # the first frame (nearly no difference) is drawn on the clip's scale, not its own
+    first = context.motion.select([0])
+    single = type(context)(context.job.__class__("stress", METHODS, first.frame_numbers, first.fps),
+                           context.skeleton, first, binding)
+    _run(single, tmp_path / "given", diff=True, size=(96, 72), diff_max=top)
+    _run(single, tmp_path / "own", diff=True, size=(96, 72))
+    name = "frame_00291.png"
+    assert (tmp_path / "auto" / name).read_bytes() == (tmp_path / "given" / name).read_bytes()
+    assert (tmp_path / "auto" / name).read_bytes() != (tmp_path / "own" / name).read_bytes()
+
+
+@pytest.mark.parametrize("top", [1.0, 2.5, 25.0, 250.0, 0.25])
+def test_colour_bar_labels_lie_inside_the_panel(top):
+    from PIL import Image, ImageDraw
+
+    from skinning.render.renderer import _font, colour_bar_layout
+
+    for width, height in ((320, 240), (160, 120), (640, 480)):
+        font, pad = _font(max(10, round(height / 34))), max(3, height // 120)
+        draw = ImageDraw.Draw(Image.new("RGB", (width, height)))
+        (left, bar_top, right, bottom), ticks = colour_bar_layout(draw, top, font, pad, width, height)
+        assert 0 < left < right < width and 0 < bar_top < bottom < height
+        for _, text, (x, y) in ticks:
+            x0, y0, x1, y1 = draw.textbbox((x, y), text, font=font)
+            assert right < x0 and x1 <= width - pad and 0 <= y0 and y1 <= height, (text, width)
+
+
+def test_colour_bar_label_is_not_clipped_in_pixels(gl, body):
+    faces, v = body
+    moved = _swayed(v, 0.02)
+    with render.Renderer(faces, len(v), ["LBS", "DQBS"], size=SIZE, diff=True, diff_max_mm=25.0) as r:
+        image = r.render_frame([v, moved], 0, 0.0)
+    W, pad = r.width, max(3, r.height // 120)
+    margin = _panel(image, 2, W)[:, W - pad:].astype(int)     # "12.5 mm" used to run into it
+    assert not (margin.sum(axis=2) < 300).any()
+
+
+def test_frame_label_shows_the_clip_time_also_for_a_single_frame(gl, bound, tmp_path):
+    from skinning import stream
+    from skinning.exchange.video import png_bytes
+    from skinning.geometry import triangulate
+
+    context = _context(bound, [60])                             # frame 61: 0.5 s into the clip
+    _run(context, tmp_path, size=(96, 72))
+    binding = bound[2]
+    (chunk,) = stream.frames(context.skeleton, context.motion, binding, METHODS)
+    faces = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    expected = {}
+    for time_s in (0.5, 0.0):
+        with render.Renderer(faces, binding.mesh.n_vertices, ["LBS", "DQBS"], size=(96, 72), up=binding.up,
+                             facing=binding.facing) as r:
+            expected[time_s] = png_bytes(r.render_frame([chunk.points[m][0] for m in METHODS], 61, time_s))
+    written = (tmp_path / "frame_00061.png").read_bytes()
+    assert written == expected[0.5] != expected[0.0]
+
+
+def test_the_view_does_not_turn_with_the_character(gl, body):
+    faces, v = body
+    turn = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])      # 90 degrees about up
+    with render.Renderer(faces, len(v), ["LBS"], size=SIZE, view="side") as r:
+        poses = [r.advance([v @ turn.T if k % 2 else v], k, k / 30) for k in range(4)]
+    for pose in poses:
+        np.testing.assert_array_equal(pose[:3, :3], render.view_rotation("side"))
+
+
+def test_existing_outputs_and_bad_options_are_one_line_errors(gl, bound, tmp_path):
+    context = _context(bound, np.arange(0, 6))
+    _run(context, tmp_path / "png")
+    with pytest.raises(MocapskinError, match="already exist.*--force.*--resume") as caught:
+        _run(context, tmp_path / "png")
+    assert "\n" not in str(caught.value)
+    _, summary = _run(context, tmp_path / "png", resume=True)
+    assert (summary.frames, summary.skipped, summary.files) == (0, 6, 0)
+    _, summary = _run(context, tmp_path / "png", force=True)
+    assert (summary.frames, summary.skipped, summary.files) == (6, 0, 6)
+
+    gif = tmp_path / "a.gif"
+    _run(context, gif)
+    with pytest.raises(MocapskinError, match="already exists"):
+        render.RenderSink(gif).check()
+    _, summary = _run(context, gif, resume=True)
+    assert (summary.frames, summary.skipped) == (0, 1)
+
+    for options, message in (({"every": 0}, "--every"), ({"view": "back"}, "unknown view"),
+                             ({"path": tmp_path / "x.avi"}, r"\.avi"), ({"size": (8, 8)}, "16x16"),
+                             ({"diff_max": -1.0}, "--diff-max"), ({"path": tmp_path / "png" / "frame_00001.png"},
+                                                                   r"\.png")):
+        options = {"path": tmp_path / "new", **options}
+        with pytest.raises(MocapskinError, match=message):
+            render.RenderSink(**options).check()
+    with pytest.raises(MocapskinError, match="no such joint"):
+        _run(context, tmp_path / "focus", focus="nosuchjoint")
+    with pytest.raises(MocapskinError, match="no such joint"):
+        _run(context, tmp_path / "focus.mp4", focus="nosuchjoint")
+    assert not (tmp_path / "focus.mp4").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_gif_faster_than_gif_allows_is_warned_about_with_the_every_that_fits(tmp_path):
+    from skinning import sinks
+
+    job = sinks.Job("stress", METHODS, np.arange(1, 13), 120.0)
+    for every, fps, hint in ((1, None, "--every 3"), (2, None, "--every 3"), (3, None, None), (1, 60.0, "--fps 50")):
+        sink = render.RenderSink(tmp_path / "a.gif", every=every, fps=fps)
+        sink.plan(job)
+        warnings = sink.close().warnings
+        assert (hint is None) == (not warnings) and (hint is None or hint in warnings[0]), (every, fps, warnings)
+
+
+def test_mp4_from_the_sink_has_every_rendered_frame(gl, bound, tmp_path, capfd):
+    import imageio.v3 as iio
+
+    context = _context(bound, np.arange(0, 20))
+    path = tmp_path / "out" / "clip.mp4"
+    _, summary = _run(context, path, every=2, size=(63, 47))
+    frames = list(iio.imiter(path))
+    assert len(frames) == summary.frames == 10 and frames[0].shape == (48, 128, 3)
+    assert sorted(os.listdir(path.parent)) == ["clip.mp4"]
+    captured = capfd.readouterr()
+    assert captured.err == "" and captured.out == ""              # ffmpeg's stderr is not leaked
+
+
+def test_ffmpeg_that_dies_is_one_line_and_leaves_nothing(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    path = tmp_path / "x.mp4"
+    writer = video.VideoWriter(path, fps=10, size=(32, 32))
+    writer.append(np.zeros((32, 32, 3), np.uint8))
+    writer._format.process.kill()
+    writer._format.process.wait()
+    with pytest.raises(MocapskinError, match=r"x\.mp4: cannot write: ffmpeg stopped \(killed by signal 9\)"):
+        for _ in range(50):                                      # the pipe's buffer may take a few
+            writer.append(np.zeros((32, 32, 3), np.uint8))
+    writer.abort()
+    assert os.listdir(tmp_path) == []
+
+
+def test_ffmpeg_dies_with_the_tool_and_its_temporary_is_swept(tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    import contextlib
+    import signal
+    import time
+
+    from skinning.exchange.atomic import sweep_stale
+
+    path = tmp_path / "clip.mp4"
+    # A process that also holds ffmpeg's stdin (as a forked worker would) keeps the pipe open
+    # after the tool dies: ffmpeg sees no end of input, only the parent-death signal ends it.
+    child = subprocess.Popen([sys.executable, "-c", f"""
+import subprocess, sys, time
+import numpy as np
+from skinning.exchange.video import VideoWriter
+writer = VideoWriter({str(path)!r}, fps=10, size=(32, 32))
+writer.append(np.zeros((32, 32, 3), np.uint8))
+keeper = subprocess.Popen(["sleep", "60"], pass_fds=[writer._format.process.stdin.fileno()])
+print(writer._format.process.pid, keeper.pid, flush=True)
+time.sleep(60)
+"""], stdout=subprocess.PIPE, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    try:
+        ffmpeg, keeper = (int(pid) for pid in child.stdout.readline().split())
+    finally:
+        child.send_signal(signal.SIGKILL)                        # no cleanup code runs
+        child.wait()
+
+    def gone(pid):
+        try:
+            with open(f"/proc/{pid}/stat") as stat:
+                return stat.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        except FileNotFoundError:
+            return True
+
+    deadline = time.monotonic() + 10
+    while not gone(ffmpeg) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    died = gone(ffmpeg)
+    for pid in (keeper,) if died else (keeper, ffmpeg):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    if sys.platform.startswith("linux"):
+        assert died, "ffmpeg outlived the process that started it"
+    deadline = time.monotonic() + 10
+    while not gone(ffmpeg) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stale = [p for p in os.listdir(tmp_path) if p.startswith(".clip.mp4.")]
+    assert len(stale) == 1 and f".{child.pid}." in stale[0]
+    live = video.VideoWriter(path, fps=10, size=(32, 32))         # this process's: kept
+    assert sweep_stale([str(path)]) == 1
+    assert [p for p in os.listdir(tmp_path)] == [os.path.basename(live._format.tmp)]
+    live.abort()
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_forced_render_sweeps_stale_mp4_temporaries_only(gl, bound, tmp_path):
+    context = _context(bound, np.arange(0, 4))
+    path = tmp_path / "clip.mp4"
+    _run(context, path)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = tmp_path / f".clip.mp4.{int(dead.stdout)}.0123456789ab.part.mp4"
+    alive = tmp_path / f".clip.mp4.{os.getppid()}.0123456789ab.part.mp4"
+    stale.write_bytes(b"partial")
+    alive.write_bytes(b"someone else's, in flight")
+    _run(context, path, force=True)
+    assert sorted(os.listdir(tmp_path)) == sorted([alive.name, "clip.mp4"])
+
+
+@pytest.mark.parametrize("kind", ["png", "mp4"])
+def test_memory_is_flat_in_the_clip_length(gl, bound, tmp_path, kind):
+    """Forty frames more hold less than twenty frames' pictures more (a 2-panel 160x120 frame is
+    115 kB; the peak varies by about 800 kB from run to run with the threads' timing)."""
+    import tracemalloc
+
+    peaks = []
+    for n in (8, 8, 48):                                         # the first: one-time allocations
+        context = _context(bound, np.arange(0, n))
+        out = tmp_path / f"{len(peaks)}{'.mp4' if kind == 'mp4' else ''}"
+        tracemalloc.start()
+        try:
+            _run(context, out, size=(160, 120), chunk_frames=2)
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+    print(f"{kind}: traced peaks {peaks}")
+    assert peaks[2] - peaks[1] < 20 * 160 * 120 * 2 * 3

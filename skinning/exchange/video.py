@@ -2,8 +2,13 @@
 
 Images are ``(H, W, 3) uint8`` RGB arrays, as :meth:`skinning.render.Renderer.render_frame`
 returns them. A file appears under its final name only complete: PNG and GIF go through
-:func:`atomic.atomic_open`; MP4 is written by an ffmpeg process to a temporary name beside the
-target and renamed on :meth:`VideoWriter.close`, and removed when writing fails.
+:func:`atomic.atomic_open`; MP4 is written by an ffmpeg process of our own to an exclusive
+temporary beside the target (its name carries this process's pid, so that a later
+``--force``/``--resume`` removes it only once this process is gone: :func:`sweep_stale`),
+renamed on :meth:`VideoWriter.close`, and removed when writing fails.
+
+Memory: the MP4 writer holds no frame (they stream to ffmpeg); the GIF writer holds every
+frame, quantised, until close (GIF is for short clips).
 
 Animation formats are chosen by extension, one entry per format in :data:`WRITERS`.
 """
@@ -11,21 +16,25 @@ Animation formats are chosen by extension, one entry per format in :data:`WRITER
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import io
 import os
+import signal
+import subprocess
+import sys
 import tempfile
+import threading
 
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import _umask, atomic_open
+from skinning.exchange.atomic import atomic_open, create_temporary, remove
 
 #: zlib level of PNG stills: 1 is ~4x faster than Pillow's default 6 on renders and ~15% larger.
 PNG_COMPRESS_LEVEL = 1
 #: x264 constant rate factor (lower is better; 18 is visually lossless) and speed preset.
 H264_CRF = 18
 H264_PRESET = "veryfast"
-
 
 def _rgb(image) -> np.ndarray:
     image = np.asarray(image)
@@ -61,45 +70,141 @@ def even_size(image: np.ndarray) -> np.ndarray:
     return np.pad(image, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
 
 
-class _Mp4:
-    """H.264 in yuv420p through imageio's ffmpeg plugin (imageio-ffmpeg brings the binary)."""
+def _pdeathsig_preexec():
+    """A ``preexec_fn`` that has the kernel SIGKILL the child when the thread that forked it
+    ends (Linux ``prctl(PR_SET_PDEATHSIG)``; the main thread's end is the process's), or None
+    where there is no prctl: ffmpeg then ends when its stdin closes."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):
+        return None
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    parent = os.getpid()
 
-    def __init__(self, path: str, fps: float):
+    def preexec():                       # in the child, between fork and exec: nothing that allocates
+        prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent:       # the parent died before prctl took effect
+            os._exit(1)
+
+    return preexec
+
+
+#: prctl option: the signal a process gets when its parent dies.
+PR_SET_PDEATHSIG = 1
+
+
+def ffmpeg_command(exe: str, width: int, height: int, fps: float, output: str) -> list:
+    """The ffmpeg command line of an MP4 written from rgb24 frames on stdin: H.264 (libx264,
+    :data:`H264_CRF`, :data:`H264_PRESET`) in yuv420p, the index at the front (faststart)."""
+    return [exe, "-hide_banner", "-nostats", "-loglevel", "error", "-y",
+            "-f", "rawvideo", "-pix_fmt", "rgb24", "-video_size", f"{width}x{height}", "-framerate", repr(float(fps)),
+            "-i", "pipe:0", "-an", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", str(H264_CRF),
+            "-preset", H264_PRESET, "-movflags", "+faststart", "-f", "mp4", output]
+
+
+class _Mp4:
+    """H.264 in yuv420p by an ffmpeg process of our own (imageio-ffmpeg brings the binary):
+    raw rgb24 frames go down its stdin, nothing is held here (memory flat in the clip length).
+
+    ffmpeg writes a temporary made exclusively beside the target by :func:`atomic.create_temporary`
+    (``.NAME.PID.TOKEN.part.mp4``, PID this process: :func:`atomic.sweep_stale` removes it only
+    once this process is gone). Started on the main thread (``size`` given to
+    :class:`VideoWriter` in the main thread, or the first frame appended there), ffmpeg is
+    killed when the tool dies, even of SIGKILL (Linux ``PR_SET_PDEATHSIG``); otherwise it
+    ends at the end of its input, when the pipe closes. Its stderr goes to an unnamed
+    temporary file and is quoted, its last lines only, when it fails.
+    """
+
+    def __init__(self, path: str, fps: float, size=None):
         try:
-            import imageio.v2 as imageio
-            import imageio_ffmpeg  # noqa: F401  (the plugin's binary; a clear error when absent)
+            import imageio_ffmpeg
         except ImportError:
             raise MocapskinError("MP4 output needs imageio-ffmpeg: run 'make setup' "
                                  "(or pip install 'imageio-ffmpeg>=0.4.9')") from None
+        try:
+            self.exe = imageio_ffmpeg.get_ffmpeg_exe()
+        except RuntimeError as error:
+            raise MocapskinError(f"MP4 output needs an ffmpeg binary: {error}") from None
+        self.path, self.fps = path, fps
         directory = os.path.dirname(os.path.abspath(path))
         try:
             os.makedirs(directory, exist_ok=True)
-            fd, self.tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".part.mp4",
-                                            dir=directory)
-            os.close(fd)
         except OSError as error:
             raise MocapskinError(f"{path}: cannot write: {error.strerror or error}") from None
-        # macro_block_size=1: imageio would otherwise *resize* frames to multiples of 16; sizes
-        # are made even by even_size() instead. quality=None leaves rate control to -crf.
-        self.writer = imageio.get_writer(self.tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                         pixelformat="yuv420p", macro_block_size=1, quality=None,
-                                         ffmpeg_log_level="error",
-                                         output_params=["-crf", str(H264_CRF), "-preset", H264_PRESET,
-                                                        "-movflags", "+faststart"])
+        fd, self.tmp = create_temporary(os.path.join(directory, os.path.basename(path)), suffix=".part.mp4")
+        os.close(fd)                     # ffmpeg opens it by name (-y), keeping its permissions
+        self.process = None
+        self.log = None
+        if size is not None:
+            self._start(*(int(s) + int(s) % 2 for s in size))
+
+    def _start(self, width: int, height: int) -> None:
+        self.size = (height, width)
+        self.log = tempfile.TemporaryFile()
+        # The parent-death signal follows the thread that forks: from a worker thread (which
+        # ends before the writer closes) it would kill ffmpeg mid-file, so it is set only here.
+        preexec = _pdeathsig_preexec() if threading.current_thread() is threading.main_thread() else None
+        try:
+            self.process = subprocess.Popen(ffmpeg_command(self.exe, width, height, self.fps, self.tmp),
+                                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self.log,
+                                            preexec_fn=preexec, close_fds=True)
+        except OSError as error:
+            raise MocapskinError(f"{self.path}: cannot start ffmpeg ({self.exe}): {error.strerror or error}") from None
+
+    def _failure(self, what: str) -> MocapskinError:
+        """ffmpeg's own words (the end of its stderr) on why it stopped."""
+        with contextlib.suppress(Exception):
+            self.process.wait(timeout=10)
+        said = ""
+        with contextlib.suppress(Exception):
+            self.log.seek(0, os.SEEK_END)
+            self.log.seek(max(0, self.log.tell() - 2000))
+            said = " ".join(self.log.read().decode("utf-8", "replace").split())[-300:]
+        code = self.process.returncode
+        status = ("not answering" if code is None else f"exit status {code}" if code >= 0
+                  else f"killed by signal {-code}")
+        return MocapskinError(f"{self.path}: {what}: ffmpeg stopped ({status}){': ' + said if said else ''}")
 
     def append(self, image: np.ndarray) -> None:
-        self.writer.append_data(even_size(image))
+        image = even_size(image)
+        if self.process is None:
+            self._start(image.shape[1], image.shape[0])
+        elif image.shape[:2] != self.size:
+            raise MocapskinError(f"{self.path}: frames are {self.size[1]}x{self.size[0]} (made even), "
+                                 f"got {image.shape[1]}x{image.shape[0]}")
+        try:
+            self.process.stdin.write(memoryview(np.ascontiguousarray(image)).cast("B"))
+        except (BrokenPipeError, ValueError):
+            raise self._failure("cannot write") from None
 
     def finish(self, path: str) -> None:
-        self.writer.close()
-        os.chmod(self.tmp, 0o666 & ~_umask())   # mkstemp made it 0600
+        if self.process is None:
+            raise MocapskinError(f"{path}: no frames to write")
+        try:
+            self.process.stdin.close()
+        except BrokenPipeError:
+            pass
+        if self.process.wait() != 0:
+            raise self._failure("cannot encode")
+        self.log.close()
         os.replace(self.tmp, path)
 
     def abort(self) -> None:
-        with contextlib.suppress(Exception):
-            self.writer.close()
-        with contextlib.suppress(OSError):
-            os.unlink(self.tmp)
+        if self.process is not None:
+            with contextlib.suppress(Exception):
+                self.process.kill()
+            with contextlib.suppress(Exception):
+                self.process.stdin.close()
+            with contextlib.suppress(Exception):
+                self.process.wait(timeout=10)
+        if self.log is not None:
+            with contextlib.suppress(Exception):
+                self.log.close()
+        remove(self.tmp)
 
 
 #: The fastest a GIF plays: its delays are whole centiseconds, and players show delays under
@@ -109,9 +214,10 @@ GIF_MAX_FPS = 50
 
 class _Gif:
     """Animated GIF through Pillow: each frame quantised to its own 256-colour palette as it
-    arrives (1 byte a pixel held until close; GIF is for short clips)."""
+    arrives and **held until close** (1 byte a pixel: memory grows with the clip, unlike MP4 and
+    PNG frames; GIF is for short clips)."""
 
-    def __init__(self, path: str, fps: float):
+    def __init__(self, path: str, fps: float, size=None):
         self.frames = []
         self.fps = min(float(fps), GIF_MAX_FPS)
 
@@ -155,9 +261,13 @@ class VideoWriter:
         Output file; the extension picks the format (:data:`WRITERS`).
     fps : float
         Frames per second of playback.
+    size : (int, int), optional
+        (width, height) of every frame. Given, an MP4's ffmpeg starts now, else at the first
+        frame; started on the main thread, it dies with the tool even when the tool is killed
+        (see :class:`_Mp4`): give the size when frames are appended from a worker thread.
     """
 
-    def __init__(self, path: str | os.PathLike, fps: float):
+    def __init__(self, path: str | os.PathLike, fps: float, size=None):
         self.path = os.fspath(path)
         extension = os.path.splitext(self.path)[1].lower()
         if extension not in WRITERS:
@@ -167,8 +277,8 @@ class VideoWriter:
             raise MocapskinError(f"{self.path}: frames per second must be positive, got {fps}")
         self.fps = float(fps)
         self.frames = 0
-        self.size = None
-        self._format = WRITERS[extension](self.path, self.fps)
+        self.size = None if size is None else (int(size[1]), int(size[0]))
+        self._format = WRITERS[extension](self.path, self.fps, size)
         self._open = True
 
     def append(self, image) -> None:
@@ -178,7 +288,7 @@ class VideoWriter:
             self.size = image.shape[:2]
         elif image.shape[:2] != self.size:
             raise MocapskinError(f"{self.path}: frame {self.frames} is {image.shape[1]}x{image.shape[0]}, "
-                                 f"the first was {self.size[1]}x{self.size[0]}")
+                                 f"expected {self.size[1]}x{self.size[0]} (the first frame's or the given size)")
         try:
             self._format.append(image)
         except OSError as error:  # ffmpeg died (disk full, killed): its pipe breaks

@@ -5,6 +5,7 @@
 Eight frames of the bundled samples, LBS | DQBS panels of 320x240: four walk key frames, as in
 the paper's Fig. 5, and the stress clip's elbow bend and forearm twist close-ups, as in its
 Fig. 6. Frames are named ``{set}_{frame:05d}.png``; `mocapskin compare` pairs them by name.
+Labels show the clip time of the frame, ``(frame - 1) / fps``, as ``render`` does.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def render_set(name, clip, frames, options, outdir, swap=False, offset=None):
     written = []
     with Renderer(faces, binding.mesh.n_vertices, [m.upper() for m in METHODS], size=SIZE, view=options["view"],
                   camera="fixed" if focus is None else "follow", up=binding.up, facing=binding.facing) as renderer:
-        chunks = [(c.frame_numbers, c.joint_world, {m: c.skinned[m][0].copy() for m in METHODS})
+        chunks = [(c.frame_numbers, c.joint_world, {m: c.points[m].copy() for m in METHODS})
                   for c in stream.frames(skeleton, motion, binding, METHODS)]
         if focus is None:     # one framing for the whole set: the box of all its frames
             points = np.concatenate([p for _, _, skinned in chunks for p in skinned.values()]).reshape(-1, 3)
@@ -58,7 +59,7 @@ def render_set(name, clip, frames, options, outdir, swap=False, offset=None):
             for i, frame in enumerate(frame_numbers):
                 panels = [skinned[m][i] + (0 if offset is None else np.asarray(offset, np.float32)) for m in order]
                 joints = joint_world[i, :, :3, 3]
-                image = renderer.render_frame(panels, int(frame), (frame - frames[0]) / motion.fps,
+                image = renderer.render_frame(panels, int(frame), (frame - 1) / motion.fps,
                                               focus=None if focus is None else joints[focus])
                 path = os.path.join(outdir, f"{name}_{int(frame):05d}.png")
                 write_png(path, image)
