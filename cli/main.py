@@ -365,9 +365,9 @@ def _size_option(ctx, param, text):
 
 @cli.command("render", epilog="""\b
 Examples:
-  mocapskin parse 135.asf 135_06.amc --frames 1:600:2 bind body.obj skin render compare.mp4
+  mocapskin parse samples/sample.asf samples/stress.amc bind samples/body.obj skin render out/stress.mp4 --diff
   ... skin render out/elbow/ --focus lradius --view side --diff     (PNG frames)
-  ... skin render walk.gif --size 320x240 --every 4""")
+  ... skin render out/walk.gif --size 320x240 --every 4""")
 @click.argument("path", type=click.Path())
 @click.option("--size", default="640x480", show_default=True, callback=_size_option, metavar="WxH",
               help="Size of one panel (made even), 16x16 to 8192x8192.")
@@ -375,19 +375,22 @@ Examples:
               show_default=True, help="Camera direction relative to the character's facing in the bind pose; "
                                       "it does not turn with the character.")
 @click.option("--camera", type=click.Choice(["follow", "fixed"]), default="follow", show_default=True,
-              help="follow: framing tracks the character smoothly; fixed: one framing for the whole clip.")
+              help="follow: the framing tracks the character's position and size, smoothed (the direction stays "
+                   "--view's); fixed: one framing, the box of every rendered frame (with --focus: of the joint's "
+                   "track).")
 @click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
 @click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
 @click.option("--diff-max", type=Finite(min=0, min_open=True), default=None, metavar="MM",
               help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
                    "rounded up to 1, 2, 2.5 or 5 x 10^k; one scale for the whole video].")
 @click.option("--skeleton", "skeleton_overlay", is_flag=True, help="Draw the bones over the mesh.")
-@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame (the follow camera still sees every frame).")
 @click.option("--fps", type=Finite(min=0.1, max=1000), default=None,
               help="Playback rate [default: the motion's fps over the frame step].")
 @click.option("--gl", type=click.Choice(["osmesa", "egl"]), default="osmesa", show_default=True,
               help="Offscreen OpenGL: osmesa (software, libosmesa6) or egl (a GPU, or Mesa's EGL).")
-@click.option("--resume", is_flag=True, help="PNG frames: keep complete ones, render the rest.")
+@click.option("--resume", is_flag=True, help="Keep complete output: PNG frames render only the missing ones, "
+                                           "identical to an uninterrupted run; a complete .mp4/.gif is kept.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
 def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay, every, fps, gl, resume, force):
     """Render the skinned frames, one panel per method side by side (LBS | DQBS [| difference]),

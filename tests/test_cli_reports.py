@@ -79,7 +79,8 @@ def test_render_size_out_of_range_is_a_usage_error(tmp_path, size):
 
 
 def test_render_needs_skinned_frames(tmp_path):
-    one_line_error(run(*STRESS, "render", tmp_path / "x.mp4"))
+    one_line_error(run(*STRESS, "render", tmp_path / "x.mp4"), code=2)       # a usage error: the stage order
+    one_line_error(run(*STRESS, "bind", SAMPLES / "body.obj", "render", tmp_path / "x.mp4"), code=2)
     one_line_error(run(*STRESS, *BIND, "render", tmp_path / "x.mp4", "--focus", "nosuchjoint"))
 
 
@@ -98,7 +99,7 @@ def test_metrics_writes_the_report(tmp_path):
 
 
 def test_metrics_needs_a_binding(tmp_path):
-    one_line_error(run(*STRESS, "metrics", tmp_path / "r"))
+    one_line_error(run(*STRESS, "metrics", tmp_path / "r"), code=2)
 
 
 def test_compare_exit_codes_and_reports(tmp_path):
@@ -161,8 +162,8 @@ def test_panels_differ_most_near_the_focused_joint(tmp_path, frame, focus, view)
 
 def test_review_findings_are_one_line_errors(tmp_path):
     walk = ["parse", str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), "--frames", "1:5"]
-    # A new parse drops the binding made for the previous skeleton.
-    one_line_error(run(*walk, *BIND, *walk, "export", "obj", tmp_path / "o"))
+    # One clip per command line: a second parse is a usage error.
+    one_line_error(run(*walk, *BIND, *walk, "export", "obj", tmp_path / "o"), code=2)
     one_line_error(run(*walk, "bind", SAMPLES / "body.obj", "skin", "--method", "dqbs", "render",
                        tmp_path / "x.mp4", "--diff"))
     (tmp_path / "file").write_text("x")

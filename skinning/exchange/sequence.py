@@ -19,6 +19,8 @@ from __future__ import annotations
 import os
 import re
 import string
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -31,6 +33,10 @@ FIELDS = ("stem", "method", "frame", "ext")
 #: Format specs a field may take: fill/align, sign, zero padding, width, and a type (d for the
 #: frame number, s for text).
 _SPEC = re.compile(r"^(.?[<>=^])?[+\- ]?0?\d{0,4}[ds]?$")
+#: Threads that encode and write the files of a chunk: creating, writing and renaming thousands of
+#: files is bound by system calls, which release the GIL (as the compiled OBJ text formatter does),
+#: so a few threads overlap them.
+WRITER_THREADS = 4
 
 
 def check_pattern(pattern: str, fields=FIELDS) -> None:
@@ -132,6 +138,7 @@ class FrameFiles:
         self.skip = check_existing(list(self.names.values()), resume, force)
         self.files = 0
         self.bytes = 0
+        self._lock = threading.Lock()
 
     def prepare(self) -> None:
         """Create the folders; with resume/force, remove stale temporaries."""
@@ -145,10 +152,14 @@ class FrameFiles:
         """False when the file is already complete and being resumed."""
         return self.names[(method, int(frame))] not in self.skip
 
-    def write(self, method: str, frame: int, buffers: list) -> None:
-        """Write one file from a list of bytes-like pieces (joined by the kernel, not copied)."""
-        self.bytes += write_atomic(self.names[(method, int(frame))], buffers)
-        self.files += 1
+    def write(self, method: str, frame: int, buffers: list) -> int:
+        """Write one file from a list of bytes-like pieces (joined by the kernel, not copied);
+        returns the bytes written. Safe to call from several threads at once."""
+        size = write_atomic(self.names[(method, int(frame))], buffers)
+        with self._lock:
+            self.bytes += size
+            self.files += 1
+        return size
 
 
 class FrameSequence(Sink):
@@ -187,6 +198,7 @@ class FrameSequence(Sink):
         raise NotImplementedError
 
     def open(self, context) -> None:
+        self.pool = ThreadPoolExecutor(max_workers=WRITER_THREADS, thread_name_prefix=f"export-{self.fmt}")
         job, mesh = context.job, context.binding.mesh
         normals = self.options.normals if self.options.normals is not None else (job.normals or None)
         self.normals = self.normal_set(mesh, normals)
@@ -197,15 +209,35 @@ class FrameSequence(Sink):
         self.frames = len(job.frame_numbers)
         files.prepare()
 
+    def _one(self, method, frame, points, normals) -> None:
+        self.files.write(method, frame, self.encode(points, normals))
+
     def write(self, chunk) -> None:
+        """Write the chunk's files on the writer threads; returns when all are written (the
+        chunk's arrays are reused after that)."""
         files = self.files
         normals = chunk.normals.get(self.normals, {}) if self.normals else {}
+        pending = []
         for method in self.methods:
             points, turned = chunk.points[method], normals.get(method)
             for i, frame in enumerate(chunk.frame_numbers):
                 if files.wanted(method, frame):
-                    files.write(method, frame, self.encode(points[i], None if turned is None else turned[i]))
+                    pending.append(self.pool.submit(self._one, method, frame, points[i],
+                                                    None if turned is None else turned[i]))
+        try:
+            for future in pending:
+                future.result()
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
 
     def close(self) -> Summary:
+        self.pool.shutdown(wait=True)
         f = self.files
         return Summary(label=self.label, frames=self.frames, files=f.files, bytes=f.bytes, skipped=len(f.skip))
+
+    def abort(self) -> None:
+        pool = getattr(self, "pool", None)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
