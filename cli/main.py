@@ -100,10 +100,11 @@ def run_stages(stages, quiet, progress):
     import warnings
 
     from cli.pipeline import run
+    from skinning.sinks import Interrupted
 
     state = State(quiet=quiet, progress=False if quiet else progress)
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _CleanInterrupt():
             # Library warnings (numpy, trimesh, Pillow) are not messages for the user: every
             # condition that matters is checked and reported by mocapskin itself.
             warnings.simplefilter("ignore")
@@ -111,11 +112,46 @@ def run_stages(stages, quiet, progress):
     except StageOrderError as error:
         click.echo(f"Error: {error}", err=True)
         raise click.exceptions.Exit(2) from None
+    except Interrupted as error:
+        click.echo(f"Error: {error}", err=True)
+        raise click.exceptions.Exit(130) from None
     except MocapskinError as error:
         raise click.ClickException(str(error)) from None
     except KeyboardInterrupt:
         click.echo("Error: interrupted; no partial file is left under a final name", err=True)
         raise click.exceptions.Exit(130) from None
+
+
+class _CleanInterrupt:
+    """Ctrl-C (SIGINT, SIGTERM) asks the run to stop at its next safe point (between frames:
+    :func:`skinning.sinks.check_cancelled`); a second Ctrl-C interrupts at once."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        from skinning import sinks
+
+        self.saved = {}
+        sinks.reset_cancel()
+        if threading.current_thread() is not threading.main_thread():
+            return self
+
+        def handler(signum, frame):
+            sinks.cancel()
+            for number, previous in self.saved.items():     # the next one is not so patient
+                signal.signal(number, previous)
+
+        for number in (signal.SIGINT, signal.SIGTERM):
+            self.saved[number] = signal.signal(number, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for number, previous in self.saved.items():
+            signal.signal(number, previous)
+        return False
 
 
 def _frames_option(ctx, param, text: str | None):
@@ -384,7 +420,8 @@ Examples:
               help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
                    "rounded up to 1, 2, 2.5 or 5 x 10^k; one scale for the whole video].")
 @click.option("--skeleton", "skeleton_overlay", is_flag=True, help="Draw the bones over the mesh.")
-@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True, help="Render every N-th frame (the follow camera still sees every frame).")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Render every N-th frame (the follow camera still sees every frame).")
 @click.option("--fps", type=Finite(min=0.1, max=1000), default=None,
               help="Playback rate [default: the motion's fps over the frame step].")
 @click.option("--gl", type=click.Choice(["osmesa", "egl"]), default="osmesa", show_default=True,

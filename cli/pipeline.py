@@ -109,6 +109,7 @@ def run(stages, state: State) -> State:
     work = [s for s in stages if s.kind != "sink"]
     planned = False
     for stage in work:
+        sinkmod.check_cancelled()
         state = stage.run(state)
         if stage.kind == "parse" and sinks:
             _plan(sinks, state, stages)

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open
+from skinning.exchange.atomic import atomic_open, sweep_stale
 from skinning.metrics import ALL, COLUMNS, Accumulator, Metrics, prepare
 from skinning.sinks import Sink, Summary
 
@@ -537,6 +537,7 @@ class MetricsSink(Sink):
 
     def open(self, context) -> None:
         self._accumulator = Accumulator(prepare(context.skeleton, context.binding, context.methods, self.joints))
+        sweep_stale(self.plan(context.job))         # an interrupted report's temporaries (dead writers only)
 
     def write(self, chunk) -> None:
         self._accumulator.add(chunk)

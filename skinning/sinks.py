@@ -33,6 +33,7 @@ chunk k + 1 (:func:`skinning.threads.prefetch`).
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from dataclasses import dataclass
 
@@ -41,6 +42,30 @@ import numpy as np
 from skinning.errors import MocapskinError
 
 ORDER = "parse -> bind -> skin -> export/render/metrics"
+
+_CANCEL = threading.Event()
+
+
+class Interrupted(MocapskinError):
+    """The run was asked to stop (Ctrl-C): raised at the next safe point, so every sink aborts
+    cleanly instead of being torn down wherever the signal landed (an import, a GL call)."""
+
+
+def cancel() -> None:
+    """Ask the pass to stop at its next safe point (a signal handler may call this)."""
+    _CANCEL.set()
+
+
+def check_cancelled() -> None:
+    """Raise :class:`Interrupted` when :func:`cancel` was called; sinks call it between frames."""
+    if _CANCEL.is_set():
+        raise Interrupted("interrupted: every output written so far is complete, the rest was removed; "
+                          "rerun with --resume to finish")
+
+
+def reset_cancel() -> None:
+    """Forget an earlier :func:`cancel` (a new command in the same process)."""
+    _CANCEL.clear()
 
 
 @dataclass(frozen=True)
@@ -207,6 +232,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         if any(s.needs_prepass for s in sinks):
             for chunk in prefetch(stream.frames(context.skeleton, context.motion, binding, methods,
                                                 chunk_frames=chunk_frames)):
+                check_cancelled()
                 for sink in sinks:
                     if sink.needs_prepass:
                         sink.prepass(chunk)
@@ -220,6 +246,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         if motion.n_frames:
             for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
                                                 chunk_frames)):
+                check_cancelled()
                 for k, sink in enumerate(sinks):
                     timed(k, sink.write, chunk)
                 progress(len(chunk.frame_numbers))

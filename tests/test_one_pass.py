@@ -297,3 +297,55 @@ def test_kill_and_resume_of_a_multi_sink_command_equals_an_uninterrupted_run(tmp
     assert whole.keys() == resumed.keys()
     assert [k for k in whole if whole[k] != resumed[k]] == []
     assert not [k for k in resumed if os.path.basename(k).startswith(".")]
+
+
+def _processes_mentioning(text: str) -> list:
+    """Pids of live processes whose command line contains ``text``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as handle:
+                    if text.encode() in handle.read():
+                        found.append(int(entry))
+            except OSError:
+                continue
+    return found
+
+
+RENDER = ["parse", ASF, WALK, "--frames", "1:90", "bind", BODY, "skin", "--chunk-frames", "16"]
+SINKS = {
+    "png": lambda root: ["render", root / "png", "--size", "96x72", "--diff"],
+    "mp4": lambda root: ["render", root / "v.mp4", "--size", "96x72"],
+    "gif": lambda root: ["render", root / "v.gif", "--size", "96x72", "--every", "3"],
+    "metrics": lambda root: ["metrics", root / "report"],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("sink", list(SINKS))
+def test_kill_at_a_random_moment_then_resume_equals_an_uninterrupted_run(tmp_path, sink):
+    import random
+
+    from conftest import osmesa_missing
+
+    if sink != "metrics" and osmesa_missing() and not os.environ.get("MOCAPSKIN_REQUIRE_GL"):
+        pytest.skip(str(osmesa_missing()))
+    rng = random.Random(f"kill-{sink}")
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    resume = [] if sink == "metrics" else ["--resume"]
+    ok(*RENDER, *SINKS[sink](whole))
+    for attempt in range(2):
+        process = _mocapskin(*RENDER, *SINKS[sink](cut), *(resume if attempt else []))
+        time.sleep(rng.uniform(2.0, 5.0))
+        process.send_signal(signal.SIGKILL if attempt == 0 else signal.SIGINT)
+        _, err = process.communicate(timeout=60)
+        assert b"Traceback" not in err, err.decode()
+        time.sleep(1.0)
+        assert _processes_mentioning(str(cut)) == [], "a child process outlived the tool"
+    ok(*RENDER, *SINKS[sink](cut), *resume)          # metrics: reports are overwritten
+    a, b = files(whole), files(cut)
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+    assert not [k for k in b if os.path.basename(k).startswith(".")]

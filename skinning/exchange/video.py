@@ -151,7 +151,10 @@ class _Mp4:
         try:
             self.process = subprocess.Popen(ffmpeg_command(self.exe, width, height, self.fps, self.tmp),
                                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self.log,
-                                            preexec_fn=preexec, close_fds=True)
+                                            preexec_fn=preexec, close_fds=True,
+                                            # not in the terminal's process group: a Ctrl-C stops
+                                            # mocapskin, which then ends ffmpeg itself
+                                            start_new_session=True)
         except OSError as error:
             raise MocapskinError(f"{self.path}: cannot start ffmpeg ({self.exe}): {error.strerror or error}") from None
 

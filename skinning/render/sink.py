@@ -32,7 +32,7 @@ from skinning.errors import MocapskinError
 from skinning.render.camera import CAMERAS, VIEWS, nice_ceiling
 from skinning.render.platform import PLATFORMS
 from skinning.render.renderer import DIFF_FLOOR_MM
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Sink, Summary, check_cancelled
 
 VIDEO_EXTENSIONS = (".mp4", ".gif")
 #: Extensions of image and video formats the render stage does not write: refused rather than
@@ -317,6 +317,7 @@ class RenderSink(Sink):
         renderer, behind = self.renderer, self._behind
         points = [chunk.points[m] for m in self._methods]
         for i, frame in enumerate(chunk.frame_numbers):
+            check_cancelled()
             k = self._locate(int(frame))
             if k is None or k > self._last:
                 continue
