@@ -666,7 +666,8 @@ def test_a_gif_faster_than_gif_allows_is_warned_about_with_the_every_that_fits(t
     from skinning import sinks
 
     job = sinks.Job("stress", METHODS, np.arange(1, 13), 120.0)
-    for every, fps, hint in ((1, None, "--every 3"), (2, None, "--every 3"), (3, None, None), (1, 60.0, "--fps 50")):
+    for every, fps, hint in ((1, None, "every 3rd frame (--every 3)"), (2, None, "--every 3"), (3, None, None),
+                             (1, 60.0, "--fps 50")):
         sink = render.RenderSink(tmp_path / "a.gif", every=every, fps=fps)
         sink.plan(job)
         warnings = sink.close().warnings

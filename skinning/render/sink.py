@@ -165,7 +165,7 @@ class RenderSink(Sink):
         if self.fps is not None:
             return (f"{slow}; use --fps {GIF_MAX_FPS} or less, or an .mp4",)
         every = int(-(-fps * self.every // GIF_MAX_FPS))       # of the job's frames, --every included
-        return (f"{slow}; render every {every}th frame (--every {every}) or an .mp4",)
+        return (f"{slow}; render every {_ordinal(every)} frame (--every {every}) or an .mp4",)
 
     # --- the pass ----------------------------------------------------------------------------
 
@@ -377,3 +377,9 @@ def _write_png_frame(files, frame: int, image: np.ndarray) -> None:
     from skinning.exchange.video import png_bytes
 
     files.write("render", frame, [png_bytes(image)])
+
+
+def _ordinal(n: int) -> str:
+    """1st, 2nd, 3rd, 4th ... 11th, 12th, 13th, 21st."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
