@@ -25,7 +25,7 @@ from cli.main import cli
 from skinning.exchange import atomic, formats
 from skinning.sinks import Sink, Summary
 
-from conftest import SAMPLES
+from conftest import SAMPLES, osmesa_missing
 
 ASF, WALK, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), str(SAMPLES / "body.obj")
 SKIN = ["parse", ASF, WALK, "--frames", "1:25:2", "bind", BODY, "skin"]
@@ -67,10 +67,18 @@ def test_a_multi_sink_command_writes_the_bytes_of_single_sink_commands(tmp_path)
     for fmt, target in outputs:
         line += ["export", fmt, together / target]
         ok(*SKIN, "export", fmt, alone / target)
+    reports = [("metrics", "report")]
+    if not osmesa_missing() or os.environ.get("MOCAPSKIN_REQUIRE_GL"):
+        reports += [("render", "png"), ("render", "diff")]
+    extra = {"png": ["--size", "64x48"], "diff": ["--size", "64x48", "--diff", "--camera", "fixed"]}
+    for stage, target in reports:
+        line += [stage, together / target, *extra.get(target, [])]
+        ok(*SKIN, stage, alone / target, *extra.get(target, []))
     ok(*line, "export", "ply", together / "plyn", "--normals")
     ok(*SKIN, "export", "ply", alone / "plyn", "--normals")
     a, b = files(together), files(alone)
-    assert a.keys() == b.keys() and len(a) == 3 * 24 + 2 + 1
+    rendered = 24 if len(reports) > 1 else 0
+    assert a.keys() == b.keys() and len(a) == 3 * 24 + 2 + 1 + 7 + rendered
     assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]][:3]
     # and what they hold is the skinning of the frames (the npz against the PC2 and PLY files)
     with np.load(together / "all.npz", allow_pickle=False) as data:
