@@ -7,6 +7,13 @@ significant digits (below 2^53, so exact) scaled by an exact power of ten (|expo
 one correctly rounded operation, so the result equals Python's ``float()``. Anything else (an
 unknown word, ``nan``, a longer number, a keyword) makes it give up, and the caller parses the
 file the slow way, which also names the line that is wrong.
+
+Both read one syntax: numbers ``[+-](digits[.digits] | .digits)[(e|E)[+-]digits]`` (what the
+Python scanner's check of :data:`skinning.exchange.text.NUMBER_CHARS` and ``float()`` accept
+together: not ``1_000``, ``inf`` or non-ASCII digits), frame numbers of ASCII digits alone on
+their line, words separated by space, tab, vertical tab and form feed, lines ended by LF only
+(the caller turns CRLF and CR into LF). ``tests/test_fuzz.py`` checks that where this scanner
+reads a file, the Python one reads the same records and values.
 """
 
 from __future__ import annotations

@@ -224,7 +224,8 @@ def _joint_extent(points: np.ndarray) -> tuple:
 def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None = None,
                        scale: float | None = None, offset: np.ndarray | None = None,
                        arm_angle: float | None = None, leg_angle: float | None = None,
-                       facing: int | None = None, aim: bool = True, limbs: str = "fit") -> Alignment:
+                       facing: int | None = None, aim: bool = True, limbs: str = "fit",
+                       source: str = "the mesh") -> Alignment:
     """Measure how ``skeleton`` fits the mesh ``vertices`` (V, 3); given values are kept as they
     are (the CLI's ``--up --scale --offset --arm-angle --leg-angle``), the rest measured.
     ``aim`` re-aims the limb bones at the mesh's limb cross-sections (see :class:`Alignment`);
@@ -232,13 +233,14 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     (with ``aim`` and a measured arm angle; with a pinned one ``fit_note`` says why not) and
     shortens toes that reach past the feet; ``"keep"`` keeps the ASF's lengths.
 
-    Raises MocapskinError when the mesh is too small or degenerate to measure.
+    Raises MocapskinError, naming ``source`` (the mesh's file), when the mesh is too small or
+    degenerate to measure.
     """
     if limbs not in ("fit", "keep"):
         raise MocapskinError(f"limbs must be fit or keep, not {limbs!r}")
     v = np.asarray(vertices, dtype=np.float64)
-    if len(v) < 8 or not np.isfinite(v).all():
-        raise MocapskinError("the mesh has too few or non-finite vertices to align")
+    if v.ndim != 2 or v.shape[1:] != (3,) or len(v) < 8 or not np.isfinite(v).all():
+        raise MocapskinError(f"{source}: too few or non-finite vertices to align (expected at least 8)")
     extent = v.max(0) - v.min(0)
     if up is None:
         up = "y" if extent[1] >= extent[2] else "z"
@@ -248,8 +250,8 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     if facing < 0:
         P = P @ TURN.T
     height = P[:, 1].max() - P[:, 1].min()
-    if height <= 0:
-        raise MocapskinError("the mesh has no height along its up axis")
+    if not height > 0 or not np.isfinite(height):
+        raise MocapskinError(f"{source}: the mesh has no (finite) height along its up axis {up.upper()}")
     has_limbs = all(n in skeleton.names for n in ARMS + LEGS)
     auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)

@@ -3,7 +3,9 @@
 Written to the Acclaim spec (v1.10), not just to the CMU files:
 
 * ASF sections in any order; ``#`` comments; commas and parentheses count as white space;
-  CRLF or LF; C-runtime numbers such as ``6.33626e-015``; ``:units`` (``mass``, ``length``,
+  CRLF, CR or LF end lines (nothing else does: a vertical tab or form feed is white space
+  within a line); numbers in plain decimal or C-runtime syntax such as ``6.33626e-015`` (not
+  Python's ``1_000``; ``inf`` only in limits); ``:units`` (``mass``, ``length``,
   ``angle deg|rad``); ``:root`` (``order``, ``axis``, ``position``, ``orientation``); every
   ``:bonedata`` block (``id name direction length axis dof limits bodymass cofmass``, ``dof``
   any subset and order of ``rx ry rz``); ``:hierarchy``; ``:version :name :documentation
@@ -17,20 +19,25 @@ Units: lengths are converted to metres by default (ASF value x 0.0254 / ``:units
 kept in ASF units with ``length_unit="asf"``. Angles become radians.
 
 Every malformed input raises :class:`ParseError` naming the file, the line and what was
-expected. Parsing an AMC is vectorised: one pass over the lines collects tokens, then numpy
-does conversion, validation and placement.
+expected; so does a line over :data:`~skinning.exchange.text.MAX_LINE` characters, a ``:units
+length`` outside :data:`UNIT_RANGE`, and lengths of :data:`MAX_LENGTH` or more. Words of the
+file are quoted clipped to 40 characters, so every message is one short line. Parsing an AMC is
+vectorised: one pass over the lines collects tokens, then numpy does conversion, validation and
+placement.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
-from skinning.exchange.text import read_text
+from skinning.exchange.text import check_line_lengths, plain_numbers, quote, read_text
+from skinning.kinematics import bind_pose
 from skinning.types import ROTATION_DOFS, Motion, Skeleton
 
 #: Metres per inch: ASF length units are inches / ``:units length``.
@@ -41,16 +48,56 @@ _ROOT_CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz")
 _TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
 _BONE_KEYS = ("begin", "end", "id", "name", "direction", "length", "axis", "dof", "limits", "bodymass", "cofmass")
 _WHITESPACE_TABLE = str.maketrans({",": " ", "(": " ", ")": " "})
+#: ``:units length`` accepted (CMU: 0.45): outside it lengths in metres are absurd or not finite.
+UNIT_RANGE = (1e-6, 1e6)
+#: Lengths (bone lengths, the root's position and translation, in the skeleton's length unit) at
+#: or above this are refused: no capture is that large, and sums of them could overflow.
+MAX_LENGTH = 1e12
+#: Numbers as the formats write them: plain decimal, an optional exponent (what the compiled AMC
+#: scanner reads, too).
+_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+_INFINITIES = {"inf": math.inf, "+inf": math.inf, "-inf": -math.inf,
+               "infinity": math.inf, "+infinity": math.inf, "-infinity": -math.inf}
+_FRAME_NUMBER = re.compile(r"[0-9]+\Z")
+#: Frame numbers and ids have at most this many digits (they fit int64).
+_MAX_DIGITS = 18
+#: White space within a line: ASCII space, tab, vertical tab, form feed (and CR).
+_TOKEN = re.compile(r"[^ \t\v\f\r]+")
+_ODD_WHITESPACE = ("\x1c", "\x1d", "\x1e", "\x1f")
 
 
 def _number(token: str, source: str, line: int, what: str, allow_inf: bool = False) -> float:
-    try:
-        value = float(token)
-    except ValueError:
-        raise ParseError(source, line, f"expected a number for {what}, got {token!r}") from None
-    if math.isnan(value) or (math.isinf(value) and not allow_inf):
-        raise ParseError(source, line, f"expected a finite number for {what}, got {token!r}")
+    if not _PLAIN_NUMBER.match(token):
+        low = token.lower()
+        if allow_inf and low in _INFINITIES:
+            return _INFINITIES[low]
+        if low.lstrip("+-") in ("nan", "inf", "infinity"):
+            raise ParseError(source, line, f"expected a finite number for {what}, got {quote(token)}")
+        raise ParseError(source, line, f"expected a number for {what}, got {quote(token)}")
+    value = float(token)
+    if math.isinf(value) and not allow_inf:
+        raise ParseError(source, line, f"expected a finite number for {what}, got {quote(token)}")
     return value
+
+
+def _lines(text: str, source: str) -> list:
+    """The lines of ``text``: only LF, CRLF and CR end a line (``str.splitlines`` would also split
+    at a vertical tab, a form feed and more); raises for a line over MAX_LINE characters."""
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    check_line_lengths(text, source)
+    lines = text.split("\n")
+    if lines[-1] == "":
+        lines.pop()
+    return lines
+
+
+def _splitter(text: str):
+    """``str.split`` for ordinary text; for text with other Unicode white space (``str.split``
+    splits at U+001C..U+001F, U+00A0, U+2028 ...) a split at the formats' white space only."""
+    if text.isascii() and not any(c in text for c in _ODD_WHITESPACE):
+        return str.split
+    return _TOKEN.findall
 
 
 def _numbers(tokens: list, n: int, source: str, line: int, what: str) -> list:
@@ -62,7 +109,7 @@ def _numbers(tokens: list, n: int, source: str, line: int, what: str) -> list:
 def _euler_order(token: str, source: str, line: int) -> str:
     order = token.upper()
     if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
-        raise ParseError(source, line, f"expected an axis order such as XYZ, got {token!r}")
+        raise ParseError(source, line, f"expected an axis order such as XYZ, got {quote(token)}")
     return order
 
 
@@ -87,17 +134,18 @@ def _asf_sections(text: str, source: str) -> dict:
     """Split ASF text into ``{section: (line, header_tokens, [(line, tokens), ...])}``."""
     sections: dict = {}
     current = None
-    for number, raw in enumerate(text.splitlines(), start=1):
+    split = _splitter(text)
+    for number, raw in enumerate(_lines(text, source), start=1):
         if current is not None and current[0] == "documentation" and not raw.lstrip().startswith(":"):
             continue  # free text
         body = raw.split("#", 1)[0].translate(_WHITESPACE_TABLE)
-        tokens = body.split()
+        tokens = split(body)
         if not tokens:
             continue
         if tokens[0].startswith(":"):
             name = tokens[0][1:].lower()
             if name not in _ASF_SECTIONS:
-                raise ParseError(source, number, f"unknown section {tokens[0]!r} (expected one of "
+                raise ParseError(source, number, f"unknown section {quote(tokens[0])} (expected one of "
                                  + " ".join(":" + s for s in _ASF_SECTIONS) + ")")
             if name in sections:
                 raise ParseError(source, number, f"section :{name} appears twice "
@@ -105,7 +153,7 @@ def _asf_sections(text: str, source: str) -> dict:
             current = (name, [])
             sections[name] = (number, tokens[1:], current[1])
         elif current is None:
-            raise ParseError(source, number, f"expected a section keyword such as :version, got {tokens[0]!r}")
+            raise ParseError(source, number, f"expected a section keyword such as :version, got {quote(tokens[0])}")
         else:
             current[1].append((number, tokens))
     return sections
@@ -123,14 +171,15 @@ def _parse_units(section, source: str) -> tuple:
             mass = _number(tokens[1], source, line, "mass")
         elif key == "length":
             length = _number(tokens[1], source, line, "length")
-            if length <= 0:
-                raise ParseError(source, line, f"expected a positive length unit, got {tokens[1]!r}")
+            if not UNIT_RANGE[0] <= length <= UNIT_RANGE[1]:
+                raise ParseError(source, line, f"expected a length unit between {UNIT_RANGE[0]:g} and "
+                                 f"{UNIT_RANGE[1]:g} (CMU: 0.45), got {quote(tokens[1])}")
         elif key == "angle":
             angle = tokens[1].lower()
             if angle not in ("deg", "rad"):
-                raise ParseError(source, line, f"expected 'angle deg' or 'angle rad', got {tokens[1]!r}")
+                raise ParseError(source, line, f"expected 'angle deg' or 'angle rad', got {quote(tokens[1])}")
         else:
-            raise ParseError(source, line, f"unknown :units entry {tokens[0]!r} (expected mass, length, angle)")
+            raise ParseError(source, line, f"unknown :units entry {quote(tokens[0])} (expected mass, length, angle)")
     return mass, length, angle
 
 
@@ -146,7 +195,7 @@ def _parse_root(section, source: str, to_rad: float) -> tuple:
             for channel in order:
                 if channel not in _ROOT_CHANNELS:
                     raise ParseError(source, line, f"expected root channels among TX TY TZ RX RY RZ, "
-                                     f"got {channel.upper()!r}")
+                                     f"got {quote(channel.upper())}")
             if len(set(order)) != len(order):
                 raise ParseError(source, line, "root order repeats a channel")
         elif key == "axis":
@@ -158,7 +207,7 @@ def _parse_root(section, source: str, to_rad: float) -> tuple:
         elif key == "orientation":
             orientation = _numbers(args, 3, source, line, "root orientation")
         else:
-            raise ParseError(source, line, f"unknown :root entry {tokens[0]!r} "
+            raise ParseError(source, line, f"unknown :root entry {quote(tokens[0])} "
                              "(expected order, axis, position, orientation)")
     if order is None:
         raise ParseError(source, section[0], "the :root section has no 'order' line")
@@ -186,7 +235,7 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
             bone = _Bone(line=line)
             continue
         if bone is None:
-            raise ParseError(source, line, f"expected 'begin' of a bone in :bonedata, got {tokens[0]!r}")
+            raise ParseError(source, line, f"expected 'begin' of a bone in :bonedata, got {quote(tokens[0])}")
         if numbers is not None:
             limits_open = _add_limits(bone, numbers, source, line, to_rad)
             continue
@@ -196,8 +245,8 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
             bones.append(bone)
             bone = None
         elif key == "id":
-            if len(args) != 1 or not args[0].lstrip("-").isdigit():
-                raise ParseError(source, line, "expected 'id INTEGER'")
+            if len(args) != 1 or not re.fullmatch(rf"[+-]?[0-9]{{1,{_MAX_DIGITS}}}", args[0]):
+                raise ParseError(source, line, f"expected 'id INTEGER' (at most {_MAX_DIGITS} digits)")
             bone.id = int(args[0])
         elif key == "name":
             if len(args) != 1:
@@ -210,7 +259,7 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
         elif key == "length":
             (bone.length,) = _numbers(args, 1, source, line, "length")
             if bone.length < 0:
-                raise ParseError(source, line, f"expected a non-negative length, got {args[0]!r}")
+                raise ParseError(source, line, f"expected a non-negative length, got {quote(args[0])}")
         elif key == "axis":
             if len(args) != 4:
                 raise ParseError(source, line, "expected 'axis AX AY AZ ORDER', e.g. 'axis 0 0 20 XYZ'")
@@ -220,10 +269,10 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
             dofs = tuple(a.lower() for a in args)
             for dof in dofs:
                 if dof in _TRANSLATION_DOFS:
-                    raise ParseError(source, line, f"translation dof {dof!r} on a bone is not supported "
+                    raise ParseError(source, line, f"translation dof {quote(dof)} on a bone is not supported "
                                      "(only rx ry rz; the root translates through its order line)")
                 if dof not in ROTATION_DOFS:
-                    raise ParseError(source, line, f"expected dofs among rx ry rz, got {dof!r}")
+                    raise ParseError(source, line, f"expected dofs among rx ry rz, got {quote(dof)}")
             if len(set(dofs)) != len(dofs):
                 raise ParseError(source, line, "dof line repeats a channel")
             bone.dofs = dofs
@@ -232,7 +281,7 @@ def _parse_bonedata(section, source: str, to_rad: float) -> list:
         elif key in ("bodymass", "cofmass"):
             _numbers(args, 1, source, line, key)
         else:
-            raise ParseError(source, line, f"unknown bone entry {tokens[0]!r} (expected id, name, direction, "
+            raise ParseError(source, line, f"unknown bone entry {quote(tokens[0])} (expected id, name, direction, "
                              "length, axis, dof, limits, bodymass, cofmass or end)")
     if bone is not None:
         raise ParseError(source, bone.line, "bone block has no 'end' (file truncated?)")
@@ -256,9 +305,9 @@ def _add_limits(bone: _Bone, tokens: list, source: str, line: int, to_rad: float
 def _check_bone(bone: _Bone, source: str, line: int) -> None:
     for attribute in ("name", "direction", "length", "axis"):
         if getattr(bone, attribute) is None:
-            raise ParseError(source, bone.line, f"bone block has no {attribute!r} line")
+            raise ParseError(source, bone.line, f"bone block has no {quote(attribute)} line")
     if bone.limits and len(bone.limits) != len(bone.dofs):
-        raise ParseError(source, line, f"bone {bone.name!r}: expected {len(bone.dofs)} limit pairs, "
+        raise ParseError(source, line, f"bone {quote(bone.name)}: expected {len(bone.dofs)} limit pairs, "
                          f"got {len(bone.limits)}")
 
 
@@ -277,20 +326,20 @@ def _parse_hierarchy(section, source: str, names: set) -> dict:
             inside, closed = False, True
             continue
         if not inside:
-            raise ParseError(source, line, f"expected 'begin' in :hierarchy, got {tokens[0]!r}")
+            raise ParseError(source, line, f"expected 'begin' in :hierarchy, got {quote(tokens[0])}")
         parent = tokens[0]
         if parent != "root" and parent not in names:
-            raise ParseError(source, line, f"hierarchy names unknown bone {parent!r}")
+            raise ParseError(source, line, f"hierarchy names unknown bone {quote(parent)}")
         if len(tokens) < 2:
-            raise ParseError(source, line, f"expected 'PARENT CHILD ...', got only {parent!r}")
+            raise ParseError(source, line, f"expected 'PARENT CHILD ...', got only {quote(parent)}")
         for child in tokens[1:]:
             if child == "root":
                 raise ParseError(source, line, "the root cannot be a child in the hierarchy")
             if child not in names:
-                raise ParseError(source, line, f"hierarchy names unknown bone {child!r}")
+                raise ParseError(source, line, f"hierarchy names unknown bone {quote(child)}")
             if child in parent_of:
-                raise ParseError(source, line, f"bone {child!r} has two parents "
-                                 f"({parent_of[child][0]!r} at line {parent_of[child][1]} and {parent!r})")
+                raise ParseError(source, line, f"bone {quote(child)} has two parents "
+                                 f"({quote(parent_of[child][0])} at line {parent_of[child][1]} and {quote(parent)})")
             parent_of[child] = (parent, line)
     if not closed:
         raise ParseError(source, section[0], "the :hierarchy section has no 'end' (file truncated?)")
@@ -304,7 +353,7 @@ def _topological(bones: list, parent_of: dict, source: str) -> list:
         children[bone.name] = []
     for bone in bones:
         if bone.name not in parent_of:
-            raise ParseError(source, bone.name_line, f"bone {bone.name!r} is not attached in :hierarchy")
+            raise ParseError(source, bone.name_line, f"bone {quote(bone.name)} is not attached in :hierarchy")
         children[parent_of[bone.name][0]].append(bone)
     order, stack = [], list(reversed(children["root"]))
     while stack:
@@ -313,7 +362,8 @@ def _topological(bones: list, parent_of: dict, source: str) -> list:
         stack.extend(reversed(children[bone.name]))
     if len(order) != len(bones):
         stuck = next(b for b in bones if b not in order)
-        raise ParseError(source, parent_of[stuck.name][1], f"the hierarchy has a cycle through bone {stuck.name!r}")
+        raise ParseError(source, parent_of[stuck.name][1],
+                         f"the hierarchy has a cycle through bone {quote(stuck.name)}")
     return order
 
 
@@ -330,7 +380,7 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
         ``"m"`` converts lengths to metres; ``"asf"`` keeps the file's units.
     """
     if length_unit not in ("m", "asf"):
-        raise ValueError(f"length_unit must be 'm' or 'asf', not {length_unit!r}")
+        raise MocapskinError(f"length_unit must be 'm' or 'asf', not {length_unit!r}")
     sections = _asf_sections(text, source)
     if not sections:
         raise ParseError(source, None, "empty file: expected an ASF skeleton")
@@ -343,7 +393,8 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
         if bone.name == "root":
             raise ParseError(source, bone.name_line, "a bone may not be named 'root'")
         if bone.name in seen:
-            raise ParseError(source, bone.name_line, f"duplicate bone {bone.name!r} (first at line {seen[bone.name]})")
+            raise ParseError(source, bone.name_line,
+                             f"duplicate bone {quote(bone.name)} (first at line {seen[bone.name]})")
         seen[bone.name] = bone.name_line
     parent_of = _parse_hierarchy(sections.get("hierarchy"), source, set(seen)) if bones else {}
     ordered = _topological(bones, parent_of, source)
@@ -355,27 +406,42 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
     directions = np.zeros((len(names), 3))
     for i, bone in enumerate(ordered, start=1):
         d = np.asarray(bone.direction, dtype=np.float64)
+        d = d / np.abs(d).max()                # first to about 1: the norm of (1e200, 1e200, 0) overflows
         directions[i] = d / np.linalg.norm(d)
+    lengths = np.array([0.0] + [b.length * scale for b in ordered])
+    position = np.asarray(root_position, dtype=np.float64) * scale
+    for bone, length in zip(ordered, lengths[1:]):
+        if not length < MAX_LENGTH:
+            raise ParseError(source, bone.line, f"bone {quote(bone.name)}: expected a length below {MAX_LENGTH:g} "
+                             f"{length_unit}, got {length:g}")
+    if not (np.abs(position) < MAX_LENGTH).all():
+        raise ParseError(source, sections["root"][0], f"expected a root position below {MAX_LENGTH:g} {length_unit}")
     root_dofs = tuple(c for c in root_order if c in ROTATION_DOFS)
     limits = (np.zeros((0, 2)),) + tuple(np.asarray(b.limits, dtype=np.float64).reshape(-1, 2) for b in ordered)
-    return Skeleton(
+    skeleton = Skeleton(
         names=names,
         parents=parents,
         directions=directions,
-        lengths=np.array([0.0] + [b.length * scale for b in ordered]),
+        lengths=lengths,
         axis_angles=np.array([root_orientation] + [b.axis for b in ordered], dtype=np.float64),
         axis_orders=(root_axis,) + tuple(b.axis_order for b in ordered),
         dofs=(root_dofs,) + tuple(b.dofs for b in ordered),
         limits=limits,
         root_order=root_order,
-        root_position=np.asarray(root_position, dtype=np.float64) * scale,
+        root_position=position,
         length_unit=length_unit,
         length_scale=scale,
         metres_per_unit=1.0 if length_unit == "m" else METRES_PER_INCH / asf_length,
         mass=mass,
         angle_unit=angle,
         ids=np.array([0] + [b.id if b.id is not None else i for i, b in enumerate(ordered, 1)], dtype=np.int64),
+        source=source,
     )
+    with np.errstate(all="ignore"):
+        world, ends = bind_pose(skeleton)
+    if not (np.isfinite(world).all() and np.isfinite(ends).all()):
+        raise ParseError(source, None, "the rest pose is not finite (bone lengths or ':units length' too large)")
+    return skeleton
 
 
 def load_asf(path: str | os.PathLike, length_unit: str = "m") -> Skeleton:
@@ -414,7 +480,9 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
     """
     if not fps > 0 or math.isinf(fps):
         raise MocapskinError(f"fps must be a positive finite number, not {fps!r}")
-    lines = text.splitlines()
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    lines = _lines(text, source)
     degrees, body = _amc_header(lines, source)
     counts, starts = _channel_layout(skeleton)
     records = _scan_compiled(text, lines, body, skeleton)
@@ -435,6 +503,12 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
             rot += 1
         else:
             translation[:, "xyz".index(channel[1])] = table[:, c] * skeleton.length_scale
+            far = np.flatnonzero(~(np.abs(translation[:, "xyz".index(channel[1])]) < MAX_LENGTH))
+            if far.size:
+                f = int(far[0])
+                root_line = np.asarray(records[4])[(np.asarray(records[2]) == 0) & (np.asarray(records[3]) == f)]
+                raise ParseError(source, int(root_line[0]), f"frame {frame_numbers[f]}: expected a root "
+                                 f"{channel.upper()} below {MAX_LENGTH:g} {skeleton.length_unit}, got {table[f, c]:g}")
     for j in range(1, skeleton.n_joints):
         n = counts[j]
         angles[:, j, :n] = table[:, starts[j]:starts[j] + n] * to_rad
@@ -443,23 +517,24 @@ def parse_amc(text: str, skeleton: Skeleton, source: str = "<amc>", fps: float =
 
 def _amc_header(lines: list, source: str) -> tuple:
     """Read the keyword lines before the first frame: (degrees or None, index of the first frame line)."""
-    degrees = None
+    degrees, unit_line = None, None
     for i, raw in enumerate(lines):
-        parts = raw.split("#", 1)[0].split()
+        parts = _TOKEN.findall(raw.split("#", 1)[0])
         if not parts:
             continue
         head = parts[0]
-        if head.isdigit() and len(parts) == 1:
+        if _FRAME_NUMBER.match(head) and len(parts) == 1:
             return degrees, i
         if not head.startswith(":"):
-            raise ParseError(source, i + 1, f"expected a frame number before any bone line, got {head!r}")
+            raise ParseError(source, i + 1, f"expected a frame number before any bone line, got {quote(head)}")
         keyword = head.upper()
-        if keyword == ":DEGREES":
-            degrees = True
-        elif keyword == ":RADIANS":
-            degrees = False
+        if keyword in (":DEGREES", ":RADIANS"):
+            if degrees is not None and degrees != (keyword == ":DEGREES"):
+                raise ParseError(source, i + 1, f"{head} after {':DEGREES' if degrees else ':RADIANS'} at line "
+                                 f"{unit_line}: expected one angle unit")
+            degrees, unit_line = keyword == ":DEGREES", i + 1
         elif keyword != ":FULLY-SPECIFIED":
-            raise ParseError(source, i + 1, f"unknown AMC keyword {head!r} "
+            raise ParseError(source, i + 1, f"unknown AMC keyword {quote(head)} "
                              "(expected :FULLY-SPECIFIED, :DEGREES or :RADIANS)")
     raise ParseError(source, len(lines) or None, "no frames: expected a frame number followed by bone lines")
 
@@ -473,7 +548,7 @@ def _scan_compiled(text: str, lines: list, body: int, skeleton: Skeleton):
         return None
     text = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
     if text.count("\n") + (not text.endswith("\n")) != len(lines):
-        return None                      # other line separators (splitlines knows more): slow path
+        return None                      # lines split elsewhere than at LF: slow path
     head = sum(len(line) + 1 for line in lines[:body])          # lines[body] starts the frames
     data = text[head:]
     if not data.isascii():
@@ -504,11 +579,12 @@ def _scan_lines(lines: list, body: int, skeleton: Skeleton, source: str) -> tupl
     rec_count: list = []
     values: list = []
     frame = -1
+    split = _splitter("".join(lines[body:]))
     for number in range(body + 1, len(lines) + 1):
         raw = lines[number - 1]
         if "#" in raw:
             raw = raw.split("#", 1)[0]
-        parts = raw.split()
+        parts = split(raw)
         if not parts:
             continue
         head = parts[0]
@@ -519,7 +595,10 @@ def _scan_lines(lines: list, body: int, skeleton: Skeleton, source: str) -> tupl
             rec_line.append(number)
             rec_count.append(len(parts) - 1)
             values += parts[1:]
-        elif head.isdigit() and len(parts) == 1:
+        elif _FRAME_NUMBER.match(head) and len(parts) == 1:
+            if len(head) > _MAX_DIGITS:
+                raise ParseError(source, number, f"expected a frame number of at most {_MAX_DIGITS} digits, "
+                                 f"got {len(head)}")
             value = int(head)
             if frame_numbers and value <= frame_numbers[-1]:
                 raise ParseError(source, number, f"expected a frame number above {frame_numbers[-1]}, got {value}")
@@ -527,9 +606,9 @@ def _scan_lines(lines: list, body: int, skeleton: Skeleton, source: str) -> tupl
             frame_lines.append(number)
             frame += 1
         elif head.startswith(":"):
-            raise ParseError(source, number, f"keyword {head!r} after the first frame")
+            raise ParseError(source, number, f"keyword {quote(head)} after the first frame")
         else:
-            raise ParseError(source, number, f"bone {head!r} is not in the skeleton "
+            raise ParseError(source, number, f"bone {quote(head)} is not in the skeleton "
                              f"(expected a bone name or a frame number)")
     return frame_numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count, values
 
@@ -550,21 +629,21 @@ def _assemble(records: tuple, skeleton: Skeleton, counts: np.ndarray, starts: np
         r = wrong[0]
         name = skeleton.names[rec_joint_a[r]]
         if expected[r] == 0:
-            raise ParseError(source, rec_line[r], f"bone {name!r} has no dof in the skeleton and may not appear")
-        raise ParseError(source, rec_line[r], f"bone {name!r} expects {expected[r]} values, got {rec_count_a[r]}")
+            raise ParseError(source, rec_line[r], f"bone {quote(name)} has no dof in the skeleton and may not appear")
+        raise ParseError(source, rec_line[r], f"bone {quote(name)} expects {expected[r]} values, got {rec_count_a[r]}")
 
     # Each bone with channels exactly once per frame.
     seen = np.bincount(rec_frame_a * n_joints + rec_joint_a, minlength=n_frames * n_joints).reshape(n_frames, n_joints)
     if (seen > 1).any():
         f, j = np.argwhere(seen > 1)[0]
         lines_of = [rec_line[r] for r in np.flatnonzero((rec_frame_a == f) & (rec_joint_a == j))]
-        raise ParseError(source, lines_of[1], f"bone {skeleton.names[j]!r} appears twice in frame "
+        raise ParseError(source, lines_of[1], f"bone {quote(skeleton.names[j])} appears twice in frame "
                          f"{frame_numbers[f]} (first at line {lines_of[0]})")
     missing = (seen == 0) & (counts > 0)[None, :]
     if missing.any():
         f, j = np.argwhere(missing)[0]
         raise ParseError(source, frame_lines[f], f"frame {frame_numbers[f]} has no line for bone "
-                         f"{skeleton.names[j]!r} (file truncated?)")
+                         f"{quote(skeleton.names[j])} (file truncated?)")
 
     if (np.diff(np.asarray(frame_numbers)) <= 0).any():
         k = int(np.flatnonzero(np.diff(np.asarray(frame_numbers)) <= 0)[0]) + 1
@@ -580,18 +659,20 @@ def _assemble(records: tuple, skeleton: Skeleton, counts: np.ndarray, starts: np
 
 
 def _to_floats(values: list, counts: np.ndarray, lines: list, source: str) -> np.ndarray:
-    """Convert value tokens to float64; a bad or non-finite token raises with its line."""
+    """Convert value tokens to float64; a token that is not a plain finite number (see
+    :func:`_number`: the compiled scanner's syntax) raises with its line."""
     try:
         flat = np.array(values, dtype=np.float64)
     except ValueError:
         flat = None
-    if flat is not None and np.isfinite(flat).all():
+    if flat is not None and np.isfinite(flat).all() and plain_numbers(values):
         return flat
     first = np.cumsum(counts) - counts
     for k, token in enumerate(values):
         line = lines[int(np.searchsorted(first, k, side="right") - 1)]
         _number(token, source, line, "a channel value")
-    raise AssertionError("unreachable: a bad token was not found")  # pragma: no cover
+    # only characters of numbers, each token a number: numpy and float() agree, so not reached
+    raise ParseError(source, None, "a channel value is not a number")  # pragma: no cover
 
 
 def load_amc(path: str | os.PathLike, skeleton: Skeleton, fps: float = 120.0) -> Motion:

@@ -9,11 +9,16 @@ import numpy as np
 from skinning import weights as skin_weights
 from skinning.align import Alignment, aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.errors import MocapskinError
+from skinning.exchange.meshes import check_mesh
+from skinning.exchange.weights import load_weights
 from skinning.geometry import triangulate
 from skinning.kinematics import bone_ends
 from skinning.types import Binding, Mesh, Skeleton
 
 WEIGHT_METHODS = ("projection", "nearest")
+#: Largest mesh units per skeleton unit (mm per m is 1e3): with the mesh's coordinates and the
+#: motion's lengths below 1e12, skinned frames then stay far inside float32's range.
+MAX_SCALE = 1e12
 
 
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
@@ -41,6 +46,9 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         on the shared meshes with four CMU subjects) where a bone's box ends.
     progress : callable, optional
         Called with 1 after each smoothing round.
+
+    Errors about the mesh name ``mesh.source``. A mesh that carries its own skin (a rigged
+    glTF) is weighted all the same, with a warning in ``Binding.warnings``.
     """
     if align not in ("auto", "none"):
         raise MocapskinError(f"--align must be auto or none, not {align!r}")
@@ -48,12 +56,24 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         raise MocapskinError(f"--limbs must be fit or keep, not {limbs!r}")
     if limbs == "fit" and align == "none":
         raise MocapskinError("--limbs fit needs --align auto (it measures the mesh's arms)")
+    if up not in (None, "y", "z"):
+        raise MocapskinError(f"--up must be y or z, not {up!r}")
+    for name, value in (("--scale", scale), ("--arm-angle", arm_angle), ("--leg-angle", leg_angle)):
+        if value is not None and not np.isfinite(value):
+            raise MocapskinError(f"{name} must be a finite number, not {value!r}")
+    if scale is not None and not scale > 0:
+        raise MocapskinError(f"--scale must be positive, not {scale!r}")
+    if offset is not None and (np.shape(offset) != (3,) or not np.isfinite(offset).all()):
+        raise MocapskinError(f"--offset must be three finite numbers, not {offset!r}")
+    check_mesh(mesh)
+    source = mesh.source
     # Absurd inputs (a stray vertex at 1e200, --scale 1e-200) overflow on the way; the bones are
     # checked below (weights.bone_segments) and named in one error instead of numpy warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         if align == "auto":
             alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
-                                           arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit")
+                                           arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit",
+                                           source=source)
         else:
             alignment = Alignment(up=up or "y", scale=1.0 if scale is None else float(scale),
                                   offset=np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64),
@@ -61,22 +81,32 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         bind_world = aligned_bind_pose(skeleton, alignment)
         rig = fitted_skeleton(skeleton, alignment)
         starts, ends = bind_world[:, :3, 3], bone_ends(rig, bind_world)
-    skin_weights.bone_segments(starts, ends)
+    skin_weights.bone_segments(starts, ends, source)
+    if not (np.isfinite(alignment.mesh_from_skeleton).all() and abs(alignment.scale) < MAX_SCALE):
+        raise MocapskinError(f"{source}: the alignment's scale {alignment.scale:.3g} is absurd (mesh units per "
+                             f"skeleton unit, at most {MAX_SCALE:g}): check the mesh's size and --scale")
     metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
     refitted = tuple(name for name, _, _ in alignment.lengths)
     warnings = ()
+    if mesh.skin_joints:
+        warnings += (f"{source}: its own skin ({mesh.skin_joints} joints) is not used; weights are computed"
+                     if weights_file is None else
+                     f"{source}: its own skin ({mesh.skin_joints} joints) is not used; weights are from "
+                     f"{weights_file}",)
     if weights_file is not None:
-        w = skin_weights.load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted)
+        w = load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted)
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
         if w.bone_metres is None and refitted:
-            warnings = (f"{weights_file} does not say which bone lengths its weights were made for, and this "
+            warnings += (f"{weights_file} does not say which bone lengths its weights were made for, and this "
                         f"binding fitted {', '.join(sorted({n[1:] for n in refitted}))} to the mesh: if they were "
                         "made with the ASF's lengths (an older mocapskin, or --limbs keep), bind with --limbs keep",)
     else:
         if weights == "projection":
-            w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
+            w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences,
+                                                source=source)
         elif weights == "nearest":
-            w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences)
+            w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences,
+                                             source=source)
         else:
             raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
         w = replace(w, bone_metres=metres)

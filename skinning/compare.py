@@ -54,6 +54,8 @@ import dataclasses
 import functools
 import math
 import os
+import struct
+import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 
@@ -73,6 +75,11 @@ HEAT_COLORMAP = "inferno"
 LUMA = (0.299, 0.587, 0.114)
 #: Name of the JUnit test suite and class of every test case.
 JUNIT_SUITE = "mocapskin.compare"
+#: Largest image read (pixels): 8192 x 8192, three panels of 4096 x 5461; below Pillow's
+#: decompression-bomb warning (89.5 M). A PNG whose header claims more is refused before decoding
+#: (it would take 3 bytes per pixel per image, and several times that to compare).
+MAX_PIXELS = 8192 * 8192
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 class UnusableInput(MocapskinError):
@@ -92,9 +99,9 @@ class Tolerance:
         for name in ("max_rms", "max_fraction", "min_ssim"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"Tolerance.{name} must be a finite number >= 0, got {value!r}")
-        if not isinstance(self.shift_px, int) or self.shift_px < 0:
-            raise ValueError(f"Tolerance.shift_px must be an int >= 0, got {self.shift_px!r}")
+                raise UnusableInput(f"Tolerance.{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.shift_px, int) or not 0 <= self.shift_px <= 64:
+            raise UnusableInput(f"Tolerance.shift_px must be an int in 0..64, got {self.shift_px!r}")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -198,15 +205,38 @@ def _rgb(image, what: str = "image") -> np.ndarray:
     return np.ascontiguousarray(colour)
 
 
+def png_size(path: str) -> tuple[int, int] | None:
+    """(width, height) from a PNG's header, None when the file is not a PNG (or too short to say)."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(24)
+    except OSError as error:
+        raise UnusableInput(f"{path}: cannot read image: {error.strerror or error}") from None
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return struct.unpack(">II", head[16:24])
+
+
 def read_frame(path: str | os.PathLike) -> np.ndarray:
-    """The first image of the file at ``path`` as ``(H, W, 3) uint8``; UnusableInput when it cannot be read."""
+    """The first image of the file at ``path`` as ``(H, W, 3) uint8``; UnusableInput when it cannot be
+    read or holds more than :data:`MAX_PIXELS` pixels (a PNG is refused from its header, before decoding)."""
     import imageio.v3 as iio
+    from PIL import Image
 
     path = os.fspath(path)
+    size = png_size(path)
+    if size is not None and size[0] * size[1] > MAX_PIXELS:
+        raise UnusableInput(f"{path}: image of {size[0]}x{size[1]} pixels, more than the {MAX_PIXELS:,} "
+                            "compare reads")
     try:
-        image = iio.imread(path, index=0)
+        with warnings.catch_warnings():
+            # What Pillow warns about while decoding a damaged file is not for the user; a
+            # decompression bomb (another format than PNG) is refused.
+            warnings.simplefilter("ignore")
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            image = iio.imread(path, index=0)
     except Exception as error:  # imageio/Pillow raise OSError, ValueError, SyntaxError ... on bad files
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
         raise UnusableInput(f"{path}: cannot read image: {reason}") from None
     return _rgb(image, path)
 

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from skinning.errors import MocapskinError
+
 _AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
@@ -73,7 +75,7 @@ def matrices_from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     """
     angles = np.asarray(angles, dtype=np.float64)
     if angles.shape[-1] != len(order):
-        raise ValueError(f"{angles.shape[-1]} angles for order {order!r}")
+        raise MocapskinError(f"{angles.shape[-1]} angles for Euler order {order!r}")
     R = np.broadcast_to(np.eye(3), angles.shape[:-1] + (3, 3)).copy()
     for n, axis in enumerate(order):
         # Left-multiply: the later angle acts after the earlier ones.

@@ -59,6 +59,8 @@ class Skeleton:
         uses it.
     ids : (J,) int
         ASF bone ids (0 for the root).
+    source : str
+        Where the skeleton came from (the ASF file, for messages).
     """
 
     names: tuple
@@ -77,6 +79,7 @@ class Skeleton:
     mass: float = 1.0
     angle_unit: str = "deg"
     ids: np.ndarray | None = None
+    source: str = "<asf>"
 
     @property
     def n_joints(self) -> int:
@@ -88,8 +91,11 @@ class Skeleton:
         return np.stack([matrices_from_euler(a, o) for a, o in zip(self.axis_angles, self.axis_orders)])
 
     def index(self, name: str) -> int:
-        """Joint index of ``name`` (KeyError if absent)."""
-        return self.names.index(name)
+        """Joint index of ``name``; MocapskinError naming the skeleton's file if absent."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise MocapskinError(f"{self.source}: the skeleton has no joint {name!r}") from None
 
 
 @dataclass(frozen=True)
@@ -191,6 +197,9 @@ class Mesh:
         lines, so a writer can re-emit everything else exactly as the input had it.
     source : str
         Where the mesh came from (for messages).
+    skin_joints : int
+        Joints of the skin (skeleton and weights) the file carries itself (a rigged glTF's
+        ``skins``), 0 when none; the binding computes its own weights and says so.
     """
 
     vertices: np.ndarray
@@ -202,6 +211,7 @@ class Mesh:
     face_normals: np.ndarray | None = None
     obj_segments: tuple | None = None
     source: str = "<mesh>"
+    skin_joints: int = 0
 
     @property
     def n_vertices(self) -> int:
@@ -232,7 +242,7 @@ class SkinWeights:
         The skeleton's joint names the indices refer to.
     bone_metres : (J,) float64 or None
         Bone lengths in metres of the skeleton the weights were made for (weight files record
-        them, see ``weights.load_weights``); None when not known (another tool's file).
+        them, see ``skinning.exchange.weights.load_weights``); None when not known (another tool's file).
     """
 
     joints: np.ndarray

@@ -1,5 +1,5 @@
 """Skin weights: the paper's "linear gradient of bone projection direction", nearest bone,
-smoothing over mesh edges, truncation to K influences, and weight files.
+smoothing over mesh edges, truncation to K influences (weight files: :mod:`skinning.exchange.weights`).
 
 Shapes: V vertices, J joints, B bones (joints with a non-zero length), K influences.
 
@@ -27,13 +27,9 @@ by the edge-stretch measure of the bind tests.
 
 from __future__ import annotations
 
-import os
-import zipfile
-
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open
 from skinning.geometry import coincident, segment_distances, unique_edges
 from skinning.types import SkinWeights
 
@@ -51,27 +47,33 @@ INFLUENCE_LIMIT = 8
 MIN_BONE = 1e-6
 
 
-def bone_segments(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+def _where(source: str | None) -> str:
+    return f"{source}: " if source else ""
+
+
+def bone_segments(starts: np.ndarray, ends: np.ndarray, source: str | None = None) -> np.ndarray:
     """(B,) int: the joints whose bones have a length (the root and zero bones carry none).
 
-    Raises MocapskinError when the bones are not finite or none has a length."""
-    with np.errstate(over="ignore", invalid="ignore"):
+    Raises MocapskinError (naming ``source``, the mesh the bones were fitted to) when the bones
+    are not finite or none has a length."""
+    with np.errstate(all="ignore"):
         length = np.linalg.norm(ends - starts, axis=1)
-    if not np.isfinite(length).all():
-        raise MocapskinError("the bind pose's bones are not finite (a --scale or mesh far too large?)")
+    if not (np.isfinite(length).all() and np.isfinite(starts).all()):
+        raise MocapskinError(f"{_where(source)}the bind pose's bones are not finite "
+                             "(a --scale or mesh far too large?)")
     bones = np.flatnonzero(length > MIN_BONE * max(length.max(initial=0.0), 1e-300))
     if len(bones) == 0 or length.max() < 1e-150:
-        raise MocapskinError("no bone of the bind pose has a length (a --scale far too small?)")
+        raise MocapskinError(f"{_where(source)}no bone of the bind pose has a length (a --scale far too small?)")
     return bones
 
 
-def _distances(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple:
+def _distances(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, source: str | None = None) -> tuple:
     """:func:`segment_distances`, raising MocapskinError where they overflow."""
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         dist, t = segment_distances(vertices, starts, ends)
     if not (np.isfinite(dist).all() and np.isfinite(t).all()):
-        raise MocapskinError("the mesh and bones are too far apart or too large to weigh (distances overflow): "
-                             "check the mesh's coordinates and --scale/--offset")
+        raise MocapskinError(f"{_where(source)}the mesh and bones are too far apart or too large to weigh "
+                             "(distances overflow): check the mesh's coordinates and --scale/--offset")
     return dist, t
 
 
@@ -97,7 +99,7 @@ def _check_k(k: int) -> None:
 
 def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, joint_names: tuple,
                        max_influences: int = MAX_INFLUENCES, blend: float = BLEND,
-                       margin: float = MARGIN) -> SkinWeights:
+                       margin: float = MARGIN, source: str | None = None) -> SkinWeights:
     """The paper's weights (see the module docstring).
 
     Parameters
@@ -107,10 +109,12 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
     starts, ends : (J, 3) float
         Each joint's bone in the bind pose.
     joint_names : tuple of J str
+    source : str, optional
+        The mesh's file, for messages.
     """
     _check_k(max_influences)
-    bones = bone_segments(starts, ends)
-    dist, t = _distances(vertices, starts[bones], ends[bones])           # V x B
+    bones = bone_segments(starts, ends, source)
+    dist, t = _distances(vertices, starts[bones], ends[bones], source)           # V x B
     # A bone's own vertices: those nearest to it, ties included on both sides (vertices between
     # a bone's end and the next bone's start are equidistant; argmin alone would hand them to
     # one side by rounding noise and break the symmetry of a symmetric body).
@@ -141,11 +145,11 @@ def projection_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarra
 
 
 def nearest_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, joint_names: tuple,
-                    max_influences: int = MAX_INFLUENCES) -> SkinWeights:
+                    max_influences: int = MAX_INFLUENCES, source: str | None = None) -> SkinWeights:
     """Rigid binding: each vertex wholly to its nearest bone (a baseline)."""
     _check_k(max_influences)
-    bones = bone_segments(starts, ends)
-    dist, _ = _distances(vertices, starts[bones], ends[bones])
+    bones = bone_segments(starts, ends, source)
+    dist, _ = _distances(vertices, starts[bones], ends[bones], source)
     joints = np.zeros((len(vertices), max_influences), dtype=np.int64)
     joints[:, 0] = bones[np.argmin(dist, axis=1)]
     weights = np.zeros((len(vertices), max_influences))
@@ -179,6 +183,8 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
     _check_k(k)
     triangles = np.asarray(triangles)
     dense = dense_weights(weights)
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= dense.shape[0]):
+        raise MocapskinError(f"triangles name vertices outside 0..{dense.shape[0] - 1}")
     copies = coincident(vertices) if vertices is not None else None
     inverse = None
     if copies is not None:                            # smooth each position once: pool its copies
@@ -215,85 +221,3 @@ def with_influences(weights: SkinWeights, k: int) -> SkinWeights:
         return weights
     joints, w = truncate(dense_weights(weights), k)
     return SkinWeights(joints=joints, weights=w, joint_names=weights.joint_names, bone_metres=weights.bone_metres)
-
-
-# ---------------------------------------------------------------------------------- files
-
-
-def save_weights(path: str | os.PathLike, weights: SkinWeights) -> None:
-    """npz with ``joint_names`` (J,) str, ``influence_joints`` (V, K) int64, ``influence_weights``
-    (V, K) float64 and, when known, ``bone_metres`` (J,) float64 (the bone lengths in metres of
-    the skeleton the weights were made for, see :func:`load_weights`); written atomically."""
-    arrays = dict(joint_names=np.asarray(weights.joint_names, dtype=str),
-                  influence_joints=weights.joints.astype(np.int64), influence_weights=weights.weights)
-    if weights.bone_metres is not None:
-        arrays["bone_metres"] = np.asarray(weights.bone_metres, dtype=np.float64)
-    with atomic_open(path, "wb") as handle:
-        np.savez(handle, **arrays)
-
-
-def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
-                 bone_metres: np.ndarray | None = None, refitted: tuple = ()) -> SkinWeights:
-    """Read a weight file and check it against the skeleton and mesh; joint indices are mapped by
-    name, so a file written for the same joints in another order still applies. A file that
-    records ``bone_metres`` must match the given ones (weights made for an arm fitted to the mesh
-    do not fit the ASF's longer arm, nor the other way round); other tools' files need not, and
-    load with ``bone_metres`` None. ``refitted`` names the bones whose lengths the binding may
-    have changed (for the message)."""
-    path = os.fspath(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-        if not isinstance(data, np.lib.npyio.NpzFile):
-            raise ValueError("an .npy array, not an .npz archive")
-        with data:
-            names = tuple(str(n) for n in np.atleast_1d(data["joint_names"]))
-            joints = np.asarray(data["influence_joints"], dtype=np.int64)
-            w = np.asarray(data["influence_weights"], dtype=np.float64)
-            saved = np.asarray(data["bone_metres"], dtype=np.float64) if "bone_metres" in data else None
-    except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
-        raise MocapskinError(f"{path}: not a mocapskin weight file "
-                             f"(needs joint_names, influence_joints, influence_weights): {error}") from None
-    if joints.ndim != 2 or joints.shape != w.shape:
-        raise MocapskinError(f"{path}: influence_joints {joints.shape} and influence_weights {w.shape} "
-                             "must both be (V, K)")
-    if joints.shape[0] != n_vertices:
-        raise MocapskinError(f"{path}: weights for {joints.shape[0]} vertices, the mesh has {n_vertices}")
-    missing = [n for n in names if n not in joint_names]
-    if missing:
-        raise MocapskinError(f"{path}: joints not in the skeleton: {', '.join(missing[:8])}"
-                             + (" ..." if len(missing) > 8 else ""))
-    if joints.size and (joints.min() < 0 or joints.max() >= len(names)):
-        raise MocapskinError(f"{path}: joint indices outside 0..{len(names) - 1}")
-    if not np.isfinite(w).all() or (w < 0).any():
-        raise MocapskinError(f"{path}: weights must be finite and non-negative")
-    mapping = np.array([joint_names.index(n) for n in names], dtype=np.int64)
-    if saved is not None:
-        if saved.shape != (len(names),) or not np.isfinite(saved).all():
-            raise MocapskinError(f"{path}: bone_metres must be {len(names)} finite numbers, one per joint")
-        if bone_metres is not None:
-            _check_lengths(path, names, saved, np.asarray(bone_metres, dtype=np.float64)[mapping], refitted)
-        if len(names) == len(joint_names):
-            saved = saved[np.argsort(mapping)]        # into the skeleton's joint order
-        else:
-            saved = None                              # a subset of the joints: lengths incomplete
-    joints = mapping[joints]
-    well_formed = (np.allclose(w.sum(1), 1.0, atol=1e-9) and (np.diff(w, axis=1) <= 0).all())
-    if not well_formed:          # another tool's file: sort, renormalise
-        joints, w = truncate(dense_weights(SkinWeights(joints, w, tuple(joint_names))), joints.shape[1])
-    if (w.sum(1) <= 0).any():
-        raise MocapskinError(f"{path}: vertex {int(np.flatnonzero(w.sum(1) <= 0)[0])} has no weight")
-    return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names), bone_metres=saved)
-
-
-def _check_lengths(path: str, names: tuple, saved: np.ndarray, current: np.ndarray, refitted: tuple) -> None:
-    """Raise MocapskinError naming the bones whose saved length (metres) differs from the current one."""
-    differ = np.flatnonzero(~np.isclose(saved, current, rtol=1e-6, atol=1e-12))
-    if not len(differ):
-        return
-    listed = ", ".join(f"{names[i]} {saved[i]:.4g} m (now {current[i]:.4g} m)" for i in differ[:4])
-    listed += " ..." if len(differ) > 4 else ""
-    if all(names[i] in refitted for i in differ):
-        hint = "bind with the --limbs option they were saved with"
-    else:
-        hint = "they were made for another skeleton"
-    raise MocapskinError(f"{path}: weights made for other bone lengths: {listed}; {hint}")

@@ -366,3 +366,19 @@ def test_binding_quality_edge_stretch(name, subject, clip):
     print(f"{name} {clip}: p99.9 edge stretch projection {scores['projection']:.2f}, "
           f"nearest {scores['nearest']:.2f}")
     assert scores["projection"] < STRETCH_BOUND < scores["nearest"]
+
+
+@pytest.mark.parametrize("vertices,message", [
+    (np.zeros((4, 3)), "too few or non-finite vertices"),
+    (np.full((20, 3), np.nan), "too few or non-finite vertices"),
+    (np.zeros((20, 3)), "no (finite) height"),
+    (np.c_[np.zeros(20), np.linspace(0, 1e308, 20) * [(-1) ** k for k in range(20)], np.zeros(20)],
+     "no (finite) height"),
+])
+def test_alignment_errors_name_the_mesh(vertices, message):
+    from skinning.errors import MocapskinError
+
+    skeleton = load_asf(SAMPLES / "sample.asf")
+    with np.errstate(all="ignore"), pytest.raises(MocapskinError) as info:
+        estimate_alignment(skeleton, vertices, source="odd.ply")
+    assert str(info.value).startswith("odd.ply: ") and message in str(info.value)

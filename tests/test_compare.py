@@ -27,6 +27,7 @@ from skinning.compare import (
     write_diffs,
     write_junit,
 )
+from skinning.errors import MocapskinError
 
 H, W = 240, 320
 SS = 4  # supersamples per pixel side: anti-aliased edges, as a multisampled render has
@@ -169,9 +170,9 @@ def test_compare_images_with_different_sizes_raises():
 
 
 def test_tolerance_rejects_nonsense():
-    with pytest.raises(ValueError, match="max_rms"):
+    with pytest.raises(MocapskinError, match="max_rms"):
         Tolerance(max_rms=-1)
-    with pytest.raises(ValueError, match="shift_px"):
+    with pytest.raises(MocapskinError, match="shift_px"):
         Tolerance(shift_px=0.5)
 
 
@@ -244,6 +245,44 @@ def test_unreadable_file_raises_naming_it(tmp_path):
     (tmp_path / "actual" / "a.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     with pytest.raises(UnusableInput, match=r"actual/a\.png: cannot read image"):
         compare_dirs(tmp_path / "expected", tmp_path / "actual")
+
+
+def _with_size(png: bytes, width: int, height: int) -> bytes:
+    """The PNG with its IHDR width and height replaced (the chunk's CRC recomputed)."""
+    import struct
+    import zlib
+
+    body = struct.pack(">II", width, height) + png[24:29]
+    chunk = struct.pack(">I", 13) + b"IHDR" + body + struct.pack(">I", zlib.crc32(b"IHDR" + body) & 0xFFFFFFFF)
+    return png[:8] + chunk + png[33:]
+
+
+@pytest.mark.parametrize("width,height", [(100_000, 100_000), (2 ** 31 - 1, 2), (8193, 8192)])
+def test_an_image_claiming_too_many_pixels_is_refused_before_decoding(tmp_path, recwarn, width, height):
+    """A PNG header claiming 10^10 pixels is refused from its 24 first bytes, in one line (Pillow
+    warned DecompressionBombWarning on stderr, or decoded gigabytes)."""
+    write_frames(tmp_path / "expected", {"a.png": figure()})
+    (tmp_path / "actual").mkdir()
+    (tmp_path / "actual" / "a.png").write_bytes(_with_size((tmp_path / "expected" / "a.png").read_bytes(), width,
+                                                           height))
+    with pytest.raises(UnusableInput, match=rf"actual/a\.png: image of {width}x{height} pixels, more than") as info:
+        compare_dirs(tmp_path / "expected", tmp_path / "actual")
+    assert "\n" not in str(info.value)
+    assert not recwarn.list
+
+
+def test_a_decompression_bomb_in_another_format_is_refused(tmp_path, monkeypatch, recwarn):
+    """Other formats are opened by Pillow, whose decompression-bomb warning becomes the refusal
+    (here provoked by lowering Pillow's limit below a 12 x 12 BMP)."""
+    from PIL import Image
+
+    image = np.zeros((12, 12, 3), np.uint8)
+    iio.imwrite(tmp_path / "a.bmp", image)
+    iio.imwrite(tmp_path / "b.bmp", image)
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 100)
+    with pytest.raises(UnusableInput, match=r"a\.bmp: cannot read image: .*decompression bomb"):
+        compare_dirs(tmp_path / "a.bmp", tmp_path / "b.bmp")
+    assert not recwarn.list
 
 
 def test_unusable_paths(tmp_path):

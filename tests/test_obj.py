@@ -117,7 +117,7 @@ def test_new_vertices_and_normals_replace_only_the_numbers():
     np.testing.assert_allclose(again.normals, flipped, atol=5e-7)
     assert "v 0.123457 0.000000 -1.000000" in text.splitlines()
     assert other_lines(text) == other_lines(OBJ)
-    with pytest.raises(ValueError, match=r"\(5, 3\)"):
+    with pytest.raises(MocapskinError, match=r"\(5, 3\)"):
         format_obj(mesh, moved[:4])
     with pytest.raises(MocapskinError, match="not finite"):
         format_obj(mesh, np.full((5, 3), np.nan))
@@ -401,3 +401,85 @@ def test_real_glb_loads_as_one_mesh():
     assert 1.7 < height < 1.9
     assert mesh.uvs.shape == (mesh.n_vertices, 2) and mesh.normals.shape == (mesh.n_vertices, 3)
     np.testing.assert_allclose(np.linalg.norm(mesh.normals, axis=1), 1, atol=1e-5)
+
+
+# ------------------------------------------------------- bad input found by fuzzing: clean errors
+
+
+def _ply(vertices, faces: list[str]) -> bytes:
+    header = (f"ply\nformat ascii 1.0\nelement vertex {len(vertices)}\nproperty float x\nproperty float y\n"
+              f"property float z\nelement face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    return (header + "".join(f"{x} {y} {z}\n" for x, y, z in vertices) + "".join(f + "\n" for f in faces)).encode()
+
+
+@pytest.mark.parametrize("face,index", [("3 0 1 -7", "-7"), ("3 0 1 99", "99"), ("4 0 1 2 -1", "-1")])
+def test_ply_face_indices_outside_the_vertices_are_refused(tmp_path, face, index):
+    """trimesh lets a negative or too large index through (a negative one wrapped around, or the
+    mesh gained a vertex); the loader refuses it, naming the file, whatever the reader."""
+    path = tmp_path / "bad.ply"
+    path.write_bytes(_ply(np.eye(3).tolist() + [[1, 1, 1]], ["3 0 1 2", face]))
+    with pytest.raises(MocapskinError, match=rf"bad\.ply: .*vertex index {index}, expected 0\.\.3") as info:
+        load_mesh(path)
+    assert "\n" not in str(info.value)
+
+
+def test_glb_face_index_out_of_range_is_refused(tmp_path):
+    """A GLB whose index buffer names a vertex past the end (an IndexError in weight smoothing before)."""
+    import json
+    import struct
+
+    data = bytearray(trimesh.Trimesh(np.eye(3), [[0, 1, 2]], process=False).export(file_type="glb"))
+    (length,) = struct.unpack("<I", data[12:16])
+    document = json.loads(data[20:20 + length])
+    accessor = document["accessors"][document["meshes"][0]["primitives"][0]["indices"]]
+    view = document["bufferViews"][accessor["bufferView"]]
+    assert accessor["componentType"] == 5125                       # uint32 indices
+    start = 20 + length + 8 + view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    data[start + 4:start + 8] = struct.pack("<I", 7)
+    path = tmp_path / "bad.glb"
+    path.write_bytes(bytes(data))
+    with pytest.raises(MocapskinError, match=r"bad\.glb: .*vertex index 7, expected 0\.\.2"):
+        load_mesh(path)
+
+
+def test_trimesh_warnings_do_not_leak(tmp_path, recwarn):
+    """A PLY with a NaN face index made trimesh warn ("invalid value encountered in cast"): now the
+    loader refuses it in one line and nothing is printed."""
+    path = tmp_path / "nanface.ply"
+    path.write_bytes(_ply(np.eye(3).tolist(), ["3 0 1 2", "3 0 1 nan"]))
+    with pytest.raises(MocapskinError, match="nanface.ply"):
+        load_mesh(path)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+
+
+@pytest.mark.parametrize("text,line,message", [
+    ("v 1_000 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, "expected a number for vertex coordinate, got '1_000'"),
+    ("v \uff11 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, "expected a number for vertex coordinate"),
+    ("v Infinity 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", 1, "expected a finite vertex coordinate"),
+    (TRIANGLE + "f 1 2 1_0\n", 4, "expected an integer vertex index in face corner '1_0'"),
+    (TRIANGLE + "f 1 2 \uff13\n", 4, "expected an integer vertex index"),
+    (TRIANGLE + "f 1 2 " + "9" * 5000 + "\n", 4, "vertex index 9999"),
+    (TRIANGLE + "f 1 2 3\nv " + "1 " * 600_000 + "\n", 5, "line longer than 1,000,000"),
+])
+def test_obj_numbers_are_plain_decimals(text, line, message):
+    """Python's int/float syntax (1_000, full-width digits, Infinity) is not OBJ's; nor is a 5000-digit
+    index (int() refuses it: a ValueError before) or a line of over a million characters."""
+    with pytest.raises(ParseError) as info:
+        parse_obj(text, source="bad.obj")
+    assert message in info.value.message, str(info.value)
+    assert info.value.line == line and len(str(info.value)) < 300
+
+
+def test_obj_continued_lines_are_bounded():
+    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nv 0 \\\n" + "1 \\\n" * 400_000 + "0\n"
+    with pytest.raises(ParseError, match=r"bad\.obj:5: line continued"):
+        parse_obj(text, source="bad.obj")
+
+
+def test_rigged_glb_says_it_has_its_own_skin():
+    mesh = load_mesh(mesh_path("quaternius_superhero_male.glb"))
+    assert mesh.skin_joints == 65
+    assert load_mesh(mesh_path("quaternius_superhero_male_body.obj")).skin_joints == 0

@@ -343,3 +343,139 @@ def test_amc_errors_name_file_line_and_expectation(case, mutate, fragment, messa
             expected = _line_of(text, fragment)
         assert error.line == expected, str(error)
     assert "\n" not in str(error)
+
+
+# ------------------------------------------------------- bad input found by fuzzing: clean errors
+
+
+ASF_REFUSED = [
+    # (case, mutate ASF text, fragment of the offending line, message fragment)
+    ("5000-digit id", lambda t: t.replace("id 2", "id " + "9" * 5000), "id 99", "id INTEGER"),
+    ("id in other digits", lambda t: t.replace("id 2", "id \u00b2"), "id \u00b2", "id INTEGER"),
+    ("id beyond int64", lambda t: t.replace("id 2", "id " + "9" * 19), "id 99", "at most 18 digits"),
+    ("denormal length unit", lambda t: t.replace("length 1.0", "length 1e-320"), "length 1e-320", "length unit"),
+    ("zero length unit", lambda t: t.replace("length 1.0", "length 0"), "length 0", "length unit"),
+    ("absurd length unit", lambda t: t.replace("length 1.0", "length 1e300"), "length 1e300", "length unit"),
+    ("overflowing length", lambda t: t.replace("length 2\n", "length 1e309\n"), "length 1e309", "finite"),
+    ("absurd bone length", lambda t: t.replace("length 2\n", "length 1e200\n"), "begin", "bone 'A': expected a length"),
+    ("underscore number", lambda t: t.replace("length 2\n", "length 1_000\n"), "length 1_000", "expected a number"),
+    ("Python's infinity", lambda t: t.replace("length 2\n", "length Infinity\n"), "length Infinity", "finite"),
+    ("other digits", lambda t: t.replace("length 2\n", "length \uff12\n"), "length \uff12", "expected a number"),
+    ("vertical tab joins lines", lambda t: t.replace("     name B\n", "     name B\x0b"), "name B", "one word"),
+    ("form feed joins lines", lambda t: t.replace("     name C\n", "     name C\x0c"), "name C", "one word"),
+    ("line over 1 MB", lambda t: t.replace("  mass 1.0", "  mass " + "1 " * 600_000), "mass 1 1", "line longer"),
+]
+
+
+@pytest.mark.parametrize("case,mutate,fragment,message", ASF_REFUSED, ids=[c[0] for c in ASF_REFUSED])
+def test_asf_refuses_what_fuzzing_found(case, mutate, fragment, message):
+    text = mutate(ASF)
+    with pytest.raises(ParseError) as info:
+        parse_asf(text, source="bad.asf")
+    error = info.value
+    assert message in error.message, str(error)
+    lines = text.split("\n")                  # only LF ends a line: not the vertical tab or form feed
+    assert error.line == next(n for n, line in enumerate(lines, 1) if fragment in line), str(error)
+    assert "\n" not in str(error) and len(str(error)) < 300
+
+
+def test_asf_lines_end_only_at_lf_crlf_and_cr():
+    """A vertical tab, form feed, U+2028 or U+0085 inside a line is white space, not a line end: the
+    line numbers after them stay those of an editor (str.splitlines would shift them)."""
+    for separator in ("\x0b", "\x0c", "\u2028", "\x85", "\x1c"):
+        text = ASF.replace("# a test skeleton", f"# a test{separator}skeleton").replace("name C", "name C C")
+        with pytest.raises(ParseError) as info:
+            parse_asf(text, source="bad.asf")
+        assert info.value.line == _line_of(ASF, "name C"), (repr(separator), str(info.value))
+    for eol in ("\r\n", "\r"):
+        sk = parse_asf(ASF.replace("\n", eol))
+        assert sk.names == ("root", "A", "B", "C")
+
+
+def test_asf_white_space_inside_lines():
+    """Tabs, vertical tabs and form feeds separate words; other Unicode white space does not."""
+    sk = parse_asf(ASF.replace("     name C", "\t\x0bname\x0cC"))
+    assert sk.names[-1] == "C"
+    with pytest.raises(ParseError, match="unknown bone entry"):
+        parse_asf(ASF.replace("     name C", "     name\u00a0C"))
+
+
+def test_asf_rest_pose_is_finite_or_refused():
+    """Bone lengths that are finite one by one but whose sums overflow are refused, not NaN joints."""
+    many = ASF.replace("length 2\n", "length 9e11\n").replace("length 1\n", "length 9e11\n")
+    sk = parse_asf(many, length_unit="asf")
+    world, ends = bind_pose(sk)
+    assert np.isfinite(world).all() and np.isfinite(ends).all()
+    for unit in ("1e-7", "2e6", "-1", "nan"):
+        with pytest.raises(ParseError):
+            parse_asf(ASF.replace("length 1.0", f"length {unit}"))
+
+
+AMC_REFUSED = [
+    ("underscore number", lambda t: t.replace("B 90", "B 1_000"), "B 1_000", "expected a number"),
+    ("underscore number, Python scanner", lambda t: "# \u00e9\n" + t.replace("B 90", "B 1_000"), "B 1_000",
+     "expected a number"),
+    ("other digits", lambda t: t.replace("B 90", "B \uff19\uff10"), "B \uff19", "expected a number"),
+    ("hexadecimal", lambda t: t.replace("B 90", "B 0x10"), "B 0x10", "expected a number"),
+    ("Python's infinity", lambda t: t.replace("B 90", "B infinity"), "B infinity", "finite"),
+    ("overflowing number", lambda t: t.replace("B 90", "B 1e309"), "B 1e309", "finite"),
+    ("degrees and radians", lambda t: t.replace(":DEGREES\n", ":DEGREES\n:RADIANS\n"), ":RADIANS", "one angle unit"),
+    ("radians and degrees", lambda t: t.replace(":DEGREES\n", ":RADIANS\n:DEGREES\n"), "last::DEGREES",
+     "one angle unit"),
+    ("superscript frame number", lambda t: t.replace("\n2\n", "\n\u00b2\n"), "\u00b2", "not in the skeleton"),
+    ("superscript first frame", lambda t: t.replace(":DEGREES\n1\n", ":DEGREES\n\u00b2\n"), "\u00b2",
+     "frame number before"),
+    ("5000-digit frame number", lambda t: t.replace("\n2\n", "\n" + "9" * 5000 + "\n"), "9999",
+     "at most 18 digits"),
+    ("absurd root translation", lambda t: t.replace("root 1 2 3 0 90 0", "root 1 2 3e300 0 90 0"), "3e300",
+     "expected a root TZ below"),
+    ("vertical tab joins lines", lambda t: t.replace("A 90\n", "A 90\x0b"), "A 90", "expects 1 values, got 3"),
+    ("line over 1 MB", lambda t: t.replace("A 90", "A " + "9 " * 600_000), "A 9 9", "line longer"),
+]
+
+
+@pytest.mark.parametrize("case,mutate,fragment,message", AMC_REFUSED, ids=[c[0] for c in AMC_REFUSED])
+def test_amc_refuses_what_fuzzing_found(case, mutate, fragment, message):
+    sk = parse_asf(ASF)
+    text = mutate(AMC)
+    with pytest.raises(ParseError) as info:
+        parse_amc(text, sk, source="bad.amc")
+    error = info.value
+    assert message in error.message, str(error)
+    lines = text.split("\n")
+    if fragment.startswith("last:"):
+        expected = max(n for n, line in enumerate(lines, 1) if fragment[5:] in line)
+    else:
+        expected = next(n for n, line in enumerate(lines, 1) if fragment in line)
+    assert error.line == expected, str(error)
+    assert "\n" not in str(error) and len(str(error)) < 300
+
+
+@pytest.mark.parametrize("token,value", [("90", 90.0), ("+.5", 0.5), ("5.", 5.0), ("-0", -0.0), ("1e1", 10.0),
+                                         ("1E+01", 10.0), ("0.000001e7", 10.0), ("00090", 90.0)])
+def test_amc_numbers_in_both_scanners(token, value):
+    """The compiled scanner (ASCII files) and the Python one (here forced by a non-ASCII comment)
+    accept the same plain decimal syntax and read the same values."""
+    sk = parse_asf(ASF, length_unit="asf")
+    fast = parse_amc(AMC.replace("B 90", f"B {token}"), sk)
+    slow = parse_amc("# caf\u00e9\n" + AMC.replace("B 90", f"B {token}"), sk)
+    assert np.degrees(fast.angles[0, 2, 0]) == pytest.approx(value)
+    np.testing.assert_array_equal(fast.angles, slow.angles)
+
+
+def test_a_huge_line_is_refused_without_building_tokens():
+    """A 20 MB one-line file is refused by its length, before it is split into words (a 200 MB
+    line used to take 4-5 GB)."""
+    import tracemalloc
+
+    text = ASF.replace("  mass 1.0", "  mass " + "1 " * 10_000_000)
+    tracemalloc.start()
+    try:
+        with pytest.raises(ParseError, match="line longer than 1,000,000 characters"):
+            parse_asf(text, source="huge.asf")
+        with pytest.raises(ParseError, match="huge.amc:4: line longer"):
+            parse_amc(AMC.replace("1\nroot", "1 " * 10_000_000 + "\nroot"), parse_asf(ASF), source="huge.amc")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 3 * len(text), f"peak {peak / 1e6:.0f} MB for a {len(text) / 1e6:.0f} MB text"

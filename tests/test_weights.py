@@ -8,6 +8,7 @@ the largest weight jump across a mesh edge is 0.57 without smoothing and 0.39 wi
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cache, lru_cache
 
 import numpy as np
@@ -21,6 +22,7 @@ from skinning.asfamc import load_asf
 from skinning.bind import bind
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import load_mesh
+from skinning.exchange.weights import load_weights, save_weights
 from skinning.geometry import triangulate, unique_edges
 from skinning.kinematics import bone_ends
 from skinning.types import SkinWeights
@@ -315,8 +317,8 @@ def test_save_then_load_round_trips(tmp_path):
     for binding in (sample_binding(), sample_binding("nearest", 0), sample_binding("projection", 2, 8)):
         w = binding.weights
         path = tmp_path / "w.npz"
-        W.save_weights(path, w)
-        loaded = W.load_weights(path, skeleton.names, mesh.n_vertices)
+        save_weights(path, w)
+        loaded = load_weights(path, skeleton.names, mesh.n_vertices)
         assert loaded.joint_names == skeleton.names and loaded.joints.shape == w.joints.shape
         positive = w.weights > 0
         np.testing.assert_array_equal(loaded.joints[positive], w.joints[positive])
@@ -333,22 +335,22 @@ def test_recorded_bone_lengths_are_checked_by_name(tmp_path):
     metres = w.bone_metres
     assert metres is not None and metres.shape == (skeleton.n_joints,)
     path = tmp_path / "w.npz"
-    W.save_weights(path, w)
-    loaded = W.load_weights(path, skeleton.names, mesh.n_vertices, metres)
+    save_weights(path, w)
+    loaded = load_weights(path, skeleton.names, mesh.n_vertices, metres)
     np.testing.assert_array_equal(loaded.bone_metres, metres)
     arm = skeleton.index("lhumerus")
     other = metres.copy()
     other[arm] *= 0.8
     with pytest.raises(MocapskinError, match="lhumerus.*--limbs"):
-        W.load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=("lhumerus",))
+        load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=("lhumerus",))
     with pytest.raises(MocapskinError, match="lhumerus.*another skeleton"):
-        W.load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=())
+        load_weights(path, skeleton.names, mesh.n_vertices, other, refitted=())
     # The file in another joint order: mapped by name, the same check.
     order = np.random.default_rng(1).permutation(skeleton.n_joints)
     inverse = np.argsort(order)
     np.savez(tmp_path / "p.npz", joint_names=np.asarray(skeleton.names)[order], influence_joints=inverse[w.joints],
              influence_weights=w.weights, bone_metres=metres[order])
-    shuffled = W.load_weights(tmp_path / "p.npz", skeleton.names, mesh.n_vertices, metres)
+    shuffled = load_weights(tmp_path / "p.npz", skeleton.names, mesh.n_vertices, metres)
     np.testing.assert_array_equal(shuffled.bone_metres, metres)
     np.testing.assert_array_equal(shuffled.joints, w.joints)
 
@@ -357,8 +359,8 @@ def test_save_then_load_round_trips_exactly(tmp_path):
     skeleton, mesh, _, _ = sample()
     for binding in (sample_binding(), sample_binding("nearest", 0)):
         path = tmp_path / "w.npz"
-        W.save_weights(path, binding.weights)
-        loaded = W.load_weights(path, skeleton.names, mesh.n_vertices)
+        save_weights(path, binding.weights)
+        loaded = load_weights(path, skeleton.names, mesh.n_vertices)
         np.testing.assert_array_equal(loaded.weights, binding.weights.weights)
         np.testing.assert_array_equal(loaded.joints, binding.weights.joints)
 
@@ -372,7 +374,7 @@ def test_weight_file_in_another_joint_order_loads_the_same(tmp_path):
     path = tmp_path / "permuted.npz"
     np.savez(path, joint_names=np.asarray(skeleton.names, dtype=str)[order],
              influence_joints=file_index[w.joints], influence_weights=w.weights)
-    loaded = W.load_weights(path, skeleton.names, mesh.n_vertices)
+    loaded = load_weights(path, skeleton.names, mesh.n_vertices)
     assert loaded.joint_names == skeleton.names
     np.testing.assert_allclose(W.dense_weights(loaded), W.dense_weights(w), rtol=0, atol=1e-15)
 
@@ -389,7 +391,7 @@ def write_file(path, names=None, joints=None, weights=None, drop=()):
 
 def load(path):
     skeleton, mesh, _, _ = sample()
-    return W.load_weights(path, skeleton.names, mesh.n_vertices)
+    return load_weights(path, skeleton.names, mesh.n_vertices)
 
 
 def test_weight_file_for_another_mesh_names_both_counts(tmp_path):
@@ -402,7 +404,7 @@ def test_weight_file_for_another_mesh_names_both_counts(tmp_path):
 def test_weight_file_with_unknown_joints(tmp_path):
     names = list(sample()[0].names)
     names[3], names[5] = "knee", "elbow"
-    with pytest.raises(MocapskinError, match="joints not in the skeleton: knee, elbow"):
+    with pytest.raises(MocapskinError, match="joints not in the skeleton: 'knee', 'elbow'"):
         load(write_file(tmp_path / "w.npz", names=names))
 
 
@@ -520,3 +522,143 @@ def test_coincident_vertices_of_a_gltf_seam_get_the_same_weights():
                                 triangulate(mesh.face_offsets, mesh.face_vertices), 2)
     spread = np.abs(W.dense_weights(unpooled)[copies] - W.dense_weights(unpooled)[first[inverse[copies]]]).sum(1)
     assert spread.max() > 0.5
+
+
+# ------------------------------------------------------- bad input found by fuzzing: clean errors
+
+
+def _npy_with_header(shape, descr="<f8") -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buffer, {"descr": descr, "fortran_order": False, "shape": shape})
+    return buffer.getvalue() + b"\0" * 64
+
+
+def _archive(path, members: dict):
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, value in members.items():
+            if isinstance(value, bytes):
+                archive.writestr(name + ".npy", value)
+            else:
+                buffer = io.BytesIO()
+                np.save(buffer, value, allow_pickle=False)
+                archive.writestr(name + ".npy", buffer.getvalue())
+    return path
+
+
+@pytest.mark.parametrize("key,shape,message", [
+    ("influence_weights", (900000000, 4), r"must both be \(V, K\)"),
+    ("influence_joints", (900000000, 4), r"must both be \(V, K\)"),
+    ("influence_weights", (16478, 900000000), r"must both be \(V, K\)"),
+    ("joint_names", (2 ** 40,), "joint names; the skeleton has 31"),
+])
+def test_a_header_claiming_a_huge_array_is_refused_before_reading(tmp_path, key, shape, message):
+    """The shape in the .npy header is checked against the mesh before anything is allocated (a
+    header claiming (900000000, 4) used to end in numpy's MemoryError)."""
+    import tracemalloc
+
+    w = sample_binding().weights
+    members = {"joint_names": np.asarray(sample()[0].names), "influence_joints": w.joints,
+               "influence_weights": w.weights}
+    members[key] = _npy_with_header(shape, {"joint_names": "<U8", "influence_joints": "<i8"}.get(key, "<f8"))
+    path = _archive(tmp_path / "huge.npz", members)
+    tracemalloc.start()
+    try:
+        with pytest.raises(MocapskinError, match=message) as info:
+            load(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    assert peak < 20e6
+
+
+@pytest.mark.parametrize("case,members,message", [
+    ("2-D joint names", lambda names, j, w: {"joint_names": np.asarray(names).reshape(-1, 1)},
+     "joint_names must be a 1-D array of strings"),
+    ("numeric joint names", lambda names, j, w: {"joint_names": np.arange(len(names))},
+     "joint_names must be a 1-D array of strings"),
+    ("complex weights", lambda names, j, w: {"influence_weights": w.astype(np.complex128)},
+     "influence_weights must hold numbers"),
+    ("float joints", lambda names, j, w: {"influence_joints": j.astype(np.float64)},
+     "influence_joints must hold integers"),
+    ("one influence column too many", lambda names, j, w: {"influence_joints": np.hstack([j, j[:, :1]])},
+     r"must both be \(V, K\)"),
+    ("a repeated joint name", lambda names, j, w: {"joint_names": np.asarray(names[:-1] + names[:1])},
+     "'root' is named twice"),
+    ("a joint name with a newline", lambda names, j, w: {"joint_names": np.asarray(names[:-1] + ("a\nb",))},
+     r"joints not in the skeleton: 'a\\nb'"),
+    ("too many influences", lambda names, j, w: {"influence_joints": np.zeros((len(j), 65), np.int64),
+                                                 "influence_weights": np.ones((len(j), 65))},
+     "65 influences per vertex"),
+    ("huge weights", lambda names, j, w: {"influence_weights": np.full(w.shape, 1e308)}, None),
+    ("bone_metres of another length", lambda names, j, w: {"bone_metres": np.ones(3)},
+     "bone_metres must be 31 numbers"),
+])
+def test_malformed_weight_arrays_give_one_line(tmp_path, recwarn, case, members, message):
+    skeleton, mesh, _, _ = sample()
+    w = sample_binding().weights
+    arrays = {"joint_names": np.asarray(skeleton.names), "influence_joints": w.joints,
+              "influence_weights": w.weights}
+    arrays.update(members(skeleton.names, w.joints, w.weights))
+    path = _archive(tmp_path / "bad.npz", arrays)
+    if message is None:                                   # accepted: renormalised without overflow
+        loaded = load(path)
+        np.testing.assert_allclose(loaded.weights.sum(1), 1.0, atol=1e-12)
+    else:
+        with pytest.raises(MocapskinError, match=message) as info:
+            load(path)
+        assert str(info.value).startswith(str(path)) and "\n" not in str(info.value), str(info.value)
+    assert not [w for w in recwarn if not issubclass(w.category, (DeprecationWarning, ResourceWarning))]
+
+
+def test_pickled_arrays_are_not_unpickled(tmp_path):
+    import io
+    import zipfile
+
+    buffer = io.BytesIO()
+    np.save(buffer, np.array(["root", None], dtype=object), allow_pickle=True)
+    path = tmp_path / "pickle.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("joint_names.npy", buffer.getvalue())
+        archive.writestr("influence_joints.npy", b"")
+        archive.writestr("influence_weights.npy", b"")
+    with pytest.raises(MocapskinError, match="pickle.npz: "):
+        load(path)
+
+
+def test_bind_errors_name_the_mesh():
+    """Errors about the mesh and the bones fitted to it name the mesh's file."""
+    skeleton, mesh, _, _ = sample()
+    far = replace(mesh, vertices=mesh.vertices * 1e300, source="far.obj")
+    with pytest.raises(MocapskinError, match="^far.obj: ") as info:
+        bind(skeleton, far)
+    assert "\n" not in str(info.value)
+    flat = replace(mesh, vertices=mesh.vertices * [1, 0, 1], source="flat.obj")
+    with pytest.raises(MocapskinError, match="^flat.obj: "):
+        bind(skeleton, flat, up="y")
+    tiny = replace(mesh, vertices=mesh.vertices, source="tiny.obj")
+    with pytest.raises(MocapskinError, match="^tiny.obj: no bone of the bind pose has a length"):
+        bind(skeleton, tiny, align="none", scale=1e-300)
+    with pytest.raises(MocapskinError, match="^x.obj: the bind pose's bones are not finite"):
+        W.bone_segments(np.full((2, 3), np.inf), np.zeros((2, 3)), "x.obj")
+    broken = replace(mesh, face_vertices=mesh.face_vertices + 1, source="broken.glb")
+    with pytest.raises(MocapskinError, match="^broken.glb: face .* names vertex index 16478"):
+        bind(skeleton, broken)
+
+
+def test_a_mesh_with_its_own_skin_binds_with_a_warning():
+    """A rigged glTF (65 joints) is weighted by mocapskin; the binding says its skin is not used."""
+    from conftest import MESHES, cmu_path
+
+    path = MESHES / "quaternius_superhero_male.glb"
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    binding = bind(load_asf(cmu_path("09.asf")), load_mesh(path), smooth=0)
+    assert binding.warnings == (f"{path}: its own skin (65 joints) is not used; weights are computed",)
+    _, mesh, _, _ = sample()
+    assert sample_binding().warnings == () and mesh.skin_joints == 0

@@ -5,18 +5,29 @@ order and count and faces of any size. PLY, OFF, STL, GLB and glTF go through tr
 ``process=False, maintain_order=True``, so vertices are neither merged nor reordered. A scene
 (GLB / glTF) becomes one mesh: every mesh instance moved by its scene-graph transform, in the
 graph's node order, with its texture coordinates and vertex normals when every instance has
-them.
+them. A glTF's own skin (``skins``) is not read; ``Mesh.skin_joints`` says it was there.
+
+Whatever the reader, :func:`load_mesh` checks the result (:func:`check_mesh`): finite vertices
+below :data:`MAX_COORDINATE`, faces of at least 3 corners whose indices name vertices of the file (a reader that let a
+negative or too large index through would otherwise fail later, or quietly add a vertex).
 """
 
 from __future__ import annotations
 
+import json
 import os
+import struct
+import warnings
 
 import numpy as np
 
 from skinning.errors import MocapskinError
 from skinning.exchange.obj import read_obj
 from skinning.types import Mesh
+
+#: Vertex coordinates at or above this are refused: the OBJ writer's fixed point cannot write them,
+#: and skinned frames (float32) of a mesh that size overflow once moved and scaled.
+MAX_COORDINATE = 1e12
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
@@ -29,9 +40,71 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     extension = os.path.splitext(path)[1].lower()
     reader = READERS.get(extension)
     if reader is None:
-        raise MocapskinError(f"{path}: unknown mesh format {extension or '(no extension)'!s}; "
+        raise MocapskinError(f"{path}: unknown mesh format {extension or '(no extension)'!r}; "
                              f"expected one of {' '.join(READERS)}")
-    return reader(path)
+    mesh = reader(path)
+    check_mesh(mesh)
+    return mesh
+
+
+def check_mesh(mesh: Mesh) -> None:
+    """Raise MocapskinError naming ``mesh.source`` unless the mesh is well formed: (V, 3) finite
+    vertices below MAX_COORDINATE, V >= 1, CSR faces of at least 3 corners each, every corner index in 0..V-1 (and
+    the uv / normal indices in range or -1)."""
+    where = mesh.source
+    v = np.asarray(mesh.vertices)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+        raise MocapskinError(f"{where}: expected (V, 3) vertices, got shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise MocapskinError(f"{where}: vertex coordinates are not all finite (NaN or inf)")
+    if not (np.abs(v) < MAX_COORDINATE).all():
+        row = int(np.flatnonzero(~(np.abs(v) < MAX_COORDINATE).all(axis=1))[0])
+        raise MocapskinError(f"{where}: vertex {row} has a coordinate of {MAX_COORDINATE:g} or more "
+                             f"({np.abs(v[row]).max():.3g}): not a mesh mocapskin can skin")
+    offsets, corners = np.asarray(mesh.face_offsets), np.asarray(mesh.face_vertices)
+    if (offsets.ndim != 1 or offsets.shape[0] < 2 or offsets[0] != 0 or offsets[-1] != corners.shape[0]
+            or corners.ndim != 1):
+        raise MocapskinError(f"{where}: malformed face table")
+    sizes = np.diff(offsets)
+    if (sizes < 3).any():
+        face = int(np.flatnonzero(sizes < 3)[0])
+        raise MocapskinError(f"{where}: face {face} has {int(sizes[face])} corners, expected at least 3")
+    n = v.shape[0]
+    bad = (corners < 0) | (corners >= n)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        face = int(np.searchsorted(offsets, k, side="right") - 1)
+        raise MocapskinError(f"{where}: face {face} names vertex index {int(corners[k])}, "
+                             f"expected 0..{n - 1} (the file has {n} vertices)")
+    for what, values, index in (("texture coordinate", mesh.uvs, mesh.face_uvs),
+                                ("normal", mesh.normals, mesh.face_normals)):
+        if values is None or index is None:
+            continue
+        index = np.asarray(index)
+        if index.shape != corners.shape or ((index < -1) | (index >= len(values))).any():
+            raise MocapskinError(f"{where}: {what} indices out of range (the file has {len(values)})")
+        if not np.isfinite(values).all():
+            raise MocapskinError(f"{where}: {what}s are not all finite (NaN or inf)")
+
+
+def gltf_skin_joints(path: str) -> int:
+    """Joints of the skins a glTF / GLB file declares (0 when none, or when its JSON cannot be
+    read: trimesh then says what is wrong with the file)."""
+    try:
+        with open(path, "rb") as handle:
+            if path.lower().endswith(".glb"):
+                header = handle.read(20)
+                if len(header) < 20 or header[:4] != b"glTF" or header[16:20] != b"JSON":
+                    return 0
+                (length,) = struct.unpack("<I", header[12:16])
+                document = json.loads(handle.read(min(length, 64 << 20)))
+            else:
+                document = json.loads(handle.read(64 << 20))
+        skins = document.get("skins") or [] if isinstance(document, dict) else []
+        return len({joint for skin in skins if isinstance(skin, dict)
+                    for joint in skin.get("joints", []) if isinstance(joint, int)})
+    except (OSError, ValueError, RecursionError):
+        return 0
 
 
 def read_trimesh(path: str) -> Mesh:
@@ -41,9 +114,13 @@ def read_trimesh(path: str) -> Mesh:
     if not os.path.isfile(path):
         raise MocapskinError(f"{path}: cannot read mesh: no such file")
     try:
-        scene = trimesh.load_scene(path, process=False, maintain_order=True)
+        # trimesh's readers cast and divide whatever the file holds (NaN face indices, zero-length
+        # normals): their numpy warnings are not the user's business, the checks below are.
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scene = trimesh.load_scene(path, process=False, maintain_order=True)
     except Exception as error:  # trimesh raises many types (ValueError, KeyError, struct.error, ...)
-        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0][:200]
         raise MocapskinError(f"{path}: cannot read mesh: {reason}") from None
 
     parts = []
@@ -59,18 +136,29 @@ def read_trimesh(path: str) -> Mesh:
     offset = 0
     for transform, geometry in parts:
         rest = np.asarray(geometry.vertices, dtype=np.float64)
-        vertices.append(rest @ transform[:3, :3].T + transform[:3, 3])
-        faces.append(np.asarray(geometry.faces, dtype=np.int64) + offset)
+        if not np.isfinite(transform).all():
+            raise MocapskinError(f"{path}: a scene node's transform is not finite")
+        with np.errstate(all="ignore"):
+            vertices.append(rest @ transform[:3, :3].T + transform[:3, 3])
+        own = np.asarray(geometry.faces, dtype=np.int64)
+        if own.size and (own.min() < 0 or own.max() >= rest.shape[0]):
+            bad = int(own[(own < 0) | (own >= rest.shape[0])][0])
+            raise MocapskinError(f"{path}: a face names vertex index {bad}, expected 0..{rest.shape[0] - 1}")
+        faces.append(own + offset)
         offset += rest.shape[0]
         uv = getattr(geometry.visual, "uv", None)
         uvs.append(None if uv is None or len(uv) != rest.shape[0] else np.asarray(uv, dtype=np.float64))
         # Only normals the file stored: reading geometry.vertex_normals would compute them.
         stored = geometry._cache.cache.get("vertex_normals")
         if stored is not None and len(stored) == rest.shape[0]:
-            normal_from_rest = np.linalg.inv(transform[:3, :3]).T
-            moved = np.asarray(stored, dtype=np.float64) @ normal_from_rest.T
-            length = np.linalg.norm(moved, axis=1, keepdims=True)
-            normals.append(np.divide(moved, length, out=np.zeros_like(moved), where=length > 0))
+            with np.errstate(all="ignore"):
+                try:
+                    normal_from_rest = np.linalg.inv(transform[:3, :3]).T
+                except np.linalg.LinAlgError:            # a singular node transform: no normals
+                    normal_from_rest = np.full((3, 3), np.nan)
+                moved = np.asarray(stored, dtype=np.float64) @ normal_from_rest.T
+                length = np.linalg.norm(moved, axis=1, keepdims=True)
+                normals.append(np.divide(moved, length, out=np.zeros_like(moved), where=length > 0))
         else:
             normals.append(None)
 
@@ -91,6 +179,7 @@ def read_trimesh(path: str) -> Mesh:
         normals=normals,
         face_normals=None if normals is None else face_vertices.copy(),
         source=path,
+        skin_joints=gltf_skin_joints(path) if path.lower().endswith((".glb", ".gltf")) else 0,
     )
 
 

@@ -4,7 +4,9 @@ Unlike trimesh, the reader never splits vertices at UV seams, merges them or dro
 ``v`` line i is vertex i. It reads faces of any size (``f v``, ``f v/vt``, ``f v//vn``,
 ``f v/vt/vn``, negative relative indices, forms mixed freely), ``vt`` (u v, a third w
 ignored), ``vn``, ``v`` lines with extra values (``x y z w``, ``x y z r g b``: x y z kept), ``#``
-comments (also after data), a trailing backslash continuing any line, CRLF or LF.
+comments (also after data), a trailing backslash continuing any line, CRLF, CR or LF; numbers
+in plain decimal syntax (``-1.5``, ``2e-3``: not ``1_000`` or ``nan``), lines of at most
+:data:`~skinning.exchange.text.MAX_LINE` characters.
 ``o g s mtllib usemtl l`` and every other line are kept verbatim in ``Mesh.obj_segments``, so
 :func:`format_obj` re-emits the file with only the ``v`` / ``vn`` numbers changed.
 
@@ -31,7 +33,16 @@ import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.atomic import atomic_open
-from skinning.exchange.text import DECIMALS, format_rows, read_text
+from skinning.exchange.text import (
+    DECIMALS,
+    MAX_LINE,
+    check_line_lengths,
+    clip,
+    format_rows,
+    plain_numbers,
+    quote,
+    read_text,
+)
 from skinning.types import Mesh
 
 #: How :func:`format_obj` writes a coordinate: fixed point with this many decimals.
@@ -61,12 +72,13 @@ def parse_obj(text: str, source: str = "<obj>") -> Mesh:
     """
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
+    check_line_lengths(text, source)
     physical = text.split("\n")
     final_newline = physical[-1] == ""
     if final_newline:
         physical.pop()
     if "\\" in text:
-        logical, first_line = _join_continuations(physical)
+        logical, first_line = _join_continuations(physical, source)
     else:
         logical, first_line = physical, None
 
@@ -171,9 +183,9 @@ def _lines(logical: list, first_line: list | None) -> np.ndarray:
     return logical + 1 if first_line is None else np.asarray(first_line, dtype=np.int64)[logical] + 1
 
 
-def _join_continuations(physical: list) -> tuple[list, list]:
+def _join_continuations(physical: list, source: str = "<obj>") -> tuple[list, list]:
     """Logical lines (a trailing backslash joins the next line) and the 0-based physical line
-    where each starts."""
+    where each starts; a logical line over MAX_LINE characters is a ParseError."""
     logical, first_line = [], []
     pending, start = None, 0
     for i, line in enumerate(physical):
@@ -182,6 +194,8 @@ def _join_continuations(physical: list) -> tuple[list, list]:
             pending = line
         else:
             pending = pending + " " + line
+            if len(pending) > MAX_LINE:
+                raise ParseError(source, start + 1, f"line continued ('\\') past {MAX_LINE:,} characters")
         stripped = pending.rstrip()
         if stripped.endswith("\\"):
             pending = stripped[:-1]
@@ -201,6 +215,8 @@ def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what
     try:
         values = np.array(tokens, dtype=np.float64)
     except ValueError:
+        values = None
+    if values is None or not plain_numbers(tokens):
         _raise_first_non_number(tokens, counts, lines, what, source)
     counts = np.asarray(counts, dtype=np.int64)
     n = counts.shape[0]
@@ -219,16 +235,21 @@ def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what
     return table
 
 
+_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+_PLAIN_INTEGER = re.compile(r"[+-]?[0-9]+\Z")
+
+
 def _raise_first_non_number(tokens: list, counts: list, lines: np.ndarray, what: str, source: str):
+    """Raise ParseError at the first token that is not a plain decimal number."""
     position = 0
     for count, lineno in zip(counts, lines):
         for token in tokens[position:position + count]:
-            try:
-                float(token)
-            except ValueError:
-                raise ParseError(source, int(lineno), f"expected a number for {what}, got {token!r}") from None
+            if not _PLAIN_NUMBER.match(token):
+                if token.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+                    raise ParseError(source, int(lineno), f"expected a finite {what}, got {quote(token)}")
+                raise ParseError(source, int(lineno), f"expected a number for {what}, got {quote(token)}")
         position += count
-    raise AssertionError("unreachable: numpy rejected a token that float() accepts")
+    raise ParseError(source, None, f"expected numbers for {what}")  # not reached: numpy reads plain numbers
 
 
 def _corner_indices(corners: list, sizes: np.ndarray, face_lines: np.ndarray, defined_before: tuple,
@@ -250,7 +271,7 @@ def _corner_indices(corners: list, sizes: np.ndarray, face_lines: np.ndarray, de
     if slashes.max(initial=0) > 2:
         bad = int(np.flatnonzero(slashes > 2)[0])
         raise ParseError(source, int(corner_lines[bad]),
-                         f"expected a face corner v, v/vt, v//vn or v/vt/vn, got {corners[bad]!r}")
+                         f"expected a face corner v, v/vt, v//vn or v/vt/vn, got {quote(corners[bad])}")
     uniform = slashes[0] if (slashes == slashes[0]).all() else None
     starts = np.arange(n) + np.cumsum(slashes) - slashes  # token position of each corner's v
     results = []
@@ -283,26 +304,29 @@ def _corner_indices(corners: list, sizes: np.ndarray, face_lines: np.ndarray, de
 
 def _resolve(texts: list, rows: np.ndarray, corners: list, corner_lines: np.ndarray, before: np.ndarray,
              total: int, what: str, source: str) -> np.ndarray:
-    """1-based or negative (relative) index texts -> 0-based indices, range-checked."""
+    """1-based or negative (relative) index texts -> 0-based indices, range-checked; only plain
+    integers (``12``, ``-3``: not ``1_2``)."""
     try:
-        index = np.array(texts, dtype=np.int64)
+        index = np.array(texts, dtype=np.int64) if plain_numbers(texts) else None
     except (ValueError, OverflowError):
+        index = None
+    if index is None:
         index = np.zeros(len(texts), dtype=np.int64)
         for k, text in enumerate(texts):
-            try:
-                value = int(text)
-            except ValueError:
+            if not _PLAIN_INTEGER.match(text):
                 row = int(rows[k])
                 raise ParseError(source, int(corner_lines[row]),
-                                 f"expected an integer {what} index in face corner {corners[row]!r}, "
-                                 f"got {text!r}") from None
-            index[k] = value if abs(value) <= total else total + 1  # beyond int64: out of range anyway
+                                 f"expected an integer {what} index in face corner {quote(corners[row])}, "
+                                 f"got {quote(text)}")
+            # beyond int64 (or int()'s digit limit): out of range anyway
+            value = int(text) if len(text) <= 18 else total + 1
+            index[k] = value if abs(value) <= total else total + 1
     resolved = np.where(index > 0, index - 1, before + index)
     bad = (index == 0) | (index > total) | (resolved < 0)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         row = int(rows[k])
-        shown = corners[row].split("/")[{"vertex": 0, "texture": 1, "normal": 2}[what]]
+        shown = clip(corners[row].split("/")[{"vertex": 0, "texture": 1, "normal": 2}[what]])
         keyword = {"vertex": "v", "texture": "vt", "normal": "vn"}[what]
         if total == 0:
             expected = f"the file has no '{keyword}' lines"
@@ -312,7 +336,7 @@ def _resolve(texts: list, rows: np.ndarray, corners: list, corner_lines: np.ndar
                 expected += f" or -{before[k]}..-1 (relative to the {before[k]} '{keyword}' lines above)"
         zero = " (OBJ indices start at 1)" if index[k] == 0 else ""
         raise ParseError(source, int(corner_lines[row]),
-                         f"{what} index {shown} out of range{zero} in face corner {corners[row]!r}: {expected}")
+                         f"{what} index {shown} out of range{zero} in face corner {quote(corners[row])}: {expected}")
     return resolved
 
 
@@ -371,7 +395,7 @@ def format_obj(mesh: Mesh, vertices: np.ndarray | None = None, normals: np.ndarr
     elif mesh.normals is not None:
         normals = _rows(normals, mesh.normals.shape[0], "normals")
     elif mesh.obj_segments is not None:
-        raise ValueError(f"{mesh.source}: the OBJ has no 'vn' lines; new normals have no place in it")
+        raise MocapskinError(f"{mesh.source}: the OBJ has no 'vn' lines; new normals have no place in it")
     else:
         normals = _rows(normals, mesh.n_vertices, "per-vertex normals")
         face_normals = mesh.face_vertices
@@ -401,7 +425,7 @@ def format_obj(mesh: Mesh, vertices: np.ndarray | None = None, normals: np.ndarr
 def _rows(values, n: int, what: str) -> np.ndarray:
     values = np.asarray(values, dtype=np.float64)
     if values.shape != (n, 3):
-        raise ValueError(f"expected {what} of shape ({n}, 3), got {values.shape}")
+        raise MocapskinError(f"expected {what} of shape ({n}, 3), got {values.shape}")
     if not np.isfinite(values).all():
         row = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
         raise MocapskinError(f"cannot write OBJ: {what} row {row} is not finite ({values[row].tolist()})")

@@ -14,10 +14,17 @@ import os
 import numpy as np
 from numba import njit
 
-from skinning.errors import ParseError
+from skinning.errors import MocapskinError, ParseError
 
 #: Digits after the decimal point.
 DECIMALS = 6
+#: Longest line (characters, without the newline) the text readers accept: real ASF, AMC and OBJ
+#: lines are under 200 characters; a longer one is not such a file, and splitting it into tokens
+#: would take some 25 bytes of memory per character.
+MAX_LINE = 1_000_000
+#: The characters of a plain decimal number (``-1.5``, ``2e-3``): with only these, Python's
+#: ``float()`` grammar is the formats' (no ``1_000``, ``inf``, ``nan``, non-ASCII digits).
+NUMBER_CHARS = b"0123456789+-.eE"
 
 
 @njit(cache=True, nogil=True)
@@ -62,9 +69,9 @@ def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIM
     """
     values = np.ascontiguousarray(values, dtype=np.float64)
     if values.ndim != 2:
-        raise ValueError(f"expected (n, k) values, got shape {values.shape}")
-    if values.size and np.abs(values).max() >= 1e12:
-        raise ValueError("values of 1e12 or more do not fit the fixed-point formatter")
+        raise MocapskinError(f"expected (n, k) values to format, got shape {values.shape}")
+    if values.size and not np.abs(values).max() < 1e12:
+        raise MocapskinError("values of 1e12 or more (or not finite) do not fit the fixed-point formatter")
     n, k = values.shape
     out = np.empty(n * (len(prefix) + k * (decimals + 16) + 1), dtype=np.uint8)
     size = _format(values, np.frombuffer(prefix, dtype=np.uint8), decimals, out)
@@ -78,3 +85,34 @@ def read_text(path: str | os.PathLike) -> str:
             return fh.read()
     except OSError as error:
         raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
+
+
+def check_line_lengths(text: str, source: str, limit: int = MAX_LINE) -> None:
+    """Raise ParseError naming the first line of ``text`` (LF-separated) longer than ``limit``
+    characters; a few ``rfind`` calls per ``limit`` characters, so it costs nothing on real files."""
+    if len(text) <= limit:
+        return
+    pos = 0
+    while len(text) - pos > limit:
+        newline = text.rfind("\n", pos, pos + limit + 1)   # the line starting at pos ends by pos + limit
+        if newline < 0:
+            raise ParseError(source, text.count("\n", 0, pos) + 1,
+                             f"line longer than {limit:,} characters (not a text file of this format?)")
+        pos = newline + 1
+
+
+def plain_numbers(tokens) -> bool:
+    """True when every token (str) is written with :data:`NUMBER_CHARS` only (ASCII, no ``_``)."""
+    joined = "".join(tokens)
+    return joined.isascii() and not joined.encode("ascii").translate(None, NUMBER_CHARS)
+
+
+def clip(text: str, limit: int = 40) -> str:
+    """``text``, or its start and its length when it is longer than ``limit`` characters (so a
+    message quoting a word of a file stays one short line)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
+def quote(text: str, limit: int = 40) -> str:
+    """``repr(text)``, clipped as :func:`clip` does."""
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}... ({len(text):,} characters)"
