@@ -37,7 +37,6 @@ import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.text import check_line_lengths, plain_numbers, quote, read_text
-from skinning.kinematics import bind_pose
 from skinning.types import ROTATION_DOFS, Motion, Skeleton
 
 #: Metres per inch: ASF length units are inches / ``:units length``.
@@ -437,10 +436,10 @@ def parse_asf(text: str, source: str = "<asf>", length_unit: str = "m") -> Skele
         ids=np.array([0] + [b.id if b.id is not None else i for i, b in enumerate(ordered, 1)], dtype=np.int64),
         source=source,
     )
-    with np.errstate(all="ignore"):
-        world, ends = bind_pose(skeleton)
-    if not (np.isfinite(world).all() and np.isfinite(ends).all()):
-        raise ParseError(source, None, "the rest pose is not finite (bone lengths or ':units length' too large)")
+    # Finite unit directions, finite angles and lengths below MAX_LENGTH: every pose's joints lie
+    # within (J + 1) * MAX_LENGTH of the root's translation, so forward kinematics cannot overflow.
+    if not all(np.isfinite(a).all() for a in (skeleton.directions, skeleton.axis_angles, skeleton.lengths)):
+        raise ParseError(source, None, "the skeleton's directions, axes or lengths are not finite")
     return skeleton
 
 
