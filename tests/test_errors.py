@@ -6,7 +6,9 @@ An AST scan of every module under ``skinning/``: a ``raise`` of a built-in excep
 would have to know about (ValueError, TypeError, AssertionError, KeyError, IndexError) or an
 ``assert`` (which ``python -O`` removes, and which gives a traceback, not a message) fails it.
 Re-raising a caught exception (``raise``, ``raise error``) is fine; so is raising any class not
-named here (a MocapskinError subclass; NotImplementedError for abstract methods).
+named here (a MocapskinError subclass; NotImplementedError for abstract methods). A library class
+deriving from one of those built-ins (``class BadFile(MocapskinError, ValueError)``) fails it too:
+callers catch MocapskinError, not the built-in.
 """
 
 from __future__ import annotations
@@ -71,6 +73,10 @@ def violations_in(code: str, relative: str) -> list[str]:
                 found.append(f"{relative}:{node.lineno}: raise {name} (use MocapskinError or a subclass)")
         elif isinstance(node, ast.Assert):
             found.append(f"{relative}:{node.lineno}: assert (validate with an if and raise MocapskinError)")
+        elif isinstance(node, ast.ClassDef):
+            bases = {b.attr if isinstance(b, ast.Attribute) else getattr(b, "id", None) for b in node.bases}
+            for name in sorted(bases & FORBIDDEN):
+                found.append(f"{relative}:{node.lineno}: class {node.name} derives from {name} (use MocapskinError)")
     return found
 
 
@@ -108,11 +114,20 @@ def f(x):
     except IndexError:
         raise
     raise errors.MocapskinError("fine")
+
+
+class BadFile(MocapskinError, ValueError):
+    pass
+
+
+class Fine(MocapskinError):
+    pass
 """
     assert violations_in(code, "probe.py") == [
         "probe.py:3: assert (validate with an if and raise MocapskinError)",
         "probe.py:5: raise ValueError (use MocapskinError or a subclass)",
         "probe.py:7: raise KeyError (use MocapskinError or a subclass)",
+        "probe.py:17: class BadFile derives from ValueError (use MocapskinError)",
     ]
 
 

@@ -676,22 +676,13 @@ def run_cli(case: str, *args, cwd=ROOT) -> subprocess.CompletedProcess:
 
 
 def read_ply_vertices(path: str) -> np.ndarray:
-    """(V, 3) float vertices of a PLY frame (binary little-endian or ASCII, float or double x y z first)."""
-    with open(path, "rb") as handle:
-        data = handle.read()
-    end = data.index(b"end_header") + len(b"end_header")
-    end += 2 if data[end:end + 2] == b"\r\n" else 1
-    header = data[:end].decode("ascii")
-    n = int(re.search(r"element vertex (\d+)", header).group(1))
-    block = header[header.index("element vertex"):].split("element")[1]
-    properties = re.findall(r"property (\w+) (\w+)", block)
-    types = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
-    dtype = np.dtype([(name, types[kind]) for kind, name in properties])
-    if "binary_little_endian" in header:
-        table = np.frombuffer(data, dtype=dtype, count=n, offset=end)
-        return np.stack([table["x"], table["y"], table["z"]], axis=1).astype(np.float64)
-    rows = data[end:].decode("ascii").split("\n")[:n]
-    return np.array([row.split()[:3] for row in rows], dtype=np.float64)
+    """(V, 3) float vertices of a written PLY frame, read back by trimesh (order and count kept)."""
+    import trimesh
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mesh = trimesh.load(path, process=False, maintain_order=True)
+    return np.asarray(mesh.vertices, dtype=np.float64)
 
 
 def check_ply_frames(case: str, directory: str, n_vertices: int) -> None:
@@ -703,13 +694,13 @@ def check_ply_frames(case: str, directory: str, n_vertices: int) -> None:
         assert np.isfinite(vertices).all(), f"{case}: {name} has non-finite vertices"
 
 
-def fuzz_cli(c: Corpus, out: str, sample: Sample) -> int:
-    """The sampled cases through the real CLI; returns how many ran."""
+def fuzz_cli(c: Corpus, out: str, sample: Sample) -> list:
+    """The sampled cases through the real CLI; returns (kind, accepted in process, exit status) per run."""
     asf, walk = SAMPLES / "sample.asf", SAMPLES / "walk.amc"
-    runs = 0
+    runs = []
     for (kind, accepted), (path, extra) in sorted(sample.picked.items()):
         case = f"CLI, {kind} {'accepted' if accepted else 'refused'} in process: {os.path.basename(path)}"
-        target = os.path.join(out, f"cli{runs}")
+        target = os.path.join(out, f"cli{len(runs)}")
         if kind in ("asf", "amc"):
             skeleton, motion = (path, walk) if kind == "asf" else (extra, path)
             result = run_cli(case, "parse", skeleton, motion, "--frames", "1:5", "export", "npz", target + ".npz")
@@ -734,11 +725,11 @@ def fuzz_cli(c: Corpus, out: str, sample: Sample) -> int:
         elif kind == "png":
             result = run_cli(case, "compare", os.path.join(c.dir, "expected.png"), path)
             assert (result.returncode != 2) == accepted, f"{case}: exit {result.returncode}: {result.stderr}"
-        runs += 1
+        runs.append((kind, accepted, result.returncode))
     return runs
 
 
-def _cli_weights(c: Corpus, out: str, seed: int) -> int:
+def _cli_weights(c: Corpus, out: str, seed: int) -> list:
     """Weight files for the full sample body through ``bind --weights``: one that loads, one that
     claims a huge array in its header, one with 2-D joint names."""
     from skinning.exchange.meshes import load_mesh as load
@@ -754,6 +745,7 @@ def _cli_weights(c: Corpus, out: str, seed: int) -> int:
                  "influence_weights.npy": _npy((900000000, 4), "<f8", b"\0" * 64)})
     flat = _npz({"joint_names": np.asarray(names).reshape(-1, 1), "influence_joints": joints,
                  "influence_weights": weights})
+    runs = []
     for k, (name, data, accepted) in enumerate((("good.npz", good, True), ("huge.npz", huge, False),
                                                ("flat.npz", flat, False))):
         path = _write(out, name, data)
@@ -765,7 +757,8 @@ def _cli_weights(c: Corpus, out: str, seed: int) -> int:
             check_ply_frames(f"CLI, weights {name}", target, n)
         else:
             assert name in result.stderr
-    return 3
+        runs.append(("weights", accepted, result.returncode))
+    return runs
 
 
 def test_fuzz(corpus, tmp_path):
@@ -776,8 +769,8 @@ def test_fuzz(corpus, tmp_path):
         assert accepted, f"{kind}: no mutation was accepted (the checks of accepted input never ran)"
     runs = fuzz_cli(corpus, str(tmp_path), sample)
     runs += _cli_weights(corpus, str(tmp_path), seed=1)
-    print(f"in-process (accepted, refused) per kind: {counts}; CLI runs: {runs}")
-    assert runs >= 10
+    print(f"in-process (accepted, refused) per kind: {counts}; CLI (kind, accepted, exit): {runs}")
+    assert len(runs) >= 10 and any(status == 0 for _, _, status in runs)
 
 
 @pytest.mark.slow
@@ -786,4 +779,4 @@ def test_fuzz_long(corpus, tmp_path, seed):
     sample = Sample()
     counts = fuzz_in_process(corpus, str(tmp_path), seed=seed, scale=10, sample=sample)
     runs = fuzz_cli(corpus, str(tmp_path), sample)
-    print(f"in-process (accepted, refused) per kind: {counts}; CLI runs: {runs}")
+    print(f"in-process (accepted, refused) per kind: {counts}; CLI (kind, accepted, exit): {runs}")
