@@ -25,27 +25,12 @@ from conftest import ROOT
 LIBRARY = ROOT / "skinning"
 FORBIDDEN = {"ValueError", "TypeError", "AssertionError", "KeyError", "IndexError"}
 
-#: TEMPORARY: modules the lead engineer is rewriting right now (not to be edited meanwhile).
-#: Remove each entry once its module raises MocapskinError only; the test then checks it too.
-TEMPORARY_ALLOWED = {
-    "skinning/export.py",
-    "skinning/stream.py",
-    "skinning/deform.py",
-    "skinning/sinks.py",
-    "skinning/exchange/ply.py",
-    "skinning/exchange/pc2.py",
-    "skinning/exchange/npz.py",
-    "skinning/exchange/sequence.py",
-    "skinning/exchange/atomic.py",
-    "skinning/exchange/video.py",
-    "skinning/exchange/formats.py",
-    "skinning/render.py",        # skinning/render* : the renderer, a module or a package
-    "skinning/render/",
-}
+#: Modules exempt from the scan: none (every library module raises MocapskinError only).
+ALLOWED: set = set()
 
 
 def _allowed(relative: str) -> bool:
-    return relative in TEMPORARY_ALLOWED or any(relative.startswith(p) for p in TEMPORARY_ALLOWED if p.endswith("/"))
+    return relative in ALLOWED or any(relative.startswith(p) for p in ALLOWED if p.endswith("/"))
 
 
 def _raised_name(node: ast.Raise) -> str | None:

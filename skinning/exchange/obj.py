@@ -33,6 +33,8 @@ import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.atomic import atomic_open
+from skinning.exchange.formats import Format, register
+from skinning.exchange.sequence import FrameSequence
 from skinning.exchange.text import (
     DECIMALS,
     MAX_LINE,
@@ -537,3 +539,25 @@ def normal_vertices(mesh: Mesh) -> np.ndarray | None:
     used = mesh.face_normals >= 0
     index[mesh.face_normals[used]] = mesh.face_vertices[used]
     return index
+
+
+class ObjSequence(FrameSequence):
+    """``export obj DIR``: one OBJ per frame and method, the input OBJ's text kept (see
+    :class:`ObjFrames`). An input whose ``f`` lines name ``vn`` normals gets them skinned,
+    ``--normals`` or not; otherwise ``--normals`` adds per-vertex normals."""
+
+    ext = "obj"
+
+    def normal_set(self, mesh, normals):
+        if mesh.obj_segments is not None and mesh.normals is not None:
+            return "file"
+        return "vertex" if normals else None
+
+    def encoder(self, mesh, normal_set):
+        return ObjFrames(mesh, with_normals=normal_set is not None).frame
+
+
+register(Format("obj", "DIR", "one OBJ per frame and method, the input mesh's vertex order; an OBJ input's faces, "
+                "UVs, groups and materials kept", "every 3D tool (Blender, Maya, MeshLab, trimesh ...)", ObjSequence,
+                per_frame=True))
+
