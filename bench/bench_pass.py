@@ -10,8 +10,8 @@ per-frame rate; npz speed; peak memory of every sink against the clip's length.
    run (target >= 1,500 frames/s).
 3. ``export npz`` of the 1,918 frames: MB/s of the archive over the time beyond the fixed cost
    (target >= 300 MB/s).
-4. Peak RSS per sink, 500 against 5,000 frames (09_12 played 2.6 times, written to out/bench):
-   target within 10 %.
+4. Peak RSS per sink, 500 against 5,000 frames (09_12 played 2.6 times, written to out/bench;
+   LBS only, to halve the disk traffic): target within 10 %.
 Every figure is the best of two runs; files go to out/bench/ and are removed afterwards.
 Figures before this change (printed beside): fixed cost 2.2 s, npz 28 MB/s, the three exports
 skinned the clip three times; RSS growth 500 -> 5,000 frames: npz 434 -> 579 MB, render
@@ -136,8 +136,8 @@ def main(argv=None):
         for name, args in sinks.items():
             rss = []
             for frames in (500, 5000):
-                _, peak = timed(["parse", asf, clip, "--frames", f"1:{frames + 1}", "bind", body, "skin", *args],
-                                runs=1)
+                _, peak = timed(["parse", asf, clip, "--frames", f"1:{frames + 1}", "bind", body, "skin",
+                                 "--method", "lbs", *args], runs=1)
                 rss.append(peak)
                 for leftover in ("s", "png", "m"):
                     shutil.rmtree(os.path.join(OUT, leftover), ignore_errors=True)

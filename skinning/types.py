@@ -8,6 +8,7 @@ angles are radians.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -85,10 +86,13 @@ class Skeleton:
     def n_joints(self) -> int:
         return len(self.names)
 
-    @property
+    @cached_property
     def axis_matrices(self) -> np.ndarray:
-        """C per joint: (J, 3, 3) float, world-from-bone-local rotation in the rest pose."""
-        return np.stack([matrices_from_euler(a, o) for a, o in zip(self.axis_angles, self.axis_orders)])
+        """C per joint: (J, 3, 3) float, world-from-bone-local rotation in the rest pose (computed
+        once per skeleton, read-only: forward kinematics and the alignment ask for it often)."""
+        matrices = np.stack([matrices_from_euler(a, o) for a, o in zip(self.axis_angles, self.axis_orders)])
+        matrices.setflags(write=False)
+        return matrices
 
     def index(self, name: str) -> int:
         """Joint index of ``name``; MocapskinError naming the skeleton's file if absent."""
