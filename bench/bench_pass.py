@@ -11,7 +11,12 @@ per-frame rate; npz speed; peak memory of every sink against the clip's length.
 3. ``export npz`` of the 1,918 frames: MB/s of the archive over the time beyond the fixed cost
    (target >= 300 MB/s).
 4. Peak RSS per sink, 500 against 5,000 frames (09_12 played 2.6 times, written to out/bench;
-   LBS only, to halve the disk traffic): target within 10 %.
+   LBS only, to halve the disk traffic): target within 10 %. The stream holds two chunks per
+   method (the one written and the next being skinned), so memory grows with the clip only
+   until two chunks are full: the runs use chunks of CHUNK frames, so that 500 frames fill them
+   too (the default chunk, about 64 MB per method, is 418 frames of makehuman_body.obj: then
+   500 frames fill one and a sixth of the second, and 5,000 frames use 54 MB more per method,
+   the size of the rest of that buffer, whatever the length beyond).
 Every figure is the best of two runs; files go to out/bench/ and are removed afterwards.
 Figures before this change (printed beside): fixed cost 2.2 s, npz 28 MB/s, the three exports
 skinned the clip three times; RSS growth 500 -> 5,000 frames: npz 434 -> 579 MB, render
@@ -30,12 +35,25 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
 OUT = os.path.join(ROOT, "out", "bench")
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
+CHUNK = 100
+
+
+def clean() -> None:
+    """Remove the outputs of earlier runs (all but the long clip) and flush the page cache's dirty
+    pages, so that every run writes new files to a quiet disk (replacing 1.9 GB of existing files
+    costs ext4 about 2 s more: the old inodes are freed inside the renames)."""
+    for entry in os.listdir(OUT):
+        if entry != "long.amc":
+            path = os.path.join(OUT, entry)
+            shutil.rmtree(path) if os.path.isdir(path) else os.unlink(path)
+    os.sync()
 
 
 def timed(args, runs=2) -> tuple:
-    """(best seconds, peak RSS in MB) of ``mocapskin -q ARGS``."""
+    """(best seconds, peak RSS in MB) of ``mocapskin -q ARGS``, each run into a clean output folder."""
     best, peak = None, 0.0
     for _ in range(runs):
+        clean()
         started = time.perf_counter()
         process = subprocess.Popen([EXE, "-q", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         _, status, usage = os.wait4(process.pid, 0)
@@ -137,7 +155,7 @@ def main(argv=None):
             rss = []
             for frames in (500, 5000):
                 _, peak = timed(["parse", asf, clip, "--frames", f"1:{frames + 1}", "bind", body, "skin",
-                                 "--method", "lbs", *args], runs=1)
+                                 "--method", "lbs", "--chunk-frames", str(CHUNK), *args], runs=1)
                 rss.append(peak)
                 for leftover in ("s", "png", "m"):
                     shutil.rmtree(os.path.join(OUT, leftover), ignore_errors=True)

@@ -519,6 +519,7 @@ class MetricsSink(Sink):
     """
 
     needs_skin = True
+    concurrent = True      # numpy on rows of the chunk: may run beside the file writers
 
     def __init__(self, directory: str | os.PathLike, joints=None, title: str = TITLE):
         super().__init__()

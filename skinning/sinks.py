@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,6 +142,8 @@ class Sink:
         True when the sink needs skinned positions.
     needs_prepass : bool
         True when the sink wants :meth:`prepass` before the pass.
+    concurrent : bool
+        True when :meth:`write` may run on a worker thread while other sinks write the same chunk.
     normals : str or None
         Set by ``open``: which skinned normals the sink reads from the chunks, ``"vertex"``
         (per-vertex normals), ``"file"`` (an OBJ's ``vn`` list) or None.
@@ -151,6 +154,10 @@ class Sink:
     label = "sink"
     needs_skin = True
     needs_prepass = False
+    #: True when ``write`` may run on a worker thread, beside the other sinks' (file writers:
+    #: their system calls and checksums release the GIL); False keeps it on the calling thread
+    #: (a GL context is current on the thread that made it).
+    concurrent = False
 
     def __init__(self):
         self.normals = None
@@ -219,7 +226,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
     methods = job.methods if binding is not None else ()
     busy = [0.0] * len(sinks)
 
-    def timed(k, call, *args):
+    def timed(k, call, *args):           # each sink's time is its own (a sink writes on one thread at a time)
         started = time.perf_counter()
         result = call(*args)
         busy[k] += time.perf_counter() - started
@@ -244,18 +251,40 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
             if not union.all():
                 motion = motion.select(np.flatnonzero(union))
         if motion.n_frames:
-            for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
-                                                chunk_frames)):
-                check_cancelled()
-                for k, sink in enumerate(sinks):
-                    timed(k, sink.write, chunk)
-                progress(len(chunk.frame_numbers))
+            with ThreadPoolExecutor(max_workers=max(1, sum(s.concurrent for s in sinks)),
+                                    thread_name_prefix="sink") as pool:
+                for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
+                                                    chunk_frames)):
+                    check_cancelled()
+                    _write_all(sinks, chunk, pool, timed)
+                    progress(len(chunk.frame_numbers))
         summaries = []
         for k, sink in enumerate(sinks):
             summary = timed(k, sink.close)
             summary.seconds = busy[k]
             summaries.append(summary)
     return summaries
+
+
+def _write_all(sinks, chunk, pool, timed) -> None:
+    """Every sink writes ``chunk``: the concurrent ones on the pool, the others here meanwhile;
+    returns when all are done (the chunk's arrays are reused after that). The first error is
+    raised after every write has stopped."""
+    pending = [pool.submit(timed, k, sink.write, chunk) for k, sink in enumerate(sinks) if sink.concurrent]
+    error = None
+    try:
+        for k, sink in enumerate(sinks):
+            if not sink.concurrent:
+                timed(k, sink.write, chunk)
+    except BaseException as raised:
+        error = raised
+    for future in pending:
+        try:
+            future.result()
+        except BaseException as raised:
+            error = error or raised
+    if error is not None:
+        raise error
 
 
 def _normal_sets(sinks, binding) -> dict:

@@ -154,7 +154,13 @@ def test_a_failing_sink_stops_the_command_and_every_sink_removes_its_temporaries
     one_line(result, 1, "all.npz: cannot write: No space left on device")
     names = [n for _, _, found in os.walk(tmp_path) for n in found]
     assert not [n for n in names if ".part" in n], names
-    assert names == [], names       # it failed in the first chunk: nothing complete, nothing left
+    # it failed in the first chunk: no point cache or archive; PLY frames written beside it are whole
+    assert not [n for n in names if not n.endswith(".ply")], names
+    import trimesh
+
+    for folder, _, found in os.walk(tmp_path):
+        for name in found:
+            assert len(trimesh.load(os.path.join(folder, name), process=False).vertices) == 16478
 
 
 class _Dummy(Sink):

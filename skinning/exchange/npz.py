@@ -203,6 +203,7 @@ class NpzSink(Sink):
     needs no skinned frames)."""
 
     needs_skin = False
+    concurrent = True
 
     def __init__(self, fmt: str, options):
         super().__init__()

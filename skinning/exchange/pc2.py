@@ -93,6 +93,8 @@ def method_path(path: str, method: str, methods: tuple, stem: str = "motion", ex
 class Pc2Sink(Sink):
     """``export pc2 FILE``: one point cache per method (:func:`method_path`), streamed."""
 
+    concurrent = True
+
     def __init__(self, fmt: str, options):
         super().__init__()
         self.options = options

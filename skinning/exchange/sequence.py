@@ -170,6 +170,7 @@ class FrameSequence(Sink):
     """
 
     ext = "dat"
+    concurrent = True
 
     def __init__(self, fmt: str, options):
         super().__init__()
