@@ -676,13 +676,25 @@ def run_cli(case: str, *args, cwd=ROOT) -> subprocess.CompletedProcess:
 
 
 def read_ply_vertices(path: str) -> np.ndarray:
-    """(V, 3) float vertices of a written PLY frame, read back by trimesh (order and count kept)."""
-    import trimesh
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        mesh = trimesh.load(path, process=False, maintain_order=True)
-    return np.asarray(mesh.vertices, dtype=np.float64)
+    """(V, 3) float vertices of a written binary PLY frame, read by the PLY spec here (trimesh's
+    reader assumes every face has the first face's corner count; these may mix sizes): the header,
+    the vertex block, and every face record, which must end exactly at the end of the file."""
+    data = open(path, "rb").read()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    assert header[0] == "ply" and header[1] == "format binary_little_endian 1.0", header[:2]
+    counts = {line.split()[1]: int(line.split()[2]) for line in header if line.startswith("element ")}
+    vertex_props = [line.split()[2] for line in header if line.startswith("property float ")]
+    n, width = counts["vertex"], len(vertex_props)
+    block = np.frombuffer(data, dtype="<f4", count=n * width, offset=end).reshape(n, width)
+    position = end + block.nbytes
+    for _ in range(counts["face"]):
+        corners = data[position]
+        indices = np.frombuffer(data, dtype="<i4", count=corners, offset=position + 1)
+        assert corners >= 3 and indices.min() >= 0 and indices.max() < n, (corners, indices)
+        position += 1 + 4 * corners
+    assert position == len(data), f"{path}: {len(data) - position} bytes after the last face"
+    return block[:, :3].astype(np.float64)
 
 
 def check_ply_frames(case: str, directory: str, n_vertices: int) -> None:
