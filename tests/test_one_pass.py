@@ -363,3 +363,23 @@ def test_kill_at_a_random_moment_then_resume_equals_an_uninterrupted_run(tmp_pat
     assert a.keys() == b.keys()
     assert [k for k in a if a[k] != b[k]] == []
     assert not [k for k in b if os.path.basename(k).startswith(".")]
+
+
+def test_a_face_too_large_for_ply_is_one_line_and_obj_still_writes_it(tmp_path):
+    """PLY counts a face's corners in a byte: a 256-corner face is refused before any file is
+    written; OBJ keeps the face as it is."""
+    import math
+
+    n = 256
+    ring = [f"v {math.cos(2 * math.pi * k / n):.6f} {math.sin(2 * math.pi * k / n):.6f} 0" for k in range(n)]
+    body = (SAMPLES / "body.obj").read_text().splitlines()
+    vertices = sum(line.startswith("v ") for line in body)
+    # the ring lies at the body's feet, far from nothing in particular: its own face
+    mesh = tmp_path / "big_face.obj"
+    mesh.write_text("\n".join(body + ring + ["f " + " ".join(str(vertices + k + 1) for k in range(n))]) + "\n")
+    line = ["parse", ASF, WALK, "--frames", "1:3", "bind", mesh, "skin", "--method", "lbs"]
+    one_line(run(*line, "export", "ply", tmp_path / "ply"), 1, "big_face.obj", "256 corners", "export obj")
+    assert not (tmp_path / "ply").exists() or os.listdir(tmp_path / "ply") == []
+    ok(*line, "export", "obj", tmp_path / "obj")
+    written = (tmp_path / "obj" / "walk_lbs_00001.obj").read_text().splitlines()
+    assert sum(len(f.split()) == n + 1 for f in written if f.startswith("f ")) == 1
