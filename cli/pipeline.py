@@ -58,7 +58,6 @@ class State:
     methods: tuple = ()
     normals: bool = False
     chunk_frames: int | None = None
-    notes: list = field(default_factory=list)
 
 
 def check_order(stages) -> None:

@@ -42,7 +42,7 @@ forgive shifted edges: a 1 px shift takes it to 0.96). The same numbers without 
 allowance (``s = 0``): a 1 px shift has fraction 0.033 and rms 7.8, more than the elbow collapse
 (0.0015, 2.7), so no plain per-pixel tolerance can absorb the one and catch the other.
 At this scale 1 px is about 9 mm: a rigid move of 1 px is forgiven by design, one of 1.25 px is caught.
-Against skinning/render.py's light background (0.94, 0.95, 0.97) the same cases give: sub-pixel
+Against the renderer's light background (skinning/render/camera.py) (0.94, 0.95, 0.97) the same cases give: sub-pixel
 shift fraction 0.00012 (rms 1.43), 1 px shift 0 (ssim 0.941), elbow collapse 0.00053 (rms 2.09),
 and the silhouette grown by 1 px 0.00033, which fails: growing every limb closes the 1-2 px gaps
 between arm and torso, which no shift of one edge explains.

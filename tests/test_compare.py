@@ -33,7 +33,7 @@ H, W = 240, 320
 SS = 4  # supersamples per pixel side: anti-aliased edges, as a multisampled render has
 LIGHT = np.array([-0.4, -0.5, 0.77]) / np.linalg.norm([-0.4, -0.5, 0.77])
 SKIN = np.array([220.0, 180.0, 150.0])
-#: Grey of a dark backdrop, and skinning/render.py's light one (0.94, 0.95, 0.97).
+#: Grey of a dark backdrop, and the renderer's light one (skinning/render/camera.py) (0.94, 0.95, 0.97).
 BACKGROUNDS = {"dark": (40, 40, 40), "light": (240, 242, 247)}
 #: name: ((x, y) start, (x, y) end, radius) in pixels; the left elbow is bent.
 BONES = {
