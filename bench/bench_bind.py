@@ -18,7 +18,7 @@ sys.path.insert(0, ROOT)
 from skinning.align import aligned_bind_pose, estimate_alignment, fitted_skeleton  # noqa: E402
 from skinning.asfamc import load_asf  # noqa: E402
 from skinning.exchange.meshes import load_mesh  # noqa: E402
-from skinning.exchange.obj import triangulate  # noqa: E402
+from skinning.geometry import triangulate  # noqa: E402
 from skinning.kinematics import bone_ends  # noqa: E402
 from skinning.weights import projection_weights, smooth_weights  # noqa: E402
 
