@@ -29,13 +29,16 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
 OUT = os.path.join(ROOT, "out", "bench")
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
 CHUNK = 100
+#: Runs argv[1:]; prints its wall time (s) and peak RSS (KB).
+_MEASURE = ("import resource, subprocess, sys, time; t = time.perf_counter(); "
+            "code = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode; "
+            "print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(code)")
 
 
 def clean() -> None:
@@ -54,14 +57,14 @@ def timed(args, runs=2) -> tuple:
     best, peak = None, 0.0
     for _ in range(runs):
         clean()
-        started = time.perf_counter()
-        process = subprocess.Popen([EXE, "-q", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        _, status, usage = os.wait4(process.pid, 0)
-        seconds = time.perf_counter() - started
-        if status != 0:
-            raise SystemExit(f"failed: mocapskin {' '.join(args)}: {process.stderr.read().decode()}")
-        best = seconds if best is None else min(best, seconds)
-        peak = max(peak, usage.ru_maxrss / 1024)
+        # Started from a small Python (its own RSS ~10 MB): Linux carries a process's peak RSS over
+        # exec, so a child forked straight from this (large) process would report at least ours.
+        process = subprocess.run([sys.executable, "-c", _MEASURE, EXE, "-q", *args], capture_output=True, text=True)
+        if process.returncode != 0:
+            raise SystemExit(f"failed: mocapskin {' '.join(args)}: {process.stderr}")
+        seconds, kilobytes = process.stdout.split()[-2:]
+        best = float(seconds) if best is None else min(best, float(seconds))
+        peak = max(peak, int(kilobytes) / 1024)
     return best, peak
 
 
