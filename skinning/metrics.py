@@ -132,8 +132,18 @@ JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio"
 MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99")
 PAIR_COLUMNS = ("max_distance_m", "mean_distance_m")
 
-ROW_DTYPE = np.dtype([("frame", np.int64), ("method", "U24"), ("joint", "U32")]
-                     + [(name, np.float64) for name in COLUMNS[3:]])
+def row_dtype(methods, joints) -> np.dtype:
+    """The table's structured dtype, its text columns as wide as the longest of ``methods``
+    (and method pairs) and ``joints`` (a row is about 170 B for CMU names instead of 330 B with
+    fixed widths: the table is the metrics sink's memory, 23 rows a frame for two methods)."""
+    width = max((len(m) for m in methods), default=1)
+    joint_width = max((len(j) for j in joints), default=1)
+    return np.dtype([("frame", np.int64), ("method", f"U{max(width, 1)}"), ("joint", f"U{max(joint_width, 1)}")]
+                    + [(name, np.float64) for name in COLUMNS[3:]])
+
+
+#: The table's dtype for names up to 24 (methods) and 32 (joints) characters.
+ROW_DTYPE = row_dtype(["m" * 24], ["j" * 32])
 
 
 @dataclass(frozen=True)
@@ -203,7 +213,7 @@ class Metrics:
 
     Attributes
     ----------
-    rows : (R,) structured array of :data:`ROW_DTYPE`
+    rows : (R,) structured array of :func:`row_dtype` (:data:`ROW_DTYPE` at most)
         One row per frame x method x joint (joint rows), per frame x method (whole-mesh rows,
         ``joint == "*"``) and per frame x method pair (``method == "lbs-dqbs"``, ``joint == "*"``),
         frame-major. Columns that do not apply to a row's kind are NaN.
@@ -497,8 +507,8 @@ def pair_figures(a: np.ndarray, b: np.ndarray) -> tuple:
 # ------------------------------------------------------------------------------------ the table
 
 
-def _rows(frame_numbers: np.ndarray, method: str, joint: str, **columns) -> np.ndarray:
-    out = np.zeros(len(frame_numbers), dtype=ROW_DTYPE)
+def _rows(dtype, frame_numbers: np.ndarray, method: str, joint: str, **columns) -> np.ndarray:
+    out = np.zeros(len(frame_numbers), dtype=dtype)
     for name in COLUMNS[3:]:
         out[name] = np.nan
     out["frame"], out["method"], out["joint"] = frame_numbers, method, joint
@@ -557,6 +567,11 @@ class Measurement:
     def joints(self) -> tuple:
         return tuple(r.name for r in self.regions)
 
+    @property
+    def row_dtype(self) -> np.dtype:
+        """:func:`row_dtype` of these methods, pairs and joints."""
+        return row_dtype([*self.methods, *(f"{a}-{b}" for a, b in self.pairs)], [ALL, *self.joints])
+
 
 def prepare(skeleton: Skeleton, binding: Binding | None, methods=("lbs", "dqbs"), joints=None,
             reach: float = REACH) -> Measurement:
@@ -577,7 +592,7 @@ def prepare(skeleton: Skeleton, binding: Binding | None, methods=("lbs", "dqbs")
 
 def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
     """The table's rows of one :class:`skinning.stream.Chunk` (its ``points`` hold every
-    method of ``measurement``): (R_c,) structured array of :data:`ROW_DTYPE`, sorted by frame
+    method of ``measurement``): (R_c,) structured array of ``measurement.row_dtype``, sorted by frame
     (stable). Keeps no reference to the chunk's arrays."""
     m, skeleton = measurement, measurement.skeleton
     missing = [name for name in m.methods if name not in chunk.points]
@@ -587,23 +602,24 @@ def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
     axes, starts = _bone_axes(skeleton, chunk.joint_world)                           # F_c x J x 3
     angles = {r.name: joint_angles(skeleton, chunk.joint_world, m.bind_world, r.child, r.parent)
               for r in m.regions}
-    blocks = [np.zeros(0, dtype=ROW_DTYPE)]
+    dtype = m.row_dtype
+    blocks = [np.zeros(0, dtype=dtype)]
     for lo in range(0, len(numbers), SUB_FRAMES):
         sl = slice(lo, lo + SUB_FRAMES)
         n = numbers[sl]
         points = {name: np.asarray(chunk.points[name][sl], dtype=np.float64) for name in m.methods}
         for name in m.methods:
             volume, edge_mean, edge_p99 = mesh_figures(points[name], m.reference)
-            blocks.append(_rows(n, name, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
+            blocks.append(_rows(dtype, n, name, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
             for r in m.regions:
                 local, collapse = region_figures(points[name], r, starts[sl, r.child], axes[sl, r.parent],
                                                  axes[sl, r.child])
                 bend, twist = angles[r.name]
-                blocks.append(_rows(n, name, r.name, bend_deg=np.degrees(bend[sl]), twist_deg=np.degrees(twist[sl]),
-                                    local_volume_ratio=local, collapse_ratio=collapse))
+                blocks.append(_rows(dtype, n, name, r.name, bend_deg=np.degrees(bend[sl]),
+                                    twist_deg=np.degrees(twist[sl]), local_volume_ratio=local, collapse_ratio=collapse))
         for a, b in m.pairs:
             largest, mean = pair_figures(points[a], points[b])
-            blocks.append(_rows(n, f"{a}-{b}", ALL, max_distance_m=largest * m.metres_per_mesh_unit,
+            blocks.append(_rows(dtype, n, f"{a}-{b}", ALL, max_distance_m=largest * m.metres_per_mesh_unit,
                                 mean_distance_m=mean * m.metres_per_mesh_unit))
     rows = np.concatenate(blocks)
     return rows[np.argsort(rows["frame"], kind="stable")]
@@ -629,7 +645,7 @@ class Accumulator:
 
     def metrics(self) -> Metrics:
         m = self.measurement
-        rows = np.concatenate(self._blocks) if self._blocks else np.zeros(0, dtype=ROW_DTYPE)
+        rows = np.concatenate(self._blocks) if self._blocks else np.zeros(0, dtype=m.row_dtype)
         return Metrics(rows=rows, closed=m.reference.closed, methods=m.methods, joints=m.joints,
                        pairs=tuple(f"{a}-{b}" for a, b in m.pairs), metres_per_mesh_unit=m.metres_per_mesh_unit)
 

@@ -589,3 +589,16 @@ def test_distances_follow_the_binding_scale_not_the_mesh_numbers():
     b = measure(skeleton, motion, tenths, joints=("lower",))
     for name in PAIR_COLUMNS:
         np.testing.assert_allclose(b.rows[name], a.rows[name], rtol=1e-5, atol=1e-7, err_msg=name)
+
+
+def test_the_table_is_as_wide_as_its_names():
+    """The text columns fit the longest method and joint name exactly (the table is the metrics
+    sink's memory), so a long BVH joint name is kept whole and CMU rows stay small."""
+    from skinning.metrics import row_dtype
+
+    cmu = row_dtype(["lbs", "dqbs", "lbs-dqbs"], ["all", "lhumerus", "rradius"])
+    assert cmu["method"] == np.dtype("U8") and cmu["joint"] == np.dtype("U8") and cmu.itemsize < 200
+    long_name = "mixamorig:LeftHandThumb1_twist_helper_joint"
+    rows = np.zeros(1, dtype=row_dtype(["lbs"], ["all", long_name]))
+    rows["joint"] = long_name
+    assert rows["joint"][0] == long_name
