@@ -792,3 +792,26 @@ def test_fuzz_long(corpus, tmp_path, seed):
     counts = fuzz_in_process(corpus, str(tmp_path), seed=seed, scale=10, sample=sample)
     runs = fuzz_cli(corpus, str(tmp_path), sample)
     print(f"in-process (accepted, refused) per kind: {counts}; CLI (kind, accepted, exit): {runs}")
+
+
+def test_fuzz_bvh_bytes_are_refused_cleanly(tmp_path):
+    """BVH (read by a later issue) given where ASF and AMC files go, whole and mutated: every case
+    is a one-line error naming the file, in process and through the CLI."""
+    from conftest import SHARED
+
+    bvh_dir = SHARED / "data" / "bvh"
+    if not bvh_dir.is_dir():
+        pytest.skip("../shared/data/bvh absent")
+    rng = random.Random("bvh")
+    skeleton = asfamc.load_asf(SAMPLES / "sample.asf")
+    seeds = [p.read_bytes()[:200_000] for p in sorted(bvh_dir.glob("*.bvh"))]
+    paths = []
+    for k in range(30):
+        data = seeds[k % len(seeds)] if k < len(seeds) else mutate(rng.choice(seeds), rng)
+        path = _write(str(tmp_path), f"case{k}.bvh", data)
+        paths.append(path)
+        assert outcome(f"BVH as ASF {k}", path, asfamc.load_asf, path) is None
+        assert outcome(f"BVH as AMC {k}", path, asfamc.load_amc, path, skeleton) is None
+    for path in paths[:2] + paths[-2:]:
+        result = run_cli(f"BVH {os.path.basename(path)}", "parse", path, path, "export", "npz", tmp_path / "x.npz")
+        assert result.returncode == 1 and not (tmp_path / "x.npz").exists()
