@@ -205,6 +205,16 @@ def test_readme_format_table_is_the_registry():
     assert formats.markdown_table() in readme
 
 
+def test_the_table_order_does_not_depend_on_import_order():
+    import subprocess
+
+    code = ("import skinning.exchange.{first}; from skinning.exchange.formats import formats; "
+            "print(' '.join(formats()))")
+    orders = {subprocess.run([sys.executable, "-c", code.format(first=first)], capture_output=True, text=True,
+                             check=True, cwd=SAMPLES.parent).stdout.strip() for first in ("npz", "ply", "obj")}
+    assert orders == {"obj ply pc2 npz"}
+
+
 # ------------------------------------------------------------------------------ temporaries and links
 
 

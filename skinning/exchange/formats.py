@@ -83,10 +83,15 @@ def unregister(name: str) -> None:
 
 
 def formats() -> dict:
-    """name -> :class:`Format`, the built-in formats first, then any registered since."""
+    """name -> :class:`Format`: the built-in formats in :data:`BUILTIN` order (whatever order
+    their modules were imported in), then the others in the order they were registered."""
     for module in BUILTIN:
         importlib.import_module(module)
-    return dict(_TABLE)
+    registered = list(_TABLE.values())
+    rank = {module: k for k, module in enumerate(BUILTIN)}
+    ordered = sorted(registered, key=lambda f: (rank.get(getattr(f.writer, "__module__", ""), len(BUILTIN)),
+                                                registered.index(f)))
+    return {f.name: f for f in ordered}
 
 
 def markdown_table() -> str:
