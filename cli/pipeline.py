@@ -105,18 +105,13 @@ def run(stages, state: State) -> State:
     sinks = [s for s in stages if s.kind == "sink"]
     for stage in sinks:
         stage.sink.check()
-    work = [s for s in stages if s.kind != "sink"]
-    planned = False
-    for stage in work:
+    for stage in (s for s in stages if s.kind != "sink"):
         sinkmod.check_cancelled()
         state = stage.run(state)
-        if stage.kind == "parse" and sinks:
+        if stage.kind == "parse" and sinks:      # check_order put parse first: plan before bind
             _plan(sinks, state, stages)
-            planned = True
     if not sinks:
         return state
-    if not planned:  # pragma: no cover - check_order puts parse first
-        _plan(sinks, state, stages)
     from cli.exporting import progress_bar, show_summary
 
     binding = state.binding
