@@ -126,9 +126,9 @@ def run(stages, state: State) -> State:
         show_summary(summary, state.quiet)
     if not state.quiet:
         n = state.motion.n_frames
-        passes = "twice (a first pass for render's framing or colour scale)" if any(
+        passes = "twice (render's first pass: framing, colour scale)" if any(
             s.sink.needs_prepass for s in sinks) else "once"
-        what = f"skinned {passes} ({', '.join(context.methods)})" if context.methods else "in one pass"
+        what = f"({', '.join(context.methods)}) skinned {passes}" if context.methods else "in one pass"
         click.echo(f"{n} frames {what} for {len(sinks)} output{'s' if len(sinks) > 1 else ''} in {seconds:.2f} s "
                    f"({n / max(seconds, 1e-9):.0f} frames/s)", err=True)
     return state
