@@ -135,10 +135,9 @@ class Pc2Sink(Sink):
 
     def close(self) -> Summary:
         written = 0
-        while self.writers:
-            method, writer = next(iter(self.writers.items()))
+        for method, writer in list(self.writers.items()):
             writer.__exit__(None, None, None)
-            del self.writers[method]
+            del self.writers[method]              # closed: abort() leaves its file alone
             written += os.path.getsize(writer.path)
         return Summary(label=self.label, frames=self.frames, files=len(self.paths) - len(self.skip), bytes=written,
                        skipped=len(self.skip))
