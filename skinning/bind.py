@@ -15,7 +15,7 @@ from skinning.geometry import triangulate
 from skinning.kinematics import bone_ends
 from skinning.types import Binding, Mesh, Skeleton
 
-WEIGHT_METHODS = ("projection", "nearest")
+WEIGHT_METHODS = ("projection", "nearest", "heat")
 #: Largest mesh units per skeleton unit (mm per m is 1e3): with the mesh's coordinates and the
 #: motion's lengths below 1e12, skinned frames then stay far inside float32's range.
 MAX_SCALE = 1e12
@@ -39,7 +39,9 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         played on those lengths; ``"keep"`` (the default with ``align="none"``) keeps the
         ASF's lengths.
     weights : str
-        ``"projection"`` (the paper's method) or ``"nearest"``; ignored with ``weights_file``.
+        ``"projection"`` (the paper's method), ``"heat"`` (heat diffusion over the surface, Baran &
+        Popovic 2007: :func:`skinning.weights.heat_weights`) or ``"nearest"``; ignored with
+        ``weights_file``.
     smooth : int
         Rounds of smoothing over mesh edges after computing (not after loading) weights; the
         default 2 nearly halves the largest weight jump across an edge (0.77-1.0 -> 0.44-0.55
@@ -104,11 +106,14 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         if weights == "projection":
             w = skin_weights.projection_weights(mesh.vertices, starts, ends, skeleton.names, max_influences,
                                                 source=source)
+        elif weights == "heat":
+            w = skin_weights.heat_weights(mesh.vertices, triangulate(mesh.face_offsets, mesh.face_vertices), starts,
+                                          ends, skeleton.names, max_influences, source=source)
         elif weights == "nearest":
             w = skin_weights.nearest_weights(mesh.vertices, starts, ends, skeleton.names, max_influences,
                                              source=source)
         else:
-            raise MocapskinError(f"unknown weights {weights!r} (expected projection, nearest or a .npz file)")
+            raise MocapskinError(f"unknown weights {weights!r} (expected projection, heat, nearest or a .npz file)")
         w = replace(w, bone_metres=metres)
         if smooth:
             w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,

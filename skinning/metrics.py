@@ -62,7 +62,12 @@ re-aims the limbs, so the skeleton's all-zero pose reads a few degrees there (sa
 rest mesh's; exact when :attr:`MeshReference.closed` (every edge used by exactly two triangles),
 otherwise approximate (the open boundary is closed implicitly through the origin). ``edge_mean``,
 ``edge_p99``: mean and 99th percentile of ``|length / rest length - 1|`` over the unique edges,
-skipping edges shorter than ``EDGE_SKIP`` times the median rest edge (relative: no unit). Pair
+skipping edges shorter than ``EDGE_SKIP`` times the median rest edge (relative: no unit).
+**The tear measure**: ``tear_fraction``, the fraction of those edges longer than
+:data:`TEAR_STRETCH` (2) times their rest length, and ``max_stretch``, the largest
+``length / rest length``: neighbouring vertices that land far apart (weights that change
+abruptly, a hemisphere flip of DQBS) show here, where volume and collapse figures average them
+away. Local self-intersection is not measured. Pair
 rows: largest and mean distance between two methods' positions of the same vertex, in metres:
 mesh units times :func:`metres_per_mesh_unit` (the skeleton's metres per unit over the binding's
 scale, mesh units per skeleton unit: 0.1 for a mesh in decimetres).
@@ -78,6 +83,8 @@ local_volume_ratio    joint rows
 collapse_ratio        joint rows
 volume_ratio          whole-mesh rows
 edge_mean, edge_p99   whole-mesh rows
+tear_fraction,        whole-mesh rows: the tear measure (above)
+max_stretch
 max_distance_m,       pair rows, metres
 mean_distance_m
 ====================  =========================================================================
@@ -118,6 +125,8 @@ SLICES = 10
 MIN_SLICE_VERTICES = 8
 #: Edges shorter than this fraction of the median rest edge are left out of the edge distortion.
 EDGE_SKIP = 0.1
+#: An edge stretched beyond this factor of its rest length counts as torn (the tear measure).
+TEAR_STRETCH = 2.0
 #: Frames measured at once inside a chunk: bounds the (frames, E, 3) temporaries (about 19 MB at 50k edges).
 SUB_FRAMES = 16
 
@@ -126,10 +135,11 @@ ALL = "*"
 
 #: The table's columns, in order; a row of one kind leaves the other kinds' columns NaN.
 COLUMNS = ("frame", "method", "joint", "bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio",
-           "volume_ratio", "edge_mean", "edge_p99", "max_distance_m", "mean_distance_m")
+           "volume_ratio", "edge_mean", "edge_p99", "tear_fraction", "max_stretch", "max_distance_m",
+           "mean_distance_m")
 #: Columns filled per row kind: joint rows, whole-mesh rows (joint ``"*"``), pair rows (method ``"a-b"``).
 JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio")
-MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99")
+MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99", "tear_fraction", "max_stretch")
 PAIR_COLUMNS = ("max_distance_m", "mean_distance_m")
 
 def row_dtype(methods, joints) -> np.dtype:
@@ -483,19 +493,23 @@ def region_figures(points: np.ndarray, region: JointRegion, origin: np.ndarray, 
     return local, collapse
 
 
-def mesh_figures(points: np.ndarray, reference: MeshReference) -> tuple:
-    """Whole-mesh volume ratio, mean and 99th-percentile edge distortion of (F, V, 3) points: three (F,)."""
+def mesh_figures(points: np.ndarray, reference: MeshReference, tear_stretch: float = TEAR_STRETCH) -> tuple:
+    """Whole-mesh figures of (F, V, 3) points, five (F,) float64: the volume ratio, the mean and
+    99th-percentile edge distortion, the tear fraction (edges longer than ``tear_stretch`` times
+    their rest length, over all edges) and the largest stretch (length / rest length)."""
     p = np.asarray(points, dtype=np.float64)
     volume = signed_volume(p, reference.triangles)
     ratio = volume / reference.rest_volume if reference.rest_volume != 0 else np.full(len(p), np.nan)
     if len(reference.edges) == 0:
         nan = np.full(len(p), np.nan)
-        return ratio, nan, nan
+        return ratio, nan, nan, nan, nan
     e = reference.edges
     components = np.ascontiguousarray(np.swapaxes(p, -1, -2))                       # F x 3 x V: gathers stay contiguous
     d = components[:, :, e[:, 1]] - components[:, :, e[:, 0]]                      # F x 3 x E
-    distortion = np.abs(np.sqrt(np.einsum("fke,fke->fe", d, d)) / reference.rest_lengths - 1.0)
-    return ratio, distortion.mean(axis=1), np.percentile(distortion, 99, axis=1)
+    stretch = np.sqrt(np.einsum("fke,fke->fe", d, d)) / reference.rest_lengths                # F x E
+    distortion = np.abs(stretch - 1.0)
+    return (ratio, distortion.mean(axis=1), np.percentile(distortion, 99, axis=1),
+            (stretch > tear_stretch).mean(axis=1), stretch.max(axis=1))
 
 
 def pair_figures(a: np.ndarray, b: np.ndarray) -> tuple:
@@ -609,8 +623,9 @@ def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
         n = numbers[sl]
         points = {name: np.asarray(chunk.points[name][sl], dtype=np.float64) for name in m.methods}
         for name in m.methods:
-            volume, edge_mean, edge_p99 = mesh_figures(points[name], m.reference)
-            blocks.append(_rows(dtype, n, name, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99))
+            volume, edge_mean, edge_p99, tear, stretch = mesh_figures(points[name], m.reference)
+            blocks.append(_rows(dtype, n, name, ALL, volume_ratio=volume, edge_mean=edge_mean, edge_p99=edge_p99,
+                                tear_fraction=tear, max_stretch=stretch))
             for r in m.regions:
                 local, collapse = region_figures(points[name], r, starts[sl, r.child], axes[sl, r.parent],
                                                  axes[sl, r.child])

@@ -1,5 +1,5 @@
 """Skin weights: the paper's "linear gradient of bone projection direction", nearest bone,
-smoothing over mesh edges, truncation to K influences (weight files: :mod:`skinning.exchange.weights`).
+heat diffusion (:func:`heat_weights`, the solver in :mod:`skinning.heat`), smoothing over mesh edges, truncation to K influences (weight files: :mod:`skinning.exchange.weights`).
 
 Shapes: V vertices, J joints, B bones (joints with a non-zero length), K influences.
 
@@ -154,6 +154,29 @@ def nearest_weights(vertices: np.ndarray, starts: np.ndarray, ends: np.ndarray, 
     joints[:, 0] = bones[np.argmin(dist, axis=1)]
     weights = np.zeros((len(vertices), max_influences))
     weights[:, 0] = 1.0
+    return SkinWeights(joints=joints, weights=weights, joint_names=tuple(joint_names))
+
+
+def heat_weights(vertices: np.ndarray, triangles: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                 joint_names: tuple, max_influences: int = MAX_INFLUENCES, source: str | None = None) -> SkinWeights:
+    """Heat-diffusion weights (Baran & Popovic 2007; :mod:`skinning.heat`): per bone, the heat
+    it spreads over the welded surface from the vertices it is the nearest visible bone of;
+    the K largest kept and normalised. A vertex the heat does not reach (all zero) is wholly its
+    nearest bone's. ``triangles`` (T, 3) int: the mesh's (fan-triangulated) faces."""
+    from skinning.heat import heat_weights_dense
+
+    _check_k(max_influences)
+    bones = bone_segments(starts, ends, source)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= len(vertices)):
+        raise MocapskinError(f"{_where(source)}triangles name vertices outside 0..{len(vertices) - 1}")
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        dense_b, nearest, _ = heat_weights_dense(vertices, triangles, starts[bones], ends[bones], source=source)
+    dense = np.zeros((len(vertices), len(joint_names)))
+    dense[:, bones] = dense_b
+    cold = ~(dense_b.max(axis=1) > 0)
+    dense[cold, bones[nearest[cold]]] = 1.0
+    joints, weights = truncate(dense, max_influences)
     return SkinWeights(joints=joints, weights=weights, joint_names=tuple(joint_names))
 
 
