@@ -183,7 +183,10 @@ def _frames_option(ctx, param, text: str | None):
               help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
 @click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
               help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
-def parse_cmd(asf, amc, frames, fps, units):
+@click.option("--extreme-deg", type=click.FloatRange(0, 180), default=150.0, show_default=True, metavar="DEG",
+              help="Joints rotated more than this relative to their parent (or outside the ASF's limits) are "
+                   "counted, by frame, in the summary at the end.")
+def parse_cmd(asf, amc, frames, fps, units, extreme_deg):
     """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
     selection = frames
 
@@ -195,6 +198,10 @@ def parse_cmd(asf, amc, frames, fps, units):
         if selection is not None:
             motion = motion.frames_between(*selection, source=amc)
         state.motion, state.amc_path = motion, amc
+        if not state.quiet:
+            from skinning.extremes import find_extremes
+
+            state.extremes = find_extremes(state.skeleton, motion, extreme_deg)
         return state
 
     return Stage("parse", "parse", stage)
@@ -205,8 +212,11 @@ def parse_cmd(asf, amc, frames, fps, units):
 @click.argument("amc", type=click.Path(dir_okay=False), required=False)
 @click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
               help="Frame rate used for the duration.")
-def info_cmd(asf, amc, fps):
-    """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames."""
+@click.option("--extreme-deg", type=click.FloatRange(0, 180), default=150.0, show_default=True, metavar="DEG",
+              help="List joints rotated more than this relative to their parent, or outside the ASF's limits.")
+def info_cmd(asf, amc, fps, extreme_deg):
+    """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames, and the
+    joints past a rotation threshold or the ASF's limits, with their frame ranges."""
 
     def stage(state: State) -> State:
         from cli.summary import describe
@@ -214,7 +224,7 @@ def info_cmd(asf, amc, fps):
 
         skeleton = asfamc.load_asf(asf)
         motion = asfamc.load_amc(amc, skeleton, fps=fps) if amc else None
-        click.echo(describe(skeleton, asf, motion, amc))
+        click.echo(describe(skeleton, asf, motion, amc, extreme_deg))
         return state
 
     return Stage("info", "info", stage)
@@ -256,9 +266,12 @@ Examples:
               help="fit (default with --align auto): scale the arm bones to the mesh's elbows, wrists and "
                    "fingertips (and shorten toes to its feet) and play the motion on those lengths; keep (default "
                    "with --align none): the ASF's.")
-@click.option("--weights", "weights", default="projection", show_default=True, metavar="projection|nearest|FILE.npz",
-              help="projection: the paper's linear gradient of bone projection; nearest: rigid nearest bone; "
-                   "or a weight file written by --save-weights.")
+@click.option("--weights", "weights", default="projection", show_default=True,
+              metavar="projection|heat|nearest|FILE.npz",
+              help="projection: the paper's linear gradient of bone projection; heat: heat diffusion over the "
+                   "surface from each vertex's nearest visible bone (Baran & Popovic 2007, Blender's automatic "
+                   "weights: smoother across joints); nearest: rigid nearest bone; or a weight file written by "
+                   "--save-weights.")
 @click.option("--smooth", type=click.IntRange(min=0), default=2, show_default=True,
               help="Rounds of weight smoothing over mesh edges.")
 @click.option("--influences", type=click.IntRange(1, 8), default=4, show_default=True,
@@ -444,18 +457,23 @@ def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay
 Example:
   mocapskin parse 09.asf 09_06.amc bind body.obj skin metrics report/
 \b
-Writes report/metrics.csv (one row per frame x method x joint), summary.json, PNG plots and
-index.html; prints per method the worst volume loss and collapse ratio and where.""")
+Writes report/metrics.csv (one row per frame x method x joint), summary.json, PNG plots,
+close-ups of each method's worst frames and index.html; prints per method the worst volume
+loss, collapse ratio and torn edges (stretched beyond twice their rest length) and where.""")
 @click.argument("directory", type=click.Path(file_okay=False))
 @click.option("--joint", "joints", multiple=True,
               help="Joint (child bone) to measure; repeat. Default: elbows, knees, forearm twists, shoulders, hips.")
-def metrics_cmd(directory, joints):
+@click.option("--thumbnails/--no-thumbnails", default=True, show_default=True,
+              help="Render each method's worst frames (largest edge stretch, lowest collapse, local volume) as "
+                   "close-ups on the page (needs offscreen GL; without it the page says why).")
+def metrics_cmd(directory, joints, thumbnails):
     """Measure the artefacts of each skinning method: volume, local volume and collapse per joint, edge
-    distortion, distance between methods, against the joints' bend and twist angles."""
+    distortion and tears (edges beyond twice their rest length), distance between methods, against the
+    joints' bend and twist angles."""
 
     from skinning.report import MetricsSink
 
-    return Stage("sink", "metrics", sink=MetricsSink(directory, joints or None))
+    return Stage("sink", "metrics", sink=MetricsSink(directory, joints or None, thumbnails=thumbnails))
 
 
 @cli.command("compare", epilog="""\b

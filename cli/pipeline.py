@@ -58,6 +58,7 @@ class State:
     methods: tuple = ()
     normals: bool = False
     chunk_frames: int | None = None
+    extremes: object = None
 
 
 def check_order(stages) -> None:
@@ -131,6 +132,10 @@ def run(stages, state: State) -> State:
         what = f"({', '.join(context.methods)}) skinned {passes}" if context.methods else "in one pass"
         click.echo(f"{n} frames {what} for {len(sinks)} output{'s' if len(sinks) > 1 else ''} in {seconds:.2f} s "
                    f"({n / max(seconds, 1e-9):.0f} frames/s)", err=True)
+        if state.extremes is not None:
+            from cli.summary import extremes_line
+
+            click.echo(extremes_line(state.extremes), err=True)
     return state
 
 

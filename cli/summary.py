@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 
-def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None) -> str:
-    """A multi-line summary of a skeleton and optionally a motion."""
+#: Frame runs shown per joint by 'info', and joints named in the chain's one line.
+RUNS_SHOWN = 4
+JOINTS_NAMED = 6
+
+
+def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, extreme_deg: float = 150.0) -> str:
+    """A multi-line summary of a skeleton and optionally a motion (with the joints past
+    ``extreme_deg`` or the skeleton's limits: :func:`skinning.extremes.find_extremes`)."""
     from skinning.kinematics import rest_height
 
     n_dof = len(skeleton.root_order) + sum(len(d) for d in skeleton.dofs[1:])
@@ -29,4 +35,51 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None) 
         parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else "-"
         dofs = " ".join(skeleton.root_order) if j == 0 else (" ".join(skeleton.dofs[j]) or "-")
         lines.append(f"    {name.ljust(width)}  {parent.ljust(width)}  {dofs}")
+    if motion is not None:
+        from skinning.extremes import find_extremes
+
+        lines += extremes_lines(find_extremes(skeleton, motion, extreme_deg), width)
     return "\n".join(lines)
+
+
+def _runs_text(runs) -> str:
+    shown = ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs[:RUNS_SHOWN])
+    more = len(runs) - RUNS_SHOWN
+    return shown + (f" and {more} more run{'s' if more > 1 else ''}" if more > 0 else "")
+
+
+def _what(extreme) -> str:
+    if extreme.cause == "rotation":
+        return f"rotation {extreme.peak_deg:.1f} deg"
+    low, high = extreme.limit_deg
+    return f"{extreme.cause} {extreme.peak_deg:.1f} deg, limits {low:g}..{high:g}"
+
+
+def extremes_lines(extremes, width: int = 0) -> list:
+    """'info' lines: each joint past the threshold or its limits, its worst value and frame runs."""
+    head = (f"past the limits (rotation from the parent over {extremes.threshold_deg:g} deg, or a channel outside "
+            f"the skeleton's limits): {extremes.n_flagged} of {len(extremes.flagged)} frames")
+    if not extremes.found:
+        return [head.split(":")[0] + ": none"]
+    lines = [head]
+    for e in extremes.found:
+        plural = "s" if e.frames != 1 else ""
+        lines.append(f"    {e.joint.ljust(width)}  {_what(e)} @{e.peak_frame}; {e.frames} frame{plural}: "
+                     f"{_runs_text(e.runs)}")
+    return lines
+
+
+def extremes_line(extremes) -> str:
+    """The chain's one line: how many frames have joints past the limits, and which."""
+    def named(found):
+        ranked = sorted(found, key=lambda e: -e.frames)
+        text = ", ".join(f"{e.joint}{'' if e.cause == 'rotation' else ' ' + e.cause} ({e.frames} frames)"
+                         for e in ranked[:JOINTS_NAMED])
+        more = len(ranked) - JOINTS_NAMED
+        return (text + (f" and {more} more" if more > 0 else "")) or "none"
+
+    rotations = [e for e in extremes.found if e.cause == "rotation"]
+    limits = [e for e in extremes.found if e.cause != "rotation"]
+    return (f"past the limits in {extremes.n_flagged} of {len(extremes.flagged)} frames: rotated over "
+            f"{extremes.threshold_deg:g} deg from the parent: {named(rotations)}; outside the skeleton's limits: "
+            f"{named(limits)}" + (" ('mocapskin info' lists the frame ranges)" if extremes.found else ""))

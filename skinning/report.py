@@ -16,6 +16,9 @@ collapse_bend.png   collapse ratio against bend angle for elbows, knees and fore
                     whose angle does not vary (a twist joint's bend) says so instead of a plot
 collapse_twist.png  the same against twist angle
 worst_frames.png    a table of the worst joints per method, each at its worst frame
+worst_M_C.png       per method M, a rendered close-up of its worst frame by each criterion C of
+                    :data:`skinning.thumbnails.CRITERIA` (largest edge stretch, lowest collapse,
+                    local volume farthest from rest); without GL, none, and the page says why
 index.html          one page showing the above with the key numbers
 ==================  ==========================================================================
 
@@ -39,6 +42,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open, sweep_stale
 from skinning.metrics import ALL, COLUMNS, Accumulator, Metrics, prepare
 from skinning.sinks import Sink, Summary
+from skinning.thumbnails import CRITERIA, WorstFrames, render_thumbnails, thumbnail_name, thumbnail_names
 
 #: Joint groups of the angle plots: title and the joints (child bone names) they pool.
 GROUPS = (("elbows", ("lradius", "rradius")), ("knees", ("ltibia", "rtibia")), ("forearms", ("lwrist", "rwrist")))
@@ -104,7 +108,9 @@ def summarize(metrics: Metrics) -> dict:
     the row with the smallest ratio (the largest loss) and the one with the largest (the largest
     gain), each ``{"ratio", "change" (ratio - 1), "frame"}`` (local volumes also ``"joint"``);
     ``collapse`` (smallest collapse ratio, joint, frame, and the bend and twist there),
-    ``edge_p99`` (largest, frame).
+    ``edge_p99`` (largest, frame); ``tear``: the most torn edges (``fraction``, ``frame``), the
+    frames with a torn edge (``torn_frames``), the largest stretch (``stretch``,
+    ``stretch_frame``): see :data:`skinning.metrics.TEAR_STRETCH`.
     ``pairs[a-b]``: ``max_distance_m`` (largest, metres, frame) and ``mean_distance_m`` (mean over
     frames, metres). ``metres_per_mesh_unit``: the factor the distances were converted with.
     Figures that were never finite are None.
@@ -141,6 +147,12 @@ def summarize(metrics: Metrics) -> dict:
         worst = _highest(mesh, "edge_p99")
         entry["edge_p99"] = None if worst is None else {"value": _number(worst["edge_p99"]),
                                                         "frame": int(worst["frame"])}
+        torn, stretched = _highest(mesh, "tear_fraction"), _highest(mesh, "max_stretch")
+        tear = mesh["tear_fraction"]
+        entry["tear"] = None if torn is None or stretched is None else {
+            "fraction": _number(torn["tear_fraction"]), "frame": int(torn["frame"]),
+            "torn_frames": int((tear[np.isfinite(tear)] > 0).sum()),
+            "stretch": _number(stretched["max_stretch"]), "stretch_frame": int(stretched["frame"])}
         out["methods"][method] = entry
     for pair in metrics.pairs:
         pair_rows = metrics.select(pair, ALL)
@@ -173,15 +185,23 @@ def _collapse_text(collapse: dict | None, angles: bool = False) -> str:
 
 #: Columns of the summary table (printed and on the page), after the method.
 SUMMARY_HEADER = ("volume lowest", "volume highest", "local volume lowest", "local volume highest",
-                  "worst collapse ratio")
-SUMMARY_NOTE = "volumes: change from rest at the lowest and the highest ratio, with joint and frame"
+                  "worst collapse ratio", "most torn edges", "largest stretch")
+SUMMARY_NOTE = ("volumes: change from rest at the lowest and the highest ratio, with joint and frame; torn: "
+                "edges longer than twice their rest length (frames with any); stretch: length / rest length")
+
+
+def _tear_cells(tear: dict | None) -> tuple:
+    if tear is None or tear["fraction"] is None or tear["stretch"] is None:
+        return "-", "-"
+    return (f"{100 * tear['fraction']:.2f}% @{tear['frame']} ({tear['torn_frames']} fr)",
+            f"x{tear['stretch']:.2f} @{tear['stretch_frame']}")
 
 
 def _summary_cells(entry: dict, angles: bool = False) -> tuple:
     volume, local = entry.get("volume") or {}, entry.get("local_volume") or {}
     return (_change_text(volume.get("lowest")), _change_text(volume.get("highest")),
             _change_text(local.get("lowest")), _change_text(local.get("highest")),
-            _collapse_text(entry.get("collapse"), angles))
+            _collapse_text(entry.get("collapse"), angles)) + _tear_cells(entry.get("tear"))
 
 
 def _pair_text(pair: str, entry: dict) -> str | None:
@@ -431,8 +451,26 @@ def plot_worst_table(metrics: Metrics, path: str) -> None:
     _save(worst_table_figure(metrics), path)
 
 
-def _html(summary: dict, worst: list, title: str, notes: dict | None = None) -> str:
-    """The page; ``notes[png name]``: lines said under that plot (e.g. its panels without variation)."""
+def _thumbnails_html(thumbnails: dict | None) -> str:
+    """The rendered worst frames: ``thumbnails`` is ``{"images": {name: caption}, "note": str or None}``."""
+    e = html.escape
+    if not thumbnails:
+        return ""
+    parts = ["<h2>Worst frames, rendered</h2>"]
+    if thumbnails.get("note"):
+        parts.append(f"<p>{e(thumbnails['note'])}</p>")
+    cells = "".join(f'<figure style="display:inline-block;margin:4px"><img src="{e(name)}" alt="{e(caption)}">'
+                    f"<figcaption>{e(caption)}</figcaption></figure>"
+                    for name, caption in thumbnails.get("images", {}).items())
+    if cells:
+        parts.append("<p>Close-ups of each method's worst frame by each measure, centred on the most stretched "
+                     "edge or on the joint.</p>" + cells)
+    return "\n".join(parts)
+
+
+def _html(summary: dict, worst: list, title: str, notes: dict | None = None, thumbnails: dict | None = None) -> str:
+    """The page; ``notes[png name]``: lines said under that plot (e.g. its panels without variation);
+    ``thumbnails``: see :func:`_thumbnails_html`."""
     e = html.escape
     notes = notes or {}
     rows = []
@@ -469,18 +507,27 @@ joints: {e(', '.join(summary['joints']))}. Volumes are {e(summary['volume_note']
 {said('collapse_twist.png')}
 <h2>Worst frames</h2><img src="worst_frames.png" alt="table of the worst frames">
 <table><tr>{''.join(f'<th>{e(h)}</th>' for h in WORST_HEADER)}</tr>{worst_rows}</table>
+{_thumbnails_html(thumbnails)}
 </body></html>
 """
 
 
-def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = TITLE) -> dict:
+def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = TITLE, images: dict | None = None,
+                 captions: dict | None = None, note: str | None = None) -> dict:
     """Write the report files (:data:`FILES`) into ``directory`` (created if needed), replacing
     earlier ones: every file goes to a temporary first, and all are renamed once all are written,
     so a failure (or Ctrl-C) leaves no file, partial or new, behind.
 
+    ``images``: extra PNG files ``{name: bytes}`` (the rendered worst frames) shown on the page
+    with ``captions[name]``; ``note``: said in their place (why there are none).
+
     Returns ``{"summary": summarize(metrics), "files": {name: path}}``.
     """
     paths = report_paths(directory)
+    images = images or {}
+    paths.update({name: os.path.join(os.fspath(directory), name) for name in images})
+    thumbnails = None if not images and note is None else {
+        "images": {name: (captions or {}).get(name, name) for name in images}, "note": note}
     summary = summarize(metrics)
     notes = {f"collapse_{against[:-4]}.png": [f"{p.group}: {p.note(against)}; not plotted"
                                               for p in collapse_panels(metrics, against) if not p.varies]
@@ -496,7 +543,9 @@ def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = TI
         create("collapse_bend.png", "wb").write(_png(collapse_figure(metrics, "bend_deg")))
         create("collapse_twist.png", "wb").write(_png(collapse_figure(metrics, "twist_deg")))
         create("worst_frames.png", "wb").write(_png(worst_table_figure(metrics)))
-        create("index.html").write(_html(summary, _worst_rows(metrics), title, notes))
+        for name, data in images.items():
+            create(name, "wb").write(data)
+        create("index.html").write(_html(summary, _worst_rows(metrics), title, notes, thumbnails))
     return {"summary": summary, "files": paths}
 
 
@@ -516,42 +565,66 @@ class MetricsSink(Sink):
         the skeleton has).
     title : str
         The page's title.
+    thumbnails : bool
+        Render each method's worst frames (:mod:`skinning.thumbnails`) for the page; without a
+        GL context the page says why there are none.
+    gl : str
+        The offscreen GL platform of the thumbnails (``"osmesa"`` or ``"egl"``).
     """
 
     needs_skin = True
     concurrent = True      # numpy on rows of the chunk: may run beside the file writers
 
-    def __init__(self, directory: str | os.PathLike, joints=None, title: str = TITLE):
+    def __init__(self, directory: str | os.PathLike, joints=None, title: str = TITLE, thumbnails: bool = True,
+                 gl: str = "osmesa"):
         super().__init__()
         self.directory = os.fspath(directory)
         self.joints = None if joints is None else tuple(joints)
         self.title = title
+        self.thumbnails, self.gl = bool(thumbnails), gl
         self.label = f"metrics {self.directory}"
         self._accumulator = None
+        self._worst = None
+        self._context = None
 
     def check(self) -> None:
         if os.path.exists(self.directory) and not os.path.isdir(self.directory):
             raise MocapskinError(f"{self.label}: {self.directory} exists and is not a directory")
 
     def plan(self, job) -> list:
-        return list(report_paths(self.directory).values())
+        extra = thumbnail_names(job.methods) if self.thumbnails else []
+        return list(report_paths(self.directory).values()) + [os.path.join(self.directory, n) for n in extra]
 
     def open(self, context) -> None:
-        self._accumulator = Accumulator(prepare(context.skeleton, context.binding, context.methods, self.joints))
+        measurement = prepare(context.skeleton, context.binding, context.methods, self.joints)
+        self._accumulator = Accumulator(measurement)
+        self._context = context
+        self._worst = WorstFrames(measurement.methods, {r.name: r.child for r in measurement.regions}) \
+            if self.thumbnails else None
         sweep_stale(self.plan(context.job))         # an interrupted report's temporaries (dead writers only)
 
     def write(self, chunk) -> None:
-        self._accumulator.add(chunk)
+        rows = self._accumulator.add(chunk)
+        if self._worst is not None:
+            self._worst.update(rows, chunk)
 
     def close(self) -> Summary:
         if self._accumulator is None:
             raise MocapskinError(f"'{self.label}' was closed without being opened")
         accumulator, self._accumulator = self._accumulator, None
-        written = write_report(accumulator.metrics(), self.directory, self.title)
+        worst, self._worst = self._worst, None
+        images, captions, note = {}, {}, None
+        if worst is not None:
+            m = accumulator.measurement
+            images, note = render_thumbnails(worst, m.reference.triangles, self._context.binding, m.reference,
+                                             self._context.job.fps, self.gl)
+            captions = {thumbnail_name(method, c): worst.caption(method, c) for method in worst.methods
+                        for c in CRITERIA}
+        written = write_report(accumulator.metrics(), self.directory, self.title, images, captions, note)
         files = list(written["files"].values())
         return Summary(label=self.label, frames=accumulator.frames, files=len(files),
                        bytes=sum(os.path.getsize(p) for p in files), report=summary_table(written["summary"]))
 
     def abort(self) -> None:
         # Nothing is on disk before close, and close writes through temporaries it removes itself.
-        self._accumulator = None
+        self._accumulator = self._worst = None
