@@ -7,7 +7,10 @@
   forearm twisted to 170 deg, LBS | DQBS | difference (its Fig. 6);
 * ``docs/paper/report/``: the metrics report of the stress clip (``mocapskin ... metrics``);
 * the README's block between ``<!-- paper:start -->`` and ``<!-- paper:end -->``: the figures
-  and the measured table, generated from ``report/summary.json`` (not typed).
+  and the measured table, generated from ``report/summary.json`` (not typed);
+* with ../shared/data: ``docs/paper/weights.json`` and the README's ``<!-- weights:start -->``
+  block, projection against heat weights on the shared meshes and clips
+  (:mod:`docs.measure_weights`, several minutes).
 Everything is made by the ``mocapskin`` command itself.
 """
 
@@ -23,6 +26,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "docs"))
 OUT = os.path.join(ROOT, "docs", "paper")
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
 SAMPLE = ["parse", "samples/sample.asf"]
@@ -60,6 +64,12 @@ def main():
         summary = json.load(handle)
     update_readme(table(summary))
     print(f"wrote {OUT}/fig5_walk.png, fig6_rotations.png, report/; README table updated")
+    import measure_weights                  # projection against heat weights on the shared data (minutes)
+
+    if measure_weights.available():
+        measure_weights.main(["--readme"])
+    else:
+        print(f"no {measure_weights.DATA}: the weights table (docs/paper/weights.json) is left as it was")
 
 
 def _cell(entry):

@@ -96,37 +96,71 @@ def measure_all(frames=None, log=print) -> dict:
 
 def table(results: dict) -> str:
     """A markdown table: per mesh, clip and method, projection against heat."""
-    lines = ["| mesh | clip | method | most torn edges (projection → heat) | frames with a torn edge | "
-             "largest stretch |", "|---|---|---|---|---|---|"]
+    lines = ["| mesh | clip | method | most torn edges in a frame (projection → heat) | mean torn edges per frame | "
+             "largest edge stretch |", "|---|---|---|---|---|---|"]
     for mesh, clips in results.items():
         for clip, by_weights in clips.items():
             proj, heat = by_weights["projection"], by_weights["heat"]
             for method in proj["methods"]:
                 a, b = proj["methods"][method], heat["methods"][method]
                 lines.append(f"| {mesh.split('_')[0]} | {clip} ({proj['frames']} frames) | {method} | "
-                             f"{100 * a['tear_max']:.3f} % → {100 * b['tear_max']:.3f} % | "
-                             f"{a['torn_frames']} → {b['torn_frames']} | "
-                             f"×{a['stretch_max']:.2f} → ×{b['stretch_max']:.2f} |")
+                             f"{100 * a['tear_max']:.2f} % → {100 * b['tear_max']:.2f} % | "
+                             f"{100 * a['tear_mean']:.3f} % → {100 * b['tear_mean']:.3f} % | "
+                             f"×{a['stretch_max']:.1f} → ×{b['stretch_max']:.1f} |")
     return "\n".join(lines)
+
+
+def bind_seconds(results: dict) -> str:
+    """``"makehuman_body.obj: projection 0.36 s, heat 0.78 s; ..."`` (the first clip's binds)."""
+    parts = []
+    for mesh, clips in results.items():
+        first = next(iter(clips.values()))
+        parts.append(f"{mesh}: " + ", ".join(f"{w} {e['bind_s']:.2f} s" for w, e in first.items()))
+    return "; ".join(parts)
+
+
+def update_readme(results: dict, readme: str = os.path.join(ROOT, "README.md")) -> None:
+    """Replace the README's block between ``<!-- weights:start -->`` and ``<!-- weights:end -->``
+    with :func:`table` (the block must exist)."""
+    start, end = "<!-- weights:start -->", "<!-- weights:end -->"
+    with open(readme) as handle:
+        text = handle.read()
+    if start not in text or end not in text:
+        raise SystemExit(f"{readme} has no {start} ... {end} block")
+    block = f"{start}\n{table(results)}\n{end}"
+    text = text[:text.index(start)] + block + text[text.index(end) + len(end):]
+    with open(readme + ".part", "w") as handle:
+        handle.write(text)
+    os.replace(readme + ".part", readme)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default=os.path.join(ROOT, "docs", "paper", "weights.json"))
     parser.add_argument("--frames", default=None, help="START:STOP:STEP of every clip (default: all)")
+    parser.add_argument("--from-json", action="store_true", help="measure nothing: print the table of --out")
+    parser.add_argument("--readme", action="store_true", help="also write the table into README.md")
     args = parser.parse_args(argv)
-    if not available():
-        print(f"the shared data is not in {DATA}: nothing measured", file=sys.stderr)
-        return 1
-    frames = None
-    if args.frames:
-        parts = [int(p) if p else None for p in args.frames.split(":")] + [None, None]
-        frames = (parts[0], parts[1], parts[2] or 1)
-    results = measure_all(frames, log=lambda line: print(line, file=sys.stderr, flush=True))
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as handle:
-        json.dump(results, handle, indent=1)
+    if args.from_json:
+        with open(args.out) as handle:
+            results = json.load(handle)
+    else:
+        if not available():
+            print(f"the shared data is not in {DATA}: nothing measured", file=sys.stderr)
+            return 1
+        frames = None
+        if args.frames:
+            parts = [int(p) if p else None for p in args.frames.split(":")] + [None, None]
+            frames = (parts[0], parts[1], parts[2] or 1)
+        results = measure_all(frames, log=lambda line: print(line, file=sys.stderr, flush=True))
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out + ".part", "w") as handle:
+            json.dump(results, handle, indent=1)
+        os.replace(args.out + ".part", args.out)
+    if args.readme:
+        update_readme(results)
     print(table(results))
+    print(f"bind times: {bind_seconds(results)}")
     return 0
 
 

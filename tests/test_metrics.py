@@ -504,7 +504,7 @@ def cylinder_clip():
 def test_metrics_sink_writes_the_report_of_one_pass(tmp_path):
     skeleton, motion, binding = cylinder_clip()
     directory = tmp_path / "r"
-    sink = MetricsSink(directory, joints=("lower",))
+    sink = MetricsSink(directory, joints=("lower",), thumbnails=False)
     assert sink.label == f"metrics {directory}" and sink.needs_skin
     context = sink_context(skeleton, motion, binding)
     assert sink.plan(context.job) == [os.path.join(directory, name) for name in FILES]
@@ -554,7 +554,7 @@ def test_metrics_sink_abort_leaves_no_file(tmp_path, monkeypatch):
     assert not (tmp_path / "a").exists() or not list((tmp_path / "a").iterdir())
     # A failure while the report is written (the last plot) leaves an earlier report as it was, and
     # no temporaries.
-    run([MetricsSink(tmp_path / "b", joints=("lower",))], context)
+    run([MetricsSink(tmp_path / "b", joints=("lower",), thumbnails=False)], context)
     before = {name: (tmp_path / "b" / name).read_bytes() for name in FILES}
     import skinning.report
 
@@ -564,7 +564,7 @@ def test_metrics_sink_abort_leaves_no_file(tmp_path, monkeypatch):
     monkeypatch.setattr(skinning.report, "worst_table_figure", broken)
     later = sink_context(skeleton, motion.select(np.arange(5)), binding)
     with pytest.raises(MocapskinError, match="plot failed"):
-        run([MetricsSink(tmp_path / "b", joints=("lower",))], later)
+        run([MetricsSink(tmp_path / "b", joints=("lower",), thumbnails=False)], later)
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == sorted(FILES)
     assert {name: (tmp_path / "b" / name).read_bytes() for name in FILES} == before
 
