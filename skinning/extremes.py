@@ -32,6 +32,8 @@ from skinning.types import Motion, Skeleton
 THRESHOLD_DEG = 150.0
 #: How far (radians) a channel may pass its limit before it counts: rounding, not motion.
 LIMIT_SLACK = 1e-6
+#: Frames of forward kinematics at once.
+BLOCK_FRAMES = 2048
 
 
 @dataclass(frozen=True)
@@ -104,9 +106,14 @@ def runs_of(mask: np.ndarray, frame_numbers: np.ndarray) -> tuple:
     return tuple((int(frame_numbers[a]), int(frame_numbers[b])) for a, b in zip(starts, stops))
 
 
-def relative_angles(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+def relative_angles(skeleton: Skeleton, motion: Motion, block: int = BLOCK_FRAMES) -> np.ndarray:
     """(F, J) float64: each joint's rotation angle relative to its parent against the rest pose,
-    radians in [0, pi] (see the module docstring); 0 for the root."""
+    radians in [0, pi] (see the module docstring); 0 for the root. Computed ``block`` frames at
+    a time (memory stays bounded on a long clip)."""
+    F = motion.n_frames
+    if F > block:
+        return np.concatenate([relative_angles(skeleton, motion.select(np.arange(s, min(F, s + block))), block)
+                               for s in range(0, F, block)])
     world, _ = motion_world(skeleton, motion)                                 # F x J x 4 x 4
     rest, _ = bind_pose(skeleton)
     W, W0 = world[..., :3, :3], rest[:, :3, :3]

@@ -260,12 +260,17 @@ def heat_weights_dense(vertices: np.ndarray, triangles: np.ndarray, starts: np.n
     areas = np.where(areas > 0, areas, (size / 100.0) ** 2)
     A = (-L + sparse.diags(areas * H)).tocsc()
     try:
+        # (COLAMD, the default ordering: on makehuman_body.obj 0.06 s to factorise and 0.15 s for
+        # 30 solves, against 0.48 s and 0.35 s with MMD_AT_PLUS_A, the ordering meant for symmetric A.)
         solve = splu(A).solve
     except RuntimeError as error:            # exactly singular: cannot happen with H > 0 on every piece
         raise MocapskinError(f"{where}the heat system is singular ({error}): the mesh is too degenerate "
                              "for --weights heat") from None
     rhs = (areas * H)[:, None] * p                                                    # U x B
-    w = solve(np.asfortranarray(rhs))
+    heated = np.flatnonzero(rhs.any(axis=0))            # a bone that is nobody's source stays cold
+    w = np.zeros((U, B))
+    if len(heated):
+        w[:, heated] = solve(np.asfortranarray(rhs[:, heated]))
     w = np.where(np.isfinite(w), np.maximum(w, 0.0), 0.0)
     nearest = np.argmin(dist, axis=1)
     stats = {"invisible": int((~sees).sum()), "pieces": int(n_pieces), "blind_pieces": int(blind.sum())}

@@ -54,6 +54,7 @@ def test_synthetic_motion_with_known_runs():
     b = np.array([0, 160, 170, 100, 155, 151, 0, -200])
     skeleton, motion = chain(), chain_motion(a, b)
     angles = np.degrees(relative_angles(skeleton, motion))
+    np.testing.assert_array_equal(np.degrees(relative_angles(skeleton, motion, block=3)), angles)
     # Independent: the rotation angle of the Euler composition R = Rz Ry Rx (scipy's extrinsic xyz),
     # and of a plain rx for b (|b| wrapped into [0, 180]).
     np.testing.assert_allclose(angles[:, 1], Rotation.from_euler("xyz", a, degrees=True).magnitude() * 180 / np.pi,
