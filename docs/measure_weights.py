@@ -97,7 +97,12 @@ def measure_all(frames=None, log=print) -> dict:
 def table(results: dict) -> str:
     """A markdown table: per mesh, clip and method, projection against heat."""
     lines = ["| mesh | clip | method | most torn edges in a frame (projection → heat) | mean torn edges per frame | "
-             "largest edge stretch |", "|---|---|---|---|---|---|"]
+             "largest edge stretch | local volume at a joint, largest loss / gain |", "|---|---|---|---|---|---|---|"]
+
+    def volume(f):
+        low, high = f["local_volume_lowest"], f["local_volume_highest"]
+        return f"{100 * low['change']:+.0f} / {100 * high['change']:+.0f} %"
+
     for mesh, clips in results.items():
         for clip, by_weights in clips.items():
             proj, heat = by_weights["projection"], by_weights["heat"]
@@ -106,7 +111,7 @@ def table(results: dict) -> str:
                 lines.append(f"| {mesh.split('_')[0]} | {clip} ({proj['frames']} frames) | {method} | "
                              f"{100 * a['tear_max']:.2f} % → {100 * b['tear_max']:.2f} % | "
                              f"{100 * a['tear_mean']:.3f} % → {100 * b['tear_mean']:.3f} % | "
-                             f"×{a['stretch_max']:.1f} → ×{b['stretch_max']:.1f} |")
+                             f"×{a['stretch_max']:.1f} → ×{b['stretch_max']:.1f} | {volume(a)} → {volume(b)} |")
     return "\n".join(lines)
 
 
