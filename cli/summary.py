@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 #: Frame runs shown per joint by 'info', and joints named in the chain's one line.
 RUNS_SHOWN = 4
 JOINTS_NAMED = 6

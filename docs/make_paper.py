@@ -64,7 +64,7 @@ def main():
         summary = json.load(handle)
     update_readme(table(summary))
     print(f"wrote {OUT}/fig5_walk.png, fig6_rotations.png, report/; README table updated")
-    import measure_weights                  # projection against heat weights on the shared data (minutes)
+    import measure_weights  # projection against heat weights on the shared data (minutes)
 
     if measure_weights.available():
         measure_weights.main(["--readme"])

@@ -1,5 +1,6 @@
 """Skin weights: the paper's "linear gradient of bone projection direction", nearest bone,
-heat diffusion (:func:`heat_weights`, the solver in :mod:`skinning.heat`), smoothing over mesh edges, truncation to K influences (weight files: :mod:`skinning.exchange.weights`).
+heat diffusion (:func:`heat_weights`, the solver in :mod:`skinning.heat`), smoothing over mesh
+edges, truncation to K influences (weight files: :mod:`skinning.exchange.weights`).
 
 Shapes: V vertices, J joints, B bones (joints with a non-zero length), K influences.
 

@@ -11,7 +11,7 @@ from PIL import Image
 from test_metrics import cylinder_setup, hand_metrics, lower_motion, sink_context
 
 from skinning import render
-from skinning.metrics import ALL, mesh_figures, mesh_reference, measure
+from skinning.metrics import ALL, measure, mesh_figures, mesh_reference
 from skinning.report import MetricsSink, summarize, summary_table, write_report
 from skinning.sinks import run
 from skinning.stream import frames
