@@ -140,6 +140,9 @@ def render_thumbnails(worst: WorstFrames, triangles: np.ndarray, binding, refere
         Its edges and rest lengths locate the worst stretched edge.
     fps : float
         For the time shown in the corner (frame 1 at 0 s).
+    gl : str
+        The offscreen GL platform (``"osmesa"`` or ``"egl"``); the one already loaded in this
+        process, if any, wins (PyOpenGL cannot switch).
 
     Returns
     -------
@@ -147,9 +150,16 @@ def render_thumbnails(worst: WorstFrames, triangles: np.ndarray, binding, refere
     note : str or None
         Why no thumbnail was drawn (no GL context: the message names the package to install).
     """
+    import os
+    import sys
+
     from skinning.exchange.video import png_bytes
+    from skinning.render.platform import PLATFORMS
     from skinning.render.renderer import Renderer
 
+    loaded = os.environ.get("PYOPENGL_PLATFORM")
+    if "OpenGL.platform" in sys.modules and loaded in PLATFORMS:
+        gl = loaded                  # a render stage of the same command chose it: one GL per process
     images = {}
     for method in worst.methods:
         kept = [(c, worst.worst[(method, c)]) for c in CRITERIA if (method, c) in worst.worst]

@@ -78,7 +78,8 @@ def test_a_multi_sink_command_writes_the_bytes_of_single_sink_commands(tmp_path)
     ok(*SKIN, "export", "ply", alone / "plyn", "--normals")
     a, b = files(together), files(alone)
     rendered = 24 if len(reports) > 1 else 0
-    assert a.keys() == b.keys() and len(a) == 3 * 24 + 2 + 1 + 7 + rendered
+    thumbnails = 2 * 3 if rendered else 0          # the metrics page's worst frames, per method
+    assert a.keys() == b.keys() and len(a) == 3 * 24 + 2 + 1 + 7 + thumbnails + rendered
     assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]][:3]
     # and what they hold is the skinning of the frames (the npz against the PC2 and PLY files)
     with np.load(together / "all.npz", allow_pickle=False) as data:
