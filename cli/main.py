@@ -248,7 +248,8 @@ def _offset_option(ctx, param, text):
 Examples:
   mocapskin parse 07.asf 07_01.amc bind body.obj skin export npz walk.npz
   mocapskin parse 07.asf 07_01.amc bind body.obj --save-weights w.npz
-  mocapskin parse 07.asf 07_05.amc bind body.obj --weights w.npz skin export npz b.npz""")
+  mocapskin parse 07.asf 07_05.amc bind body.obj --weights w.npz skin export npz b.npz
+  mocapskin parse 09.asf 09_12.amc bind body.obj --weights heat skin --method dqbs metrics report/""")
 @click.argument("mesh", type=click.Path(dir_okay=False))
 @click.option("--align", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
               help="auto: find up axis, facing, scale, offset, arm and leg angles; none: use the skeleton's "

@@ -8,6 +8,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_deform import cylinder
 
 from skinning import heat
@@ -204,3 +206,24 @@ def test_cli_bind_heat_saves_weights_that_load_back(tmp_path):
     assert load_weights(again, skeleton.names, mesh.n_vertices).weights.tobytes() == loaded.weights.tobytes()
     rig = binding.rig(skeleton)
     assert bone_ends(rig, binding.bind_world).shape == (skeleton.n_joints, 3)
+
+
+@settings(deadline=None, max_examples=6, derandomize=True)
+@given(rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3), scale=st.floats(0.01, 100.0),
+       shift=st.lists(st.floats(-10.0, 10.0), min_size=3, max_size=3))
+def test_heat_weights_do_not_depend_on_where_the_character_stands_or_its_units(rotvec, scale, shift):
+    """A similarity applied to the mesh and the bones leaves the weights as they were: H = c / d^2 and
+    the area-normalised Laplacian both scale by 1 / s^2 (the voxel grid turns with the mesh; the tube
+    is convex, so every vertex sees both bones whatever the grid)."""
+    from scipy.spatial.transform import Rotation
+
+    vertices, faces = small_cylinder()
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+
+    def move(p):
+        return scale * p @ R.T + np.asarray(shift)
+
+    reference, _, _ = heat.heat_weights_dense(vertices, faces, STARTS, ENDS)
+    moved, _, stats = heat.heat_weights_dense(move(vertices), faces, move(STARTS), move(ENDS))
+    assert stats["invisible"] == 0
+    np.testing.assert_allclose(moved, reference, atol=1e-7)
