@@ -48,6 +48,8 @@ VISIBILITY_SAMPLES = 8
 TIE = 1e-7
 #: Where the inside test's rays cross a voxel column, off its centre (in voxels).
 RAY_OFFSET = np.array([0.0123, 0.0345])
+#: Grid columns tested against triangles at once (memory of the inside test).
+CANDIDATES = 1 << 21
 #: Triangles whose doubled area is below this fraction of the mean are left out of the Laplacian.
 DEGENERATE = 1e-12
 
@@ -139,29 +141,21 @@ def inside_grid(positions: np.ndarray, triangles: np.ndarray, cells: int = GRID_
     origin = low + 0.5 * step
     tri = (p[t] - origin) / step                                              # T x 3 x 3, in voxel units
     # Every grid column (x, y) whose centre lies in a triangle's XY shadow gets a crossing at the
-    # triangle's z there; the columns are enumerated per triangle over its XY bounding box.
+    # triangle's z there; the columns are enumerated per triangle over its XY bounding box, in
+    # blocks of triangles of at most CANDIDATES columns (a mesh of large triangles stays bounded).
     lo = np.ceil(tri[:, :, :2].min(axis=1) - RAY_OFFSET).astype(np.int64)
     hi = np.floor(tri[:, :, :2].max(axis=1) - RAY_OFFSET).astype(np.int64)
-    counts = np.maximum(hi - lo + 1, 0)
-    n = counts[:, 0] * counts[:, 1]
-    owner = np.repeat(np.arange(len(t)), n)
-    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
-    ix = lo[owner, 0] + k % np.maximum(counts[owner, 0], 1)
-    iy = lo[owner, 1] + k // np.maximum(counts[owner, 0], 1)
-    # The rays run a little off the column centres, so that a synthetic mesh's vertices and edges,
-    # which often sit on round coordinates, are not hit exactly (a hit on an edge shared by two
-    # triangles would count twice or not at all).
-    x, y = ix + RAY_OFFSET[0], iy + RAY_OFFSET[1]
-    A, B, C = tri[owner, 0], tri[owner, 1], tri[owner, 2]
-    det = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (C[:, 0] - A[:, 0]) * (B[:, 1] - A[:, 1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l1 = ((x - A[:, 0]) * (C[:, 1] - A[:, 1]) - (C[:, 0] - A[:, 0]) * (y - A[:, 1])) / det
-        l2 = ((B[:, 0] - A[:, 0]) * (y - A[:, 1]) - (x - A[:, 0]) * (B[:, 1] - A[:, 1])) / det
-    # Half-open edges so that a column through a shared edge is counted once.
-    hit = (det != 0) & (l1 >= 0) & (l2 >= 0) & (l1 + l2 < 1) & (l1 < 1) & (l2 < 1)
-    hit &= (ix >= 0) & (ix < shape[0]) & (iy >= 0) & (iy < shape[1])
-    z = A[:, 2] + l1 * (B[:, 2] - A[:, 2]) + l2 * (C[:, 2] - A[:, 2])
-    column, z = ix[hit] * shape[1] + iy[hit], z[hit]
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, shape[:2] - 1)
+    n = np.prod(np.maximum(hi - lo + 1, 0), axis=1)
+    block = np.cumsum(n) // CANDIDATES
+    columns, heights = [], []
+    for b in np.unique(block):
+        rows = np.flatnonzero(block == b)
+        c, z = _crossings(tri[rows], lo[rows], hi[rows], shape)
+        columns.append(c)
+        heights.append(z)
+    column = np.concatenate(columns) if columns else np.zeros(0, dtype=np.int64)
+    z = np.concatenate(heights) if heights else np.zeros(0)
     # Voxel centres above an odd number of crossings of their column are inside; a crossing above
     # the column's last centre changes none.
     first_above = np.floor(z).astype(np.int64) + 1
@@ -175,6 +169,29 @@ def inside_grid(positions: np.ndarray, triangles: np.ndarray, cells: int = GRID_
         for shift in (1, -1):
             dilated |= np.roll(inside, shift, axis=axis)
     return dilated, origin, step
+
+
+def _crossings(tri: np.ndarray, lo: np.ndarray, hi: np.ndarray, shape: np.ndarray) -> tuple:
+    """Where grid columns cross triangles (voxel units): (column index (n,) int64, z (n,) float)."""
+    counts = np.maximum(hi - lo + 1, 0)
+    n = counts[:, 0] * counts[:, 1]
+    owner = np.repeat(np.arange(len(tri)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    ix = lo[owner, 0] + k % np.maximum(counts[owner, 0], 1)
+    iy = lo[owner, 1] + k // np.maximum(counts[owner, 0], 1)
+    # The rays run a little off the column centres, so that a synthetic mesh's vertices and edges,
+    # which often sit on round coordinates, are not hit exactly (a hit on an edge shared by two
+    # triangles would count twice or not at all).
+    x, y = ix + RAY_OFFSET[0], iy + RAY_OFFSET[1]
+    A, B, C = tri[owner, 0], tri[owner, 1], tri[owner, 2]
+    det = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (C[:, 0] - A[:, 0]) * (B[:, 1] - A[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = ((x - A[:, 0]) * (C[:, 1] - A[:, 1]) - (C[:, 0] - A[:, 0]) * (y - A[:, 1])) / det
+        l2 = ((B[:, 0] - A[:, 0]) * (y - A[:, 1]) - (x - A[:, 0]) * (B[:, 1] - A[:, 1])) / det
+    # Half-open edges so that a column through a shared edge is counted once.
+    hit = (det != 0) & (l1 >= 0) & (l2 >= 0) & (l1 + l2 < 1)
+    z = A[:, 2] + l1 * (B[:, 2] - A[:, 2]) + l2 * (C[:, 2] - A[:, 2])
+    return ix[hit] * shape[1] + iy[hit], z[hit]
 
 
 def visible_bones(positions: np.ndarray, closest: np.ndarray, grid: tuple,
