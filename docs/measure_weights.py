@@ -61,6 +61,7 @@ def figures(metrics) -> dict:
             "local_volume_lowest": entry["local_volume"]["lowest"],
             "local_volume_highest": entry["local_volume"]["highest"],
             "collapse": entry["collapse"],
+            "fold": entry["fold"],
         }
     return out
 

@@ -67,7 +67,12 @@ skipping edges shorter than ``EDGE_SKIP`` times the median rest edge (relative: 
 :data:`TEAR_STRETCH` (2) times their rest length, and ``max_stretch``, the largest
 ``length / rest length``: neighbouring vertices that land far apart (weights that change
 abruptly, a hemisphere flip of DQBS) show here, where volume and collapse figures average them
-away. Local self-intersection is not measured. Pair
+away. **The fold measure** (local self-intersection, cheaply): ``folded_fraction``, per joint
+row, the fraction of the region's triangles that turned over, their posed normal pointing away
+from the rest normal turned by their bone (the child's where the corners' mean omega is above
+1/2, else the parent's): skin that folds through itself at the inside of a bent joint or in a
+twist's wrinkle turns triangles over; two sheets that meet without turning (a thigh into the
+belly) are not seen. Pair
 rows: largest and mean distance between two methods' positions of the same vertex, in metres:
 mesh units times :func:`metres_per_mesh_unit` (the skeleton's metres per unit over the binding's
 scale, mesh units per skeleton unit: 0.1 for a mesh in decimetres).
@@ -81,6 +86,7 @@ joint                 child bone name of a joint row; ``"*"`` for whole-mesh and
 bend_deg, twist_deg   joint rows: degrees, as above
 local_volume_ratio    joint rows
 collapse_ratio        joint rows
+folded_fraction       joint rows: the fold measure (above)
 volume_ratio          whole-mesh rows
 edge_mean, edge_p99   whole-mesh rows
 tear_fraction,        whole-mesh rows: the tear measure (above)
@@ -135,10 +141,10 @@ ALL = "*"
 
 #: The table's columns, in order; a row of one kind leaves the other kinds' columns NaN.
 COLUMNS = ("frame", "method", "joint", "bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio",
-           "volume_ratio", "edge_mean", "edge_p99", "tear_fraction", "max_stretch", "max_distance_m",
+           "folded_fraction", "volume_ratio", "edge_mean", "edge_p99", "tear_fraction", "max_stretch", "max_distance_m",
            "mean_distance_m")
 #: Columns filled per row kind: joint rows, whole-mesh rows (joint ``"*"``), pair rows (method ``"a-b"``).
-JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio")
+JOINT_COLUMNS = ("bend_deg", "twist_deg", "local_volume_ratio", "collapse_ratio", "folded_fraction")
 MESH_COLUMNS = ("volume_ratio", "edge_mean", "edge_p99", "tear_fraction", "max_stretch")
 PAIR_COLUMNS = ("max_distance_m", "mean_distance_m")
 
@@ -203,6 +209,12 @@ class JointRegion:
         The region's capped volume at rest.
     rest_radius : (SLICES,) float64
         Mean rest distance to the blended axis per cross-section (NaN where unused).
+    own_triangles : (t', 3) int64
+        The region's own triangles of non-zero rest area (indexing ``vertices``), for the folds.
+    rest_normals : (t', 3) float64
+        Their unit rest normals.
+    child_side : (t',) bool
+        The triangle follows bone c (its corners' mean omega above 1/2), else bone p.
     """
 
     name: str
@@ -215,6 +227,9 @@ class JointRegion:
     slices: np.ndarray
     rest_volume: float
     rest_radius: np.ndarray
+    own_triangles: np.ndarray | None = None
+    rest_normals: np.ndarray | None = None
+    child_side: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -397,8 +412,13 @@ def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: floa
         local = np.full(len(rest), -1, dtype=np.int64)
         local[vertices] = np.arange(len(vertices))
         region_triangles = local[triangles]
-        region_triangles, loop_means = capped_triangles(region_triangles[(region_triangles >= 0).all(axis=1)],
-                                                        len(vertices))
+        own = region_triangles[(region_triangles >= 0).all(axis=1)]
+        region_triangles, loop_means = capped_triangles(own, len(vertices))
+        a, b, cc = (rest[vertices][own[:, k]] for k in range(3))
+        normals = np.cross(b - a, cc - a)
+        area = np.linalg.norm(normals, axis=1)
+        keep = area > 0
+        own, normals = own[keep], normals[keep] / area[keep, None]
         bins = np.minimum((omega * slices).astype(np.int64), slices - 1)
         counts = np.bincount(bins, minlength=slices)
         bins = np.where(counts[bins] >= min_slice_vertices, bins, -1)
@@ -407,7 +427,8 @@ def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: floa
         regions.append(JointRegion(name=name, child=c, parent=p, vertices=vertices, omega=omega,
                                    triangles=region_triangles, loop_means=loop_means, slices=bins,
                                    rest_volume=float(capped_volumes(rest[vertices], region_triangles, loop_means)),
-                                   rest_radius=rest_radius))
+                                   rest_radius=rest_radius, own_triangles=own, rest_normals=normals,
+                                   child_side=omega[own].mean(axis=1) > 0.5))
     return tuple(regions)
 
 
@@ -491,6 +512,31 @@ def region_figures(points: np.ndarray, region: JointRegion, origin: np.ndarray, 
     used = np.isfinite(region.rest_radius) & (region.rest_radius > 0)
     collapse = ratio[:, used].min(axis=1) if used.any() else np.full(len(p), np.nan)
     return local, collapse
+
+
+def folded_fractions(points: np.ndarray, region: JointRegion, parent_rotation: np.ndarray,
+                     child_rotation: np.ndarray) -> np.ndarray:
+    """The fold measure of one region for a batch of frames: the fraction of its own triangles
+    whose posed normal points away (negative dot product) from their rest normal carried by their
+    bone's rotation (:attr:`JointRegion.child_side`); a triangle collapsed to no area counts as
+    folded. (F,) float64, NaN for a region without triangles.
+
+    Parameters
+    ----------
+    points : (F, V, 3) float
+    parent_rotation, child_rotation : (F, 3, 3) float
+        The rotations of bones p and c relative to the bind pose.
+    """
+    t = region.own_triangles
+    if t is None or len(t) == 0:
+        return np.full(len(points), np.nan)
+    p = np.asarray(points[:, region.vertices], dtype=np.float64)                # F x n x 3
+    a, b, c = p[:, t[:, 0]], p[:, t[:, 1]], p[:, t[:, 2]]
+    posed = np.cross(b - a, c - a)                                              # F x t x 3
+    along_parent = np.einsum("fij,tj->fti", parent_rotation, region.rest_normals)
+    along_child = np.einsum("fij,tj->fti", child_rotation, region.rest_normals)
+    expected = np.where(region.child_side[None, :, None], along_child, along_parent)
+    return (np.einsum("fti,fti->ft", posed, expected) <= 0).mean(axis=1)
 
 
 def mesh_figures(points: np.ndarray, reference: MeshReference, tear_stretch: float = TEAR_STRETCH) -> tuple:
@@ -614,6 +660,8 @@ def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
         raise MocapskinError(f"metrics: the frames carry no skinned positions for {', '.join(missing)}")
     numbers = np.asarray(chunk.frame_numbers)
     axes, starts = _bone_axes(skeleton, chunk.joint_world)                           # F_c x J x 3
+    turned = _rotations(np.asarray(chunk.joint_world, dtype=np.float64)) @ np.swapaxes(
+        _rotations(m.bind_world), -1, -2)                                            # F_c x J x 3 x 3
     angles = {r.name: joint_angles(skeleton, chunk.joint_world, m.bind_world, r.child, r.parent)
               for r in m.regions}
     dtype = m.row_dtype
@@ -630,8 +678,10 @@ def rows_of_chunk(measurement: Measurement, chunk) -> np.ndarray:
                 local, collapse = region_figures(points[name], r, starts[sl, r.child], axes[sl, r.parent],
                                                  axes[sl, r.child])
                 bend, twist = angles[r.name]
+                folded = folded_fractions(points[name], r, turned[sl, r.parent], turned[sl, r.child])
                 blocks.append(_rows(dtype, n, name, r.name, bend_deg=np.degrees(bend[sl]),
-                                    twist_deg=np.degrees(twist[sl]), local_volume_ratio=local, collapse_ratio=collapse))
+                                    twist_deg=np.degrees(twist[sl]), local_volume_ratio=local, collapse_ratio=collapse,
+                                    folded_fraction=folded))
         for a, b in m.pairs:
             largest, mean = pair_figures(points[a], points[b])
             blocks.append(_rows(dtype, n, f"{a}-{b}", ALL, max_distance_m=largest * m.metres_per_mesh_unit,

@@ -110,7 +110,8 @@ def summarize(metrics: Metrics) -> dict:
     ``collapse`` (smallest collapse ratio, joint, frame, and the bend and twist there),
     ``edge_p99`` (largest, frame); ``tear``: the most torn edges (``fraction``, ``frame``), the
     frames with a torn edge (``torn_frames``), the largest stretch (``stretch``,
-    ``stretch_frame``): see :data:`skinning.metrics.TEAR_STRETCH`.
+    ``stretch_frame``): see :data:`skinning.metrics.TEAR_STRETCH`; ``fold``: the joint row with
+    the most turned-over triangles (``fraction``, ``joint``, ``frame``).
     ``pairs[a-b]``: ``max_distance_m`` (largest, metres, frame) and ``mean_distance_m`` (mean over
     frames, metres). ``metres_per_mesh_unit``: the factor the distances were converted with.
     Figures that were never finite are None.
@@ -147,6 +148,10 @@ def summarize(metrics: Metrics) -> dict:
         worst = _highest(mesh, "edge_p99")
         entry["edge_p99"] = None if worst is None else {"value": _number(worst["edge_p99"]),
                                                         "frame": int(worst["frame"])}
+        folded = _highest(joint_rows, "folded_fraction")
+        entry["fold"] = None if folded is None else {
+            "fraction": _number(folded["folded_fraction"]), "joint": str(folded["joint"]),
+            "frame": int(folded["frame"])}
         torn, stretched = _highest(mesh, "tear_fraction"), _highest(mesh, "max_stretch")
         tear = mesh["tear_fraction"]
         entry["tear"] = None if torn is None or stretched is None else {
@@ -475,11 +480,13 @@ def _html(summary: dict, worst: list, title: str, notes: dict | None = None, thu
     notes = notes or {}
     rows = []
     for method, entry in summary["methods"].items():
-        edge = entry.get("edge_p99")
+        edge, fold = entry.get("edge_p99"), entry.get("fold")
         cells = (method,) + _summary_cells(entry, angles=True) + (
-            "-" if edge is None or edge["value"] is None else f"{edge['value']:.3f} @{edge['frame']}",)
+            "-" if edge is None or edge["value"] is None else f"{edge['value']:.3f} @{edge['frame']}",
+            "-" if fold is None or fold["fraction"] is None else
+            f"{100 * fold['fraction']:.2f}% {fold['joint']} @{fold['frame']}")
         rows.append("<tr>" + "".join(f"<td>{e(c)}</td>" for c in cells) + "</tr>")
-    header = "".join(f"<th>{e(h)}</th>" for h in ("method",) + SUMMARY_HEADER + ("worst edge p99",))
+    header = "".join(f"<th>{e(h)}</th>" for h in ("method",) + SUMMARY_HEADER + ("worst edge p99", "most folded"))
     pairs = "".join(f"<li>{e(line)}</li>" for line in
                     (_pair_text(p, v) for p, v in summary["pairs"].items()) if line)
     worst_rows = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in worst)
@@ -496,7 +503,8 @@ td,th{{border:1px solid #ccc;padding:2px 8px;text-align:left}}img{{max-width:100
 joints: {e(', '.join(summary['joints']))}. Volumes are {e(summary['volume_note'])}.</p>
 <table><tr>{header}</tr>{''.join(rows)}</table>
 <p>{e(SUMMARY_NOTE)}; collapse: the smallest cross-section radius over its rest value; edge p99: the
-99th percentile of |length / rest length - 1| over the edges.</p>
+99th percentile of |length / rest length - 1| over the edges; folded: the joint region's triangles
+turned over (posed normal against the rest normal turned by their bone), at the worst joint.</p>
 <ul>{pairs}</ul>
 <p>Data: <a href="metrics.csv">metrics.csv</a> (distances in metres), <a href="summary.json">summary.json</a>.</p>
 <h2>Volume over time</h2><img src="volume.png" alt="volume ratio over time per method">

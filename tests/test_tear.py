@@ -82,8 +82,12 @@ def test_summary_and_page_carry_the_tear_measure(tmp_path):
     dqbs = mesh & (rows["method"] == "dqbs")
     rows["tear_fraction"][dqbs] = 0.0
     rows["max_stretch"][dqbs] = (1.0, 1.2, 1.9, 1.5)
+    folded = (rows["method"] == "dqbs") & (rows["joint"] == "lradius")
+    rows["folded_fraction"][folded] = (0.0, 0.01, 0.03, 0.02)
     metrics = replace(metrics, rows=rows)
     summary = summarize(metrics)
+    assert summary["methods"]["dqbs"]["fold"] == {"fraction": 0.03, "joint": "lradius", "frame": 3}
+    assert summary["methods"]["lbs"]["fold"] is None                    # never measured
     assert summary["methods"]["lbs"]["tear"] == {"fraction": 0.0123, "frame": 3, "torn_frames": 3,
                                                  "stretch": 3.25, "stretch_frame": 4}
     assert summary["methods"]["dqbs"]["tear"] == {"fraction": 0.0, "frame": 1, "torn_frames": 0,
@@ -94,7 +98,7 @@ def test_summary_and_page_carry_the_tear_measure(tmp_path):
     assert "most torn edges" in text.splitlines()[0]
     write_report(metrics, tmp_path)
     page = (tmp_path / "index.html").read_text()
-    assert "most torn edges" in page and "x3.25 @4" in page
+    assert "most torn edges" in page and "x3.25 @4" in page and "3.00% lradius @3" in page
     assert "Worst frames, rendered" not in page                      # no thumbnails asked for
 
 
@@ -147,3 +151,49 @@ def test_without_gl_the_page_says_why_and_nothing_else_changes(tmp_path, monkeyp
     run([MetricsSink(plain, joints=("lower",), thumbnails=False)], sink_context(skeleton, motion, binding))
     assert (plain / "summary.json").read_text() == (directory / "summary.json").read_text()
     assert "Worst frames, rendered" not in (plain / "index.html").read_text()
+
+
+def test_fold_measure_against_a_loop_over_the_triangles():
+    """With a sharp cross-fade (0.1 of a bone) DQBS's bulge folds the inside of a 170 deg bend and the
+    LBS candy wrapper turns triangles over at a 180 deg twist; counted here triangle by triangle with
+    the bones' rotations from the motion's angles (scipy), not from the kinematics."""
+    from scipy.spatial.transform import Rotation
+    from test_deform import two_joint_binding
+
+    from skinning.metrics import prepare
+
+    skeleton, binding = cylinder_setup()
+    joints, weights = two_joint_binding(binding.mesh.vertices, blend=0.1)
+    binding = replace(binding, weights=SkinWeights(joints=joints + 1, weights=weights,
+                                                   joint_names=binding.weights.joint_names))
+    bends = [[0, 0, 0], [0, 0, 90], [0, 0, 170], [180, 0, 0]]
+    motion = lower_motion(bends)
+    metrics = measure(skeleton, motion, binding, joints=("lower",))
+    (region,) = prepare(skeleton, binding, joints=("lower",)).regions
+    for chunk in frames(skeleton, motion, binding, metrics.methods):
+        for method in metrics.methods:
+            measured = metrics.select(method, "lower")["folded_fraction"]
+            for f, p in enumerate(np.asarray(chunk.points[method], dtype=np.float64)):
+                child = Rotation.from_euler("xyz", bends[f], degrees=True).as_matrix()
+                flipped = 0
+                for tri, n0, on_child in zip(region.own_triangles, region.rest_normals, region.child_side):
+                    a, b, c = p[region.vertices[tri]]
+                    expected = child @ n0 if on_child else n0
+                    flipped += float(np.dot(np.cross(b - a, c - a), expected) <= 0)
+                assert measured[f] == pytest.approx(flipped / len(region.own_triangles), abs=1e-12)
+    lbs, dqbs = (metrics.select(m, "lower")["folded_fraction"] for m in ("lbs", "dqbs"))
+    print(f"folded triangles of the cylinder's joint: LBS {np.round(100 * lbs, 2)} %, DQBS {np.round(100 * dqbs, 2)} %")
+    assert lbs[0] == dqbs[0] == 0 and dqbs[2] > lbs[2] and lbs[3] > 0
+
+
+def test_fold_measure_is_zero_under_a_rigid_motion():
+    skeleton, binding = cylinder_setup()
+    F = 4
+    angles = np.zeros((F, 3, 3))
+    angles[:, 0] = np.radians([[0, 0, 0], [90, 0, 0], [30, 120, -60], [170, -40, 10]])      # the root only
+    from skinning.types import Motion
+
+    motion = Motion(frame_numbers=np.arange(1, F + 1), root_translation=np.ones((F, 3)), angles=angles)
+    metrics = measure(skeleton, motion, binding, joints=("lower",))
+    for method in metrics.methods:
+        assert (metrics.select(method, "lower")["folded_fraction"] == 0).all()
