@@ -173,48 +173,76 @@ def _frames_option(ctx, param, text: str | None):
     return start, stop, step or 1
 
 
-@cli.command("parse", epilog="\b\nExample:\n  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz")
-@click.argument("asf", type=click.Path(dir_okay=False))
-@click.argument("amc", type=click.Path(dir_okay=False))
+def _clip_options(units, fps, frames=None, rest=None, joint_map=None):
+    from skinning.clips import ClipOptions
+
+    words = tuple(w for w in (rest or "").split(",") if w.strip())
+    return ClipOptions(units=units, fps=fps, frames=frames, rest=words, joint_map=joint_map)
+
+
+_UNITS_HELP = ("ASF/AMC: m (default) converts to metres, asf keeps the ASF's units. BVH (which has no "
+               "units): the file's unit, m|cm|mm|in|asf (the CMU ASF unit, 0.0254/0.45 m) or metres per unit; "
+               "default: guessed from the skeleton's height. After parse everything is in metres.")
+_JOINT_MAP_HELP = ("JSON or TOML file of joint name -> role (e.g. {\"Bip01_L_Forearm\": \"left_forearm\"}) for "
+                   "skeletons whose roles the naming tables do not find; see 'info'.")
+
+
+@cli.command("parse", epilog="""\b
+Examples:
+  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz
+  mocapskin parse 131_01.bvh --rest hands export bvh out/131_01_metres.bvh
+  mocapskin parse 09.asf 09_12.amc export bvh out/09_12.bvh""")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False), metavar="ASF AMC | BVH")
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
-              help="AMC frame numbers to keep, Python-slice style (STOP excluded; negative numbers count "
-                   "from the end: -120: is the last second). Default: all.")
-@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
-              help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
-@click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
-              help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
-def parse_cmd(asf, amc, frames, fps, units):
-    """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
-    selection = frames
+              help="Frame numbers to keep (AMC numbers; BVH frames are numbered 1..N), Python-slice style "
+                   "(STOP excluded; negative numbers count from the end: -120: is the last second). Default: all.")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+              help="Frame rate of the capture. Default: 120 for AMC (the files do not store it; CMU is 120), "
+                   "the file's Frame Time for BVH.")
+@click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
+@click.option("--rest", metavar="JOINT[,JOINT...]", default=None,
+              help="Hold these joints at their rest rotation in every frame: joint names, roles (left_hand) or "
+                   "groups (hands, fingers, thumbs, feet, toes), e.g. --rest hands for CMU's glitchy hands.")
+@click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)
+def parse_cmd(files, frames, fps, units, rest, joint_map):
+    """Read a skeleton and its motion (an ASF and an AMC file, or one BVH file); compute per-frame
+    joint transforms."""
+    if len(files) > 2:
+        raise click.UsageError(f"parse takes an ASF and an AMC file, or one BVH file; got {len(files)} files")
+    options = _clip_options(units, fps, frames, rest, joint_map)
 
     def stage(state: State) -> State:
-        from skinning import asfamc
+        from skinning.clips import read_clip
 
-        state.skeleton = asfamc.load_asf(asf, length_unit=units)
-        motion = asfamc.load_amc(amc, state.skeleton, fps=fps)
-        if selection is not None:
-            motion = motion.frames_between(*selection, source=amc)
-        state.motion, state.amc_path = motion, amc
+        state.skeleton, state.motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
+        state.amc_path = files[-1]
         return state
 
     return Stage("parse", "parse", stage)
 
 
-@cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
-@click.argument("asf", type=click.Path(dir_okay=False))
-@click.argument("amc", type=click.Path(dir_okay=False), required=False)
-@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
-              help="Frame rate used for the duration.")
-def info_cmd(asf, amc, fps):
-    """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames."""
+@cli.command("info", epilog="\b\nExamples:\n  mocapskin info 09.asf 09_12.amc\n  mocapskin info 131_01.bvh")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False), metavar="ASF [AMC] | BVH")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+              help="Frame rate used for the duration (default: 120 for AMC, the file's for BVH).")
+@click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
+@click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)
+def info_cmd(files, fps, units, joint_map):
+    """Print a summary of a skeleton (and a motion): joints, roles, dofs, units, height, frames."""
+    if len(files) > 2:
+        raise click.UsageError(f"info takes an ASF (and an AMC) file, or one BVH file; got {len(files)} files")
+    options = _clip_options(units, fps, joint_map=joint_map)
 
     def stage(state: State) -> State:
         from cli.summary import describe
-        from skinning import asfamc
+        from skinning.bvh import is_bvh
+        from skinning.clips import read_clip, skeleton_only
 
-        skeleton = asfamc.load_asf(asf)
-        motion = asfamc.load_amc(amc, skeleton, fps=fps) if amc else None
-        click.echo(describe(skeleton, asf, motion, amc))
+        if len(files) == 2 or is_bvh(files[0]):
+            skeleton, motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
+        else:
+            skeleton, motion = skeleton_only(files[0], options), None
+        click.echo(describe(skeleton, files[0], motion, files[-1] if motion is not None else None))
         return state
 
     return Stage("info", "info", stage)

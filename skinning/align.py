@@ -43,6 +43,7 @@ import numpy as np
 from skinning.errors import MocapskinError
 from skinning.geometry import CANONICAL_FROM_MESH, TURN, mesh_from_canonical
 from skinning.kinematics import bind_pose, bone_ends, bone_offsets, subtree
+from skinning.roles import REQUIRED, SIDES
 from skinning.rotations import matrix_rotating
 from skinning.types import Skeleton
 
@@ -51,9 +52,9 @@ from skinning.types import Skeleton
 HEIGHT_FACTOR = 1.05
 #: Height of the lowest joint above the mesh's floor, as a fraction of the mesh height.
 SOLE = 0.015
-#: Limb roots of a CMU skeleton: (left, right).
-ARMS = ("lhumerus", "rhumerus")
-LEGS = ("lfemur", "rfemur")
+#: Limb roots, by role (:mod:`skinning.roles`): (left, right).
+ARMS = ("left_upper_arm", "right_upper_arm")
+LEGS = ("left_thigh", "right_thigh")
 
 
 
@@ -80,8 +81,9 @@ class Alignment:
         Limb bones re-aimed, after the arm and leg angles, at the centroid of the mesh's
         cross-section at their far end (skeleton frame, Y up): (bone, direction) pairs applied
         in order, each turning the bone's subtree about the bone's start.
-    lengths : tuple of (joint name, float, float)
-        Bone lengths fitted to the mesh (skeleton units) and their factor of the ASF's length:
+    lengths : tuple of (joint name, float, float, str)
+        Bone lengths fitted to the mesh (skeleton units), their factor of the parsed length and the
+        bone's role (``left_forearm``; a hand's other bones count as ``left_hand``):
         they replace the ASF's in the bind pose and in every frame (see :func:`fitted_skeleton`);
         empty: the ASF's lengths.
     fit_note : str
@@ -125,9 +127,9 @@ class Alignment:
         if not self.lengths:
             return "ASF arm lengths"
         parts = []
-        for label, bones in (("upper arms", ("humerus",)), ("forearms", ("radius", "wrist")),
+        for label, bones in (("upper arms", ("upper_arm",)), ("forearms", ("forearm", "forearm_twist")),
                              ("hands", ("hand", "fingers", "thumb")), ("toes", ("toes",))):
-            factors = [f for name, _, f in self.lengths if name[1:] in bones]
+            factors = [f for _, _, f, role in self.lengths if role.split("_", 1)[1] in bones]
             if factors:
                 parts.append(f"{label} x{np.mean(factors):.2f}")
         return ", ".join(parts)
@@ -144,7 +146,7 @@ def _with_lengths(skeleton: Skeleton, fitted) -> Skeleton:
     if not fitted:
         return skeleton
     lengths = np.array(skeleton.lengths, dtype=np.float64)
-    for name, length, _ in fitted:
+    for name, length, *_ in fitted:
         lengths[skeleton.index(name)] = length
     return replace(skeleton, lengths=lengths)
 
@@ -160,10 +162,10 @@ def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_an
     for names, angle, vertical in ((ARMS, arm_angle, False), (LEGS, leg_angle, True)):
         if angle is None:
             continue
-        for side, name in zip((1.0, -1.0), names):
-            if name not in skeleton.names:
+        for side, role in zip((1.0, -1.0), names):
+            j = skeleton.role(role)
+            if j is None:
                 continue
-            j = skeleton.index(name)
             current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
             a = np.radians(angle)
             if vertical:
@@ -194,9 +196,10 @@ def _relink(skeleton: Skeleton, world: np.ndarray) -> np.ndarray:
     ``skeleton``'s lengths (rotations kept): a pose after bone lengths change."""
     world = world.copy()
     local = bone_offsets(skeleton)
+    attach = skeleton.attach if skeleton.attach is not None else np.zeros((skeleton.n_joints, 3))
     for j in range(1, skeleton.n_joints):
         p = skeleton.parents[j]
-        world[j, :3, 3] = world[p, :3, :3] @ local[p] + world[p, :3, 3]
+        world[j, :3, 3] = world[p, :3, :3] @ (local[p] + attach[j]) + world[p, :3, 3]
     return world
 
 
@@ -252,7 +255,12 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     height = P[:, 1].max() - P[:, 1].min()
     if not height > 0 or not np.isfinite(height):
         raise MocapskinError(f"{source}: the mesh has no (finite) height along its up axis {up.upper()}")
-    has_limbs = all(n in skeleton.names for n in ARMS + LEGS)
+    missing = [r for r in REQUIRED if skeleton.role(r) is None]
+    if missing:
+        raise MocapskinError(f"{skeleton.source}: cannot find the joints for {', '.join(missing)} (the alignment "
+                             "measures the limbs): give --joint-map FILE (joint name -> role; 'mocapskin info' "
+                             "shows the roles found), or bind with --align none")
+    has_limbs = True
     auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
     leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
@@ -271,11 +279,11 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         if auto_leg:
             leg = _measure_leg(P, canon, skeleton, height)
     o_mesh = o @ mesh_from_canonical(up, facing).T if offset is None else np.asarray(offset, float)
-    chains = tuple(c for c in _CHAINS if (auto_leg or not any(k in c[0] for k in ("femur", "tibia", "foot")))
-                   and (auto_arm or not any(k in c[0] for k in ("clavicle", "humerus", "radius"))))
+    chains = tuple(c for c in _CHAINS if (auto_leg or _part(c[0]) not in _LEG_PARTS)
+                   and (auto_arm or _part(c[0]) not in ("clavicle", "upper_arm", "forearm")))
     pose = adapted_bind_pose(skeleton, arm, leg)
-    fit = limbs == "fit" and aim and arm is not None and all(side + b in skeleton.names for side in "lr"
-                                                              for b in ARM_BONES[:4])
+    fit = limbs == "fit" and aim and arm is not None and all(skeleton.role(f"{side}_{b}") is not None
+                                                              for side in SIDES for b in ARM_NEEDS)
     aims, fits = _aim_limbs(P, skeleton, pose, s, o, height, chains, arm if fit and auto_arm else None) \
         if aim else ((), {})
     lengths, fit_note = _agreed(fits) if fit and auto_arm else ((), "")
@@ -284,7 +292,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         # the mesh's arms and a trace from them measures the wrong lengths.
         fit_note = "the arm angle is pinned; the fit needs the measured one"
     elif limbs == "fit" and aim and arm is not None and not fit:
-        missing = [side + b for side in "lr" for b in ARM_BONES[:4] if side + b not in skeleton.names]
+        missing = [f"{side}_{b}" for side in SIDES for b in ARM_NEEDS if skeleton.role(f"{side}_{b}") is None]
         fit_note = f"the skeleton has no {', '.join(missing)}" if missing else ""
     if fits and not lengths and auto_arm:   # the fit was refused: aim the arms with the ASF lengths
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
@@ -296,19 +304,28 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
         fitted = _with_lengths(skeleton, lengths)
         final = _aimed_pose(fitted, arm, leg, aims)
-        wrists = tuple(w if w in skeleton.names else r for w, r in (("lwrist", "lradius"), ("rwrist", "rradius")))
+        wrists = tuple(f"{side}_forearm_twist" if skeleton.role(f"{side}_forearm_twist") is not None
+                       else f"{side}_forearm" for side in SIDES)
         arm = _limb_angles(fitted, final, ARMS, wrists, vertical=False) if auto_arm else arm
-        leg = _limb_angles(fitted, final, LEGS, ("ltibia", "rtibia"), vertical=True) if auto_leg else leg
+        leg = _limb_angles(fitted, final, LEGS, tuple(f"{side}_shin" for side in SIDES), vertical=True) \
+            if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
                      aims=aims, lengths=lengths, fit_note=fit_note)
 
 
-#: Chains re-aimed at the mesh: (bone, the bones whose summed length reach its far end).
-_CHAINS = (("lfemur", ("lfemur",)), ("ltibia", ("ltibia",)), ("lfoot", ("lfoot",)),
-           ("rfemur", ("rfemur",)), ("rtibia", ("rtibia",)), ("rfoot", ("rfoot",)),
-           ("lclavicle", None), ("lhumerus", ("lhumerus",)), ("lradius", ("lradius", "lwrist")),
-           ("rclavicle", None), ("rhumerus", ("rhumerus",)), ("rradius", ("rradius", "rwrist")))
+#: Chains re-aimed at the mesh, by role: (bone, the bones whose summed length reach its far end).
+_CHAINS = tuple((f"{side}_{bone}", reach and tuple(f"{side}_{r}" for r in reach)) for side in SIDES
+                for bone, reach in (("thigh", ("thigh",)), ("shin", ("shin",)), ("foot", ("foot",))))
+_CHAINS += tuple((f"{side}_{bone}", reach and tuple(f"{side}_{r}" for r in reach)) for side in SIDES
+                 for bone, reach in (("clavicle", None), ("upper_arm", ("upper_arm",)),
+                                     ("forearm", ("forearm", "forearm_twist"))))
+_LEG_PARTS = ("thigh", "shin", "foot")
+
+
+def _part(role: str) -> str:
+    """``left_upper_arm`` -> ``upper_arm``."""
+    return role.split("_", 1)[1]
 #: A shin is aimed at its cross-section this far down (of the tibia's length), above the foot.
 SHIN_REACH = 0.85
 #: The shoulder joint sits this far (fraction of the height) below the top of the skin above it.
@@ -320,7 +337,7 @@ def _limb_angles(skeleton, world, roots, tips, vertical) -> float:
     ends = bone_ends(skeleton, world)
     angles = []
     for root, tip in zip(roots, tips):
-        d = ends[skeleton.index(tip)] - world[skeleton.index(root), :3, 3]
+        d = ends[skeleton.role(tip)] - world[skeleton.role(root), :3, 3]
         angles.append(np.arctan2(abs(d[0]), -d[1]) if vertical else np.arctan2(-d[1], abs(d[0])))
     return float(np.degrees(np.mean(angles)))
 
@@ -337,15 +354,16 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
     """
     aims, fits, targets = [], {}, {}
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
-    for name, reach_bones in chains:
-        if name not in skeleton.names:
+    for role, reach_bones in chains:
+        j = skeleton.role(role)
+        if j is None:
             continue
-        j = skeleton.index(name)
-        side = 1.0 if name.startswith("l") else -1.0
+        name = skeleton.names[j]
+        side = 1.0 if role.startswith("left") else -1.0
         start = s * world[j, :3, 3] + o
-        if fit_angle is not None and name in ARMS:
-            fits[name] = _fit_arm(P, skeleton, name, start, fit_angle, s, height)
-            fitted, _, located = fits[name]
+        if fit_angle is not None and role in ARMS:
+            fits[role] = _fit_arm(P, skeleton, role, start, fit_angle, s, height)
+            fitted, _, located = fits[role]
             if fitted:
                 skeleton = _with_lengths(skeleton, fitted)
                 world = _relink(skeleton, world)
@@ -370,13 +388,13 @@ def _aim_limbs(P, skeleton, world, s, o, height, chains=_CHAINS, fit_angle=None)
             continue
         current = bone_ends(skeleton, world)[j] - world[j, :3, 3]
         current = current / np.linalg.norm(current)
-        radius = s * sum(skeleton.lengths[skeleton.index(b)] for b in reach_bones if b in skeleton.names)
-        if "tibia" in name:        # the sphere through the ankle also cuts the top of the foot in front
+        radius = s * sum(skeleton.lengths[skeleton.role(b)] for b in reach_bones if skeleton.role(b) is not None)
+        if _part(role) == "shin":  # the sphere through the ankle also cuts the top of the foot in front
             radius *= SHIN_REACH
         dist = np.linalg.norm(P - start, axis=1)
         ahead = (P - start) @ current
         # Legs: this side of the midline; arms: beyond the shoulder (not the chest beside it).
-        reference = centre_x if any(k in name for k in ("femur", "tibia", "foot")) else start[0]
+        reference = centre_x if _part(role) in _LEG_PARTS else start[0]
         shell = ((np.abs(dist - radius) < 0.015 * height) & (ahead > 0.7 * radius)
                  & (side * (P[:, 0] - reference) > 0.02 * height))
         if shell.sum() < 8:
@@ -418,9 +436,11 @@ ARM_AGREEMENT = 0.2
 #: Feet: the skin below FOOT_BAND of the height above the floor; a toe's cap: within TOE_CAP of its tip.
 FOOT_BAND = 0.06
 TOE_CAP = 0.01
-#: The bones of an arm below the clavicle (without the side's l/r): fitted together; the first
-#: four are needed, fingers and thumb scaled with the hand when the skeleton has them.
-ARM_BONES = ("humerus", "radius", "wrist", "hand", "fingers", "thumb")
+#: The bones of an arm below the clavicle, by role without the side: fitted together (the
+#: forearm's twist bone with the forearm, every bone below the hand with the hand); the arm fit
+#: needs ARM_NEEDS.
+ARM_BONES = ("upper_arm", "forearm", "forearm_twist", "hand")
+ARM_NEEDS = ("upper_arm", "forearm", "hand")
 
 
 def _trace_limb(P: np.ndarray, start: np.ndarray, direction: np.ndarray, height: float, side: float = 0.0) -> tuple:
@@ -481,29 +501,31 @@ def _locate_wrist(centres: np.ndarray, spreads: np.ndarray) -> int | None:
     return int(i) + 1                                     # spreads[k] belongs to centres[k + 1]
 
 
-def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, height: float) -> tuple:
+def _fit_arm(P, skeleton: Skeleton, role: str, start, angle: float, s: float, height: float) -> tuple:
     """Arm bone lengths that reach the mesh's elbow, wrist and fingertip from the shoulder
     ``start`` (canonical mesh frame), tracing the arm from ``angle`` degrees below horizontal.
 
     Returns (fitted, reason, targets): fitted is [(bone, length in skeleton units, factor of the
-    ASF length)] for the side's humerus, radius and wrist (the forearm, one factor), hand,
-    fingers and thumb (the hand, one factor), or [] with the reason when the arm cannot be
-    traced or the result is implausible; targets maps the humerus and radius to the located
+    parsed length, role)] for the side's upper arm, forearm (with its twist bone: one factor),
+    hand and every bone below it (one factor), or [] with the reason when the arm cannot be
+    traced or the result is implausible; targets maps the upper arm and forearm to the located
     elbow and wrist (canonical mesh frame) that they point at. (Aiming the hand at the
     fingertip too raised the edge stretch at the fingers by a third on the shared meshes.)
     """
-    side = name[0]
-    arm = "left" if side == "l" else "right"
-    bones = {b: side + b for b in ARM_BONES if side + b in skeleton.names}
-    length = {b: float(skeleton.lengths[skeleton.index(n)]) for b, n in bones.items()}
-    lateral = 1.0 if side == "l" else -1.0
+    arm = role.split("_", 1)[0]
+    joints = {b: skeleton.role(f"{arm}_{b}") for b in ARM_BONES if skeleton.role(f"{arm}_{b}") is not None}
+    bones = {b: skeleton.names[j] for b, j in joints.items()}
+    length = {b: float(skeleton.lengths[j]) for b, j in joints.items()}
+    hand_bones = subtree(skeleton, joints["hand"])                  # the hand and everything below it
+    fingers = skeleton.role(f"{arm}_fingers")
+    lateral = 1.0 if arm == "left" else -1.0
     a = np.radians(angle)
     centres, spreads = _trace_limb(P, start, np.array([lateral * np.cos(a), -np.sin(a), 0.0]), height, lateral)
     w = _locate_wrist(centres, spreads)
     if w is None or w < 3:
         return [], f"no wrist found on the {arm} arm", {}
     wrist, tip = centres[w], centres[-1]
-    upper, fore = length["humerus"], length["radius"] + length["wrist"]
+    upper, fore = length["upper_arm"], length["forearm"] + length.get("forearm_twist", 0.0)
     # The elbow divides shoulder -> wrist in the skeleton's own upper-arm : forearm ratio.
     candidates = centres[1:w]
     e = np.argmin(np.abs(np.linalg.norm(candidates - start, axis=1) * fore
@@ -517,12 +539,23 @@ def _fit_arm(P, skeleton: Skeleton, name: str, start, angle: float, s: float, he
         return [], f"{arm} hand {hand:.2f} of the height, expected {HAND_LENGTH[0]}-{HAND_LENGTH[1]}", {}
     k_arm = np.linalg.norm(elbow - start) / (s * upper)
     k_fore = np.linalg.norm(wrist - elbow) / (s * fore)
-    k_hand = hand * height / (s * (length["hand"] + length.get("fingers", 0.0)))
-    factors = {"humerus": k_arm, "radius": k_fore, "wrist": k_fore, "hand": k_hand, "fingers": k_hand,
-               "thumb": k_hand}
-    factors = {b: k for b, k in factors.items() if b in bones}
-    targets = {bones["humerus"]: elbow, bones["radius"]: wrist}
-    return [(bones[b], length[b] * float(k), float(k)) for b, k in factors.items()], "", targets
+    k_hand = hand * height / (s * _hand_reach(skeleton, joints["hand"], fingers))
+    factors = {"upper_arm": k_arm, "forearm": k_fore, "forearm_twist": k_fore}
+    fitted = [(bones[b], length[b] * float(k), float(k), f"{arm}_{b}") for b, k in factors.items() if b in bones]
+    fitted += [(skeleton.names[j], float(skeleton.lengths[j]) * float(k_hand), float(k_hand),
+                skeleton.role_of(j) or f"{arm}_hand") for j in hand_bones]
+    targets = {bones["upper_arm"]: elbow, bones["forearm"]: wrist}
+    return fitted, "", targets
+
+
+def _hand_reach(skeleton: Skeleton, hand: int, fingers: int | None) -> float:
+    """How far the hand reaches in the rest pose, skeleton units: the hand and its fingers bone
+    (CMU), else the farthest bone end below the hand from the hand's start."""
+    if fingers is not None:
+        return float(skeleton.lengths[hand] + skeleton.lengths[fingers])
+    world, ends = bind_pose(skeleton)
+    below = subtree(skeleton, hand)
+    return float(np.linalg.norm(ends[below] - world[hand, :3, 3], axis=1).max())
 
 
 def _fit_toes(P, skeleton: Skeleton, world, s: float, o, height: float, shorten: bool = True) -> tuple:
@@ -533,10 +566,11 @@ def _fit_toes(P, skeleton: Skeleton, world, s: float, o, height: float, shorten:
     aims, lengths = (), ()
     floor = P[:, 1].min()
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
-    for side, name in ((1.0, "ltoes"), (-1.0, "rtoes")):
-        if name not in skeleton.names:
+    for side, role in ((1.0, "left_toes"), (-1.0, "right_toes")):
+        j = skeleton.role(role)
+        if j is None:
             continue
-        j = skeleton.index(name)
+        name = skeleton.names[j]
         start, end = s * world[j, :3, 3] + o, s * bone_ends(skeleton, world)[j] + o
         length = np.linalg.norm(end - start)
         foot = P[(P[:, 1] < floor + FOOT_BAND * height) & (side * (P[:, 0] - centre_x) > 0)]
@@ -550,7 +584,7 @@ def _fit_toes(P, skeleton: Skeleton, world, s: float, o, height: float, shorten:
             continue
         aims += ((name, (tip - start) / reach),)
         if shorten and reach < length:                # past the front of the foot: shorten
-            lengths += ((name, float(skeleton.lengths[j]) * reach / length, float(reach / length)),)
+            lengths += ((name, float(skeleton.lengths[j]) * reach / length, float(reach / length), role),)
     return aims, lengths
 
 
@@ -561,11 +595,18 @@ def _agreed(fits: dict) -> tuple:
     if reasons or len(fits) < 2:
         return (), "; ".join(reasons) or "arms not traced"
     left, right = fits[ARMS[0]][0], fits[ARMS[1]][0]
-    right_length = {name[1:]: length for name, length, _ in right}
-    for name, a, _ in left:                                  # the lengths: the ASF's may differ by side
-        b = right_length.get(name[1:])
+    right_length = {}
+    for _, length, _, role in right:
+        right_length.setdefault(_part(role), length)
+    compared = set()
+    for _, a, _, role in left:                                # the lengths: the ASF's may differ by side
+        part = _part(role)
+        b = right_length.get(part)
+        if part in compared:
+            continue
+        compared.add(part)
         if b is not None and abs(a / b - 1) > ARM_AGREEMENT:
-            return (), f"the left and right {name[1:]} lengths disagree: {a:.3g} and {b:.3g}"
+            return (), f"the left and right {part} lengths disagree: {a:.3g} and {b:.3g}"
     return tuple(left + right), ""
 
 
@@ -596,10 +637,10 @@ def _measure_arm(P, canon, skeleton, s, height) -> float:
     """Shoulder joint to the centroid of the arm's vertices at wrist reach (the skeleton's upper
     arm + forearm length), degrees below horizontal, averaged over both arms."""
     angles = []
-    for side, name in zip((1.0, -1.0), ARMS):
-        j = skeleton.index(name)
+    for side, role in zip((1.0, -1.0), ARMS):
+        j = skeleton.role(role)
         shoulder = canon[j]
-        reach_wrist = s * (skeleton.lengths[j] + skeleton.lengths[j + 1])
+        reach_wrist = s * (skeleton.lengths[j] + skeleton.lengths[skeleton.role(role.replace("upper_arm", "forearm"))])
         lateral = side * (P[:, 0] - shoulder[0])
         reach = np.linalg.norm(P - shoulder, axis=1)
         ring = ((lateral > 0.03 * height) & (np.abs(reach - reach_wrist) < 0.02 * height)
@@ -614,8 +655,8 @@ def _measure_arm(P, canon, skeleton, s, height) -> float:
 def _measure_leg(P, canon, skeleton, height) -> float:
     angles = []
     floor = P[:, 1].min()
-    for side, name in zip((1.0, -1.0), LEGS):
-        hip = canon[skeleton.index(name)]
+    for side, role in zip((1.0, -1.0), LEGS):
+        hip = canon[skeleton.role(role)]
         centre = canon[0, 0]
         band = (P[:, 1] > floor + 0.05 * height) & (P[:, 1] < floor + 0.12 * height) & (side * (P[:, 0] - centre) > 0)
         if band.sum() < 5:

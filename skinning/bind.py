@@ -86,7 +86,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         raise MocapskinError(f"{source}: the alignment's scale {alignment.scale:.3g} is absurd (mesh units per "
                              f"skeleton unit, at most {MAX_SCALE:g}): check the mesh's size and --scale")
     metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
-    refitted = tuple(name for name, _, _ in alignment.lengths)
+    refitted = tuple(name for name, *_ in alignment.lengths)
     warnings = ()
     if mesh.skin_joints:
         warnings += (f"{source}: its own skin ({mesh.skin_joints} joints) is not used; weights are computed"
@@ -98,7 +98,8 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
         if w.bone_metres is None and refitted:
             warnings += (f"{weights_file} does not say which bone lengths its weights were made for, and this "
-                        f"binding fitted {', '.join(sorted({n[1:] for n in refitted}))} to the mesh: if they were "
+                        f"binding fitted {', '.join(sorted({r.split('_', 1)[1] for *_, r in alignment.lengths}))} "
+                        "to the mesh: if they were "
                         "made with the ASF's lengths (an older mocapskin, or --limbs keep), bind with --limbs keep",)
     else:
         if weights == "projection":

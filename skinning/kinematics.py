@@ -9,6 +9,8 @@ Conventions (kept everywhere in the project):
   where its parent ends and ends at ``start + R_b @ direction_b * length_b``.
 * The root: ``C`` from ``axis``/``orientation``; ``M`` from the AMC root rotation channels in
   the root ``order``; it starts (and ends) at ``root_position + root_translation``.
+* A joint with an ``attach`` offset (BVH: not its parent's main child) starts at
+  ``end_p + W_p @ attach_j`` (plus ``W_p @ translations[f, j]`` for position channels).
 * ``world_from_joint[f, j]`` (the npz's ``joint_world``) is the 4x4 world-from-bone transform
   ``[R_j @ C_j | start_j]``; the bind pose is the same with all angles zero and the root at
   its ASF ``position``.
@@ -24,7 +26,8 @@ from skinning.rotations import matmul_about_axis
 from skinning.types import Motion, Skeleton
 
 
-def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles: np.ndarray) -> tuple:
+def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles: np.ndarray,
+                       translations: np.ndarray | None = None) -> tuple:
     """World transforms of every joint for every frame.
 
     Parameters
@@ -34,6 +37,9 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
         Root translation channels, in ``skeleton.length_unit``.
     angles : (F, J, 3) float
         Rotation channels, radians, per joint in ``dofs`` order.
+    translations : (F, J, 3) float, optional
+        Per-frame change of each joint's start in its parent's bone frame (BVH position
+        channels on non-root joints, :attr:`Motion.translations`).
 
     Returns
     -------
@@ -49,6 +55,7 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
     # then the Euler factors of M_j applied as column mixes. The bone's offset in its own
     # frame, C_j^T direction_j length_j, turns with W_j.
     local_offsets = bone_offsets(skeleton)
+    attach = skeleton.attach
     # Each W is kept as a (3, 3, F) array (frames last, contiguous) and handed to the rotation
     # code as the (F, 3, 3) view W.transpose(2, 0, 1): the column mixes then run on
     # contiguous rows of F values.
@@ -63,6 +70,10 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
         else:
             W = np.matmul((C[p].T @ C[j]).T, Ws[p])             # (W_p K)^T per row block
             starts[:, j] = ends[:, p]
+            if attach is not None and attach[j].any():
+                starts[:, j] += np.matmul(attach[j], Ws[p]).T
+            if translations is not None and translations[:, j].any():
+                starts[:, j] += np.einsum("ikf,fk->fi", Ws[p], translations[:, j])
         dofs = skeleton.dofs[j]
         for k in reversed(range(len(dofs))):                     # M = R(a_n) ... R(a_1)
             matmul_about_axis(W.transpose(2, 0, 1), angles[:, j, k], dofs[k][1], inplace=True)
@@ -77,7 +88,7 @@ def forward_kinematics(skeleton: Skeleton, root_translation: np.ndarray, angles:
 
 def motion_world(skeleton: Skeleton, motion: Motion) -> tuple:
     """:func:`forward_kinematics` of a whole :class:`Motion`: ((F, J, 4, 4), (F, J, 3))."""
-    return forward_kinematics(skeleton, motion.root_translation, motion.angles)
+    return forward_kinematics(skeleton, motion.root_translation, motion.angles, motion.translations)
 
 
 def bind_pose(skeleton: Skeleton) -> tuple:

@@ -60,7 +60,8 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
 
     def worlds():
         for sl in slices:
-            world, _ = forward_kinematics(skeleton, motion.root_translation[sl], motion.angles[sl])
+            moved = None if motion.translations is None else motion.translations[sl]
+            world, _ = forward_kinematics(skeleton, motion.root_translation[sl], motion.angles[sl], moved)
             if binding is not None:
                 world = binding.mesh_from_skeleton @ world
             yield sl, world

@@ -61,7 +61,16 @@ class Skeleton:
     ids : (J,) int
         ASF bone ids (0 for the root).
     source : str
-        Where the skeleton came from (the ASF file, for messages).
+        Where the skeleton came from (the ASF or BVH file, for messages).
+    attach : (J, 3) float or None
+        Where each joint starts relative to its parent's bone end, in the parent's bone frame
+        (``W_p``); None: every joint starts at its parent's end (ASF). A BVH joint that is not
+        its parent's main child (a clavicle off the chest, a finger off the hand) has one.
+    joint_map : tuple of (str, str)
+        (joint name, role) pairs given by the user (``--joint-map``), which take precedence over
+        the naming tables of :mod:`skinning.roles`.
+    unit_note : str
+        How the file's length unit was chosen, for messages (BVH: ``"cm (guessed ...)"``).
     """
 
     names: tuple
@@ -81,10 +90,32 @@ class Skeleton:
     angle_unit: str = "deg"
     ids: np.ndarray | None = None
     source: str = "<asf>"
+    attach: np.ndarray | None = None
+    joint_map: tuple = ()
+    unit_note: str = ""
 
     @property
     def n_joints(self) -> int:
         return len(self.names)
+
+    @cached_property
+    def roles(self) -> dict:
+        """role -> tuple of joint indices (see :mod:`skinning.roles`), found once per skeleton."""
+        from skinning.kinematics import bind_pose
+        from skinning.roles import find_roles
+
+        world, ends = bind_pose(self)
+        rest = np.stack([world[:, :3, 3], ends], axis=1)
+        return find_roles(self.names, self.parents, rest, dict(self.joint_map))
+
+    def role(self, role: str) -> int | None:
+        """The joint with ``role`` (the first of a chain), None when the skeleton has none."""
+        joints = self.roles.get(role)
+        return joints[0] if joints else None
+
+    def role_of(self, joint: int) -> str | None:
+        """The role of joint index ``joint``, None when it has none."""
+        return next((r for r, js in self.roles.items() if joint in js), None)
 
     @cached_property
     def axis_matrices(self) -> np.ndarray:
@@ -119,12 +150,19 @@ class Motion:
         (``angles[:, j, :len(dofs[j])]`` are the values). Not wrapped: +-1000 deg stays so.
     fps : float
         Frames per second (CMU: 120; the files do not say).
+    translations : (F, J, 3) float or None
+        Per-frame change of each non-root joint's start, in its parent's bone frame (BVH
+        position channels on joints other than the root); None: none. Row 0 (the root) is unused.
+    frame_time : float or None
+        Seconds per frame as the file wrote it (BVH ``Frame Time``), None when it does not say.
     """
 
     frame_numbers: np.ndarray
     root_translation: np.ndarray
     angles: np.ndarray
     fps: float = 120.0
+    translations: np.ndarray | None = None
+    frame_time: float | None = None
 
     @property
     def n_frames(self) -> int:
@@ -142,6 +180,8 @@ class Motion:
             root_translation=self.root_translation[rows],
             angles=self.angles[rows],
             fps=self.fps,
+            translations=None if self.translations is None else self.translations[rows],
+            frame_time=self.frame_time,
         )
 
     def frames_between(self, start: int | None = None, stop: int | None = None, step: int = 1,

@@ -202,8 +202,8 @@ def test_arm_fit_does_not_depend_on_the_mesh_density(name, subject, rounds):
         vertices, faces = trimesh.remesh.subdivide(vertices, faces)
     height = np.ptp(mesh.vertices[:, 1])
     fits = [estimate_alignment(sk, v) for v in (mesh.vertices, vertices)]
-    assert [n for n, _, _ in fits[0].lengths] == [n for n, _, _ in fits[1].lengths] != []
-    for (name_, _, dense), (_, _, plain) in zip(fits[1].lengths, fits[0].lengths):
+    assert [n for n, *_ in fits[0].lengths] == [n for n, *_ in fits[1].lengths] != []
+    for (name_, _, dense, _), (_, _, plain, _) in zip(fits[1].lengths, fits[0].lengths):
         assert abs(dense / plain - 1) < 0.1, name_
     joints = []
     for a in fits:
@@ -266,7 +266,7 @@ def test_a_pinned_arm_angle_keeps_the_asf_arm_lengths_and_says_why():
     auto = estimate_alignment(sk, mesh.vertices)
     pinned = estimate_alignment(sk, mesh.vertices, arm_angle=auto.arm_angle)
     assert auto.lengths and pinned.arm_angle == auto.arm_angle
-    assert not any(name[1:] in ("humerus", "radius", "hand") for name, _, _ in pinned.lengths)
+    assert not any(name[1:] in ("humerus", "radius", "hand") for name, *_ in pinned.lengths)
     assert "ASF arm lengths (the arm angle is pinned" in pinned.describe()
     assert estimate_alignment(sk, mesh.vertices, limbs="keep").lengths == ()
 
@@ -292,8 +292,8 @@ def test_a_skeleton_without_hands_binds_with_its_arm_lengths():
     assert not any(n in sk.names for n in gone)
     mesh = load_mesh(SAMPLES / "body.obj")
     a = estimate_alignment(sk, mesh.vertices)
-    assert not any(name[1:] in ("humerus", "radius") for name, _, _ in a.lengths)
-    assert "the skeleton has no lwrist, lhand" in a.describe()
+    assert not any(name[1:] in ("humerus", "radius") for name, *_ in a.lengths)
+    assert "the skeleton has no left_hand, right_hand" in a.describe()
     assert outside_bones(sk, mesh, a, ARMS) == []
 
 
@@ -307,8 +307,8 @@ def test_a_mesh_with_helper_geometry_aligns_like_the_bare_body():
     body = estimate_alignment(sk, load_mesh(mesh_path("makehuman_body.obj")).vertices)
     assert base.up == body.up == "y" and base.facing == body.facing == 1
     assert abs(base.scale / body.scale - 1) < 0.03
-    arms = {name: factor for name, _, factor in body.lengths if name[1:] in ("humerus", "radius")}
-    fitted = {name: factor for name, _, factor in base.lengths if name in arms}
+    arms = {name: factor for name, _, factor, _ in body.lengths if name[1:] in ("humerus", "radius")}
+    fitted = {name: factor for name, _, factor, _ in base.lengths if name in arms}
     assert fitted.keys() == arms.keys()
     for name, factor in arms.items():
         assert abs(fitted[name] / factor - 1) < 0.1, name
