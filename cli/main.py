@@ -382,7 +382,8 @@ Examples:
   ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
   ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
   ... skin export npz out/walk.npz export ply out/ply/     (one pass, two outputs)
-  mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz""")
+  mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz
+  mocapskin parse samples/sample.asf samples/walk.amc export bvh out/walk.bvh   (ASF/AMC -> BVH)""")
 @click.argument("fmt", metavar="FORMAT", type=FormatChoice())
 @click.argument("path", type=click.Path())
 @click.option("--pattern", default=None,
@@ -393,17 +394,23 @@ Examples:
 @click.option("--normals/--no-normals", default=None,
               help="Write skinned normals (obj: always when the input OBJ has vn lines; default: as 'skin "
                    "--normals').")
-def export_cmd(fmt, path, pattern, resume, force, normals):
+@click.option("--units", default=None, metavar="UNIT",
+              help="bvh: the length unit written, m (default), cm, mm, in, asf (CMU's 0.0254/0.45 m) or metres "
+                   "per unit.")
+def export_cmd(fmt, path, pattern, resume, force, normals, units):
     """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
     written atomically; existing output needs --force or --resume. Formats that need skinned
-    frames (all but npz) need 'bind MESH skin' before them; npz without skin writes the
-    skeleton's frames (and the binding after bind)."""
+    frames (all but npz and bvh) need 'bind MESH skin' before them; npz without skin writes the
+    skeleton's frames (and the binding after bind); bvh writes the parsed motion."""
     from skinning.exchange.formats import ExportOptions, formats
 
     if fmt not in formats():       # a FORMAT given as an option default in a test
         raise click.BadParameter(f"unknown format {fmt!r}")
+    if units is not None and fmt != "bvh":
+        raise click.BadParameter(f"--units sets the lengths of bvh output; {fmt} writes the mesh's or metres",
+                                 param_hint="'--units'")
     sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
-                                                    normals=normals))
+                                                    normals=normals, units=units))
     if pattern is not None and not formats()[fmt].per_frame:
         raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
                                  "method", param_hint="'--pattern'")
@@ -442,7 +449,9 @@ Examples:
               help="follow: the framing tracks the character's position and size, smoothed (the direction stays "
                    "--view's); fixed: one framing, the box of every rendered frame (with --focus: of the joint's "
                    "track).")
-@click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
+@click.option("--focus", metavar="JOINT", default=None,
+              help="Close-up of one joint, by name or role: lradius or left_forearm (the elbow starts the forearm), "
+                   "lwrist or left_forearm_twist, left_shin (knee); 'info' lists the roles.")
 @click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
 @click.option("--diff-max", type=Finite(min=0, min_open=True), default=None, metavar="MM",
               help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
@@ -476,7 +485,8 @@ Writes report/metrics.csv (one row per frame x method x joint), summary.json, PN
 index.html; prints per method the worst volume loss and collapse ratio and where.""")
 @click.argument("directory", type=click.Path(file_okay=False))
 @click.option("--joint", "joints", multiple=True,
-              help="Joint (child bone) to measure; repeat. Default: elbows, knees, forearm twists, shoulders, hips.")
+              help="Joint (child bone) to measure, by name or role (left_forearm: the elbow; elbows, knees); "
+                   "repeat. Default: elbows, knees, forearm twists, shoulders, hips, found by role.")
 def metrics_cmd(directory, joints):
     """Measure the artefacts of each skinning method: volume, local volume and collapse per joint, edge
     distortion, distance between methods, against the joints' bend and twist angles."""

@@ -605,7 +605,7 @@ def _agreed(fits: dict) -> tuple:
         if part in compared:
             continue
         compared.add(part)
-        if b is not None and abs(a / b - 1) > ARM_AGREEMENT:
+        if b is not None and a > 0 and b > 0 and abs(a / b - 1) > ARM_AGREEMENT:
             return (), f"the left and right {part} lengths disagree: {a:.3g} and {b:.3g}"
     return tuple(left + right), ""
 

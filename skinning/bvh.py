@@ -537,7 +537,7 @@ def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: fl
         out.append(f"{pad}}}")
 
     emit(0, 0)
-    out += ["MOTION", f"Frames: {n_frames}", f"Frame Time: {frame_time:.7f}"]
+    out += ["MOTION", f"Frames: {n_frames}", f"Frame Time: {frame_time:.10g}"]
     return "\n".join(out) + "\n"
 
 

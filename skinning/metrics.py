@@ -107,9 +107,42 @@ from skinning.rotations import quats_from_matrices
 from skinning.stream import frames
 from skinning.types import Binding, Motion, Skeleton
 
-#: Joints measured by default (those the skeleton has): elbows, knees, forearm twists, shoulders, hips.
-DEFAULT_JOINTS = ("lradius", "rradius", "ltibia", "rtibia", "lwrist", "rwrist", "lhumerus", "rhumerus",
-                  "lfemur", "rfemur")
+#: Joints measured by default, by role (:mod:`skinning.roles`; those the skeleton has): elbows
+#: (the forearm bone starts there), knees, forearm twists (CMU's wrist bone, else the hand, which
+#: twists about the forearm), shoulders, hips. For a CMU skeleton: lradius rradius ltibia rtibia
+#: lwrist rwrist lhumerus rhumerus lfemur rfemur.
+DEFAULT_ROLES = ("left_forearm", "right_forearm", "left_shin", "right_shin", ("left_forearm_twist", "left_hand"),
+                 ("right_forearm_twist", "right_hand"), "left_upper_arm", "right_upper_arm", "left_thigh",
+                 "right_thigh")
+#: The report's joint groups, by role: (label, roles).
+GROUP_ROLES = (("elbows", DEFAULT_ROLES[0:2]), ("knees", DEFAULT_ROLES[2:4]), ("forearms", DEFAULT_ROLES[4:6]))
+
+
+def _role_joint(skeleton: Skeleton, role) -> str | None:
+    """The joint name of ``role`` (or of the first present of a tuple of roles), None if none."""
+    for r in (role,) if isinstance(role, str) else role:
+        j = skeleton.role(r)
+        if j is not None:
+            return skeleton.names[j]
+    return None
+
+
+def default_joints(skeleton: Skeleton) -> tuple:
+    """The joint names of :data:`DEFAULT_ROLES` that ``skeleton`` has."""
+    return tuple(n for n in (_role_joint(skeleton, r) for r in DEFAULT_ROLES) if n is not None)
+
+
+def joint_groups(skeleton: Skeleton) -> tuple:
+    """(label, joint names) of :data:`GROUP_ROLES` for ``skeleton``."""
+    return tuple((label, tuple(n for n in (_role_joint(skeleton, r) for r in roles) if n is not None))
+                 for label, roles in GROUP_ROLES)
+
+
+def named_joints(skeleton: Skeleton, words) -> tuple:
+    """Joint names for names, roles or role groups (``metrics --joints``)."""
+    from skinning.roles import expand
+
+    return tuple(skeleton.names[j] for j in expand(words, skeleton.names, skeleton.roles, "metrics --joint"))
 #: Region reach from the joint along its bones, as a fraction of the parent bone's length.
 REACH = 0.5
 #: Iso-weight cross-sections per region (bins of omega of width 1 / SLICES).
@@ -226,6 +259,8 @@ class Metrics:
         The pair labels, ``"a-b"`` for each pair of methods in the given order.
     metres_per_mesh_unit : float
         The factor the distances were converted with (mesh units to metres).
+    groups : tuple of (str, tuple of str)
+        The report's joint groups (elbows, knees, forearms) as joint names (:func:`joint_groups`).
     """
 
     rows: np.ndarray
@@ -234,6 +269,7 @@ class Metrics:
     joints: tuple
     pairs: tuple
     metres_per_mesh_unit: float = 1.0
+    groups: tuple = ()
 
     def select(self, method: str | None = None, joint: str | None = None) -> np.ndarray:
         """The rows of one method (or pair label) and/or one joint (``"*"`` for whole-mesh rows)."""
@@ -353,7 +389,7 @@ def capped_volumes(points: np.ndarray, triangles: np.ndarray, loop_means: np.nda
 
 def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: float = REACH,
                   slices: int = SLICES, min_slice_vertices: int = MIN_SLICE_VERTICES) -> tuple:
-    """The :class:`JointRegion` of each joint (default: those of :data:`DEFAULT_JOINTS` the skeleton has).
+    """The :class:`JointRegion` of each joint (default: :func:`default_joints`).
 
     Raises MocapskinError for an unknown joint, or one without a parent bone of non-zero length.
     """
@@ -362,7 +398,9 @@ def joint_regions(skeleton: Skeleton, binding: Binding, joints=None, reach: floa
     if tuple(binding.weights.joint_names) != tuple(names):
         raise MocapskinError("the binding's weights are not indexed by this skeleton's joints")
     if joints is None:
-        joints = tuple(n for n in DEFAULT_JOINTS if n in names)
+        joints = default_joints(skeleton)
+    elif any(n not in names for n in joints):
+        joints = named_joints(skeleton, joints)
     rest = np.asarray(binding.mesh.vertices, dtype=np.float64)
     triangles = welded_triangles(binding.mesh)
     axes, starts = _bone_axes(skeleton, np.asarray(binding.bind_world, dtype=np.float64))
@@ -647,7 +685,8 @@ class Accumulator:
         m = self.measurement
         rows = np.concatenate(self._blocks) if self._blocks else np.zeros(0, dtype=m.row_dtype)
         return Metrics(rows=rows, closed=m.reference.closed, methods=m.methods, joints=m.joints,
-                       pairs=tuple(f"{a}-{b}" for a, b in m.pairs), metres_per_mesh_unit=m.metres_per_mesh_unit)
+                       pairs=tuple(f"{a}-{b}" for a, b in m.pairs), metres_per_mesh_unit=m.metres_per_mesh_unit,
+                       groups=joint_groups(m.skeleton))
 
 
 def iter_rows(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs", "dqbs"), joints=None,
@@ -669,8 +708,7 @@ def measure(skeleton: Skeleton, motion: Motion, binding: Binding, methods=("lbs"
     methods : sequence of str
         Skinning methods (``"lbs"``, ``"dqbs"``); every pair of them gets distance rows.
     joints : sequence of str, optional
-        Child bone names of the joints to measure; default :data:`DEFAULT_JOINTS` present in the
-        skeleton.
+        Child bone names (or roles) of the joints to measure; default :func:`default_joints`.
     reach : float
         Region reach from the joint, in parent-bone lengths.
 

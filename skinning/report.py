@@ -41,6 +41,8 @@ from skinning.metrics import ALL, COLUMNS, Accumulator, Metrics, prepare
 from skinning.sinks import Sink, Summary
 
 #: Joint groups of the angle plots: title and the joints (child bone names) they pool.
+#: The joint groups of a CMU skeleton (metrics made without groups); others come with the metrics
+#: (:func:`skinning.metrics.joint_groups`, by role).
 GROUPS = (("elbows", ("lradius", "rradius")), ("knees", ("ltibia", "rtibia")), ("forearms", ("lwrist", "rwrist")))
 #: Joint rows per method in the worst-frames table.
 WORST_ROWS = 5
@@ -281,7 +283,7 @@ def volume_figure(metrics: Metrics):
         mesh = metrics.select(method, ALL)
         marker = "o" if len(mesh) == 1 else None
         top.plot(mesh["frame"], mesh["volume_ratio"], color=colors[method], marker=marker, label=method)
-        for (group, names), style in zip(GROUPS, ("-", "--", ":")):
+        for (group, names), style in zip(metrics.groups or GROUPS, ("-", "--", ":")):
             rows = [metrics.select(method, n) for n in names if n in metrics.joints]
             if not rows:
                 continue
@@ -345,7 +347,7 @@ def collapse_panels(metrics: Metrics, against: str) -> list:
     angle column ``against`` (``"bend_deg"`` or ``"twist_deg"``), over every method's rows."""
     panels = []
     rows = metrics.rows
-    for group, names in GROUPS:
+    for group, names in metrics.groups or GROUPS:
         names = tuple(n for n in names if n in metrics.joints)
         if not names:
             continue
@@ -512,7 +514,7 @@ class MetricsSink(Sink):
     directory : str or PathLike
         The report directory (created if needed; its report files are overwritten).
     joints : sequence of str, optional
-        Child bone names of the joints to measure (default: :data:`skinning.metrics.DEFAULT_JOINTS`
+        Child bone names or roles of the joints to measure (default: :func:`skinning.metrics.default_joints`
         the skeleton has).
     title : str
         The page's title.

@@ -278,6 +278,6 @@ def expand(words, names: tuple, roles: dict, what: str = "--rest") -> tuple:
         elif word in ROLES:
             raise MocapskinError(f"{what}: the skeleton has no joint with the role {word!r} (see --joint-map)")
         else:
-            raise MocapskinError(f"{what}: {word!r} is neither a joint of the skeleton nor a role "
-                                 f"({', '.join(sorted(GROUPS))}, or one of ROLES such as left_forearm)")
+            raise MocapskinError(f"{what}: unknown joint {word!r}: neither a joint of the skeleton nor a role "
+                                 f"(a group: {', '.join(sorted(GROUPS))}; or a role such as left_forearm)")
     return tuple(sorted(chosen))

@@ -14,7 +14,8 @@ import importlib
 from dataclasses import dataclass
 
 #: Modules of the built-in formats, imported by :func:`formats`.
-BUILTIN = ("skinning.exchange.obj", "skinning.exchange.ply", "skinning.exchange.pc2", "skinning.exchange.npz")
+BUILTIN = ("skinning.exchange.obj", "skinning.exchange.ply", "skinning.exchange.pc2", "skinning.exchange.npz",
+           "skinning.exchange.bvh")
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,9 @@ class ExportOptions:
         Keep complete outputs and write the rest / overwrite.
     normals : bool or None
         Write skinned normals (None: the format's default).
+    units : str or None
+        Length unit of formats that write a skeleton in units of their own (bvh): a key of
+        :data:`skinning.bvh.UNITS` or metres per unit; None: metres.
     """
 
     path: str
@@ -38,6 +42,7 @@ class ExportOptions:
     resume: bool = False
     force: bool = False
     normals: bool | None = None
+    units: str | None = None
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,8 @@ class RenderSink(Sink):
         ``"fixed"``: one framing for the whole clip (the box of every rendered frame, or of the
         ``focus`` joint's track).
     focus : str, optional
-        A joint to centre on, close up (``lradius`` for the elbow, ``lwrist`` for the forearm).
+        A joint to centre on, close up, by name or role (``lradius`` or ``left_forearm`` for the elbow,
+        ``lwrist`` or ``left_forearm_twist`` for the forearm).
     diff : bool
         Add a panel colouring each vertex by the distance between the first two methods.
     skeleton : bool
@@ -186,9 +187,10 @@ class RenderSink(Sink):
                                  "'skin --method lbs --method dqbs'")
         self._focus = None
         if self.focus is not None:
-            if self.focus not in skeleton.names:
-                raise MocapskinError(f"--focus {self.focus!r}: no such joint (joints: {', '.join(skeleton.names)})")
-            self._focus = skeleton.index(self.focus)
+            from skinning.roles import expand
+
+            rig = binding.rig(skeleton)       # a name, or a role: left_forearm (the elbow), left_forearm_twist
+            self._focus = expand([self.focus], rig.names, rig.roles, "--focus")[0]
         numbers = np.asarray(context.motion.frame_numbers)
         F = len(numbers)
         self._numbers, self._methods, self._capture_fps = numbers, methods, float(job.fps)

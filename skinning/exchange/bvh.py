@@ -1,0 +1,120 @@
+"""``export bvh FILE``: the parsed motion as BVH (the ASF/AMC -> BVH converter), streamed.
+
+The skeleton's rest pose is the file's (every rotation channel zero), joints named as in the
+source, the root with six channels and every other joint three (``Zrotation Yrotation
+Xrotation``, which compose ``Rz Ry Rx`` as Blender's importer and the CMU BVH releases read
+them), lengths in metres unless ``--units`` says otherwise, six decimals. It needs no ``skin``:
+it writes the skeleton's motion as parsed (and ``--frames``-selected), whatever a binding fitted.
+The text is written through a temporary file and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from skinning.bvh import UNITS, check_motion, format_frames, format_header
+from skinning.errors import MocapskinError
+from skinning.exchange.atomic import create_temporary, remove, removed_on_error, replace, sweep_stale
+from skinning.exchange.formats import Format, register
+from skinning.exchange.sequence import check_existing, ensure_directory
+from skinning.kinematics import forward_kinematics
+from skinning.sinks import Sink, Summary
+
+
+def unit_metres(units: str | None) -> float:
+    """Metres per written unit for ``--units`` (None: metres)."""
+    if units is None:
+        return 1.0
+    if units in UNITS:
+        return UNITS[units]
+    try:
+        value = float(units)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and np.isfinite(value)):
+        raise MocapskinError(f"export bvh --units must be one of {', '.join(UNITS)} or metres per unit, "
+                             f"not {units!r}")
+    return value
+
+
+class BvhSink(Sink):
+    """Writes the motion's frames as BVH text, one chunk of frames at a time."""
+
+    needs_skin = False
+    concurrent = True
+
+    def __init__(self, fmt: str, options):
+        super().__init__()
+        self.options = options
+        self.label = f"export {fmt} {options.path}"
+        self.fd = self.tmp = None
+        self.skipped = False
+
+    def check(self) -> None:
+        path = self.options.path
+        if not path:
+            raise MocapskinError("export bvh needs a file name, got an empty path")
+        if os.path.isdir(path) or path.endswith(("/", os.sep)):
+            raise MocapskinError(f"{path}: is a directory, expected a .bvh file name")
+        self.unit = unit_metres(getattr(self.options, "units", None))
+
+    def plan(self, job) -> list:
+        self.skipped = bool(check_existing([self.options.path], self.options.resume, self.options.force))
+        return [self.options.path]
+
+    def open(self, context) -> None:
+        path, job = self.options.path, context.job
+        numbers = np.asarray(job.frame_numbers)
+        self.frames, self.written = len(numbers), 0
+        if self.skipped:
+            self.wanted = np.zeros(len(numbers), dtype=bool)
+            return
+        self.skeleton, self.motion = context.skeleton, context.motion
+        check_motion(self.skeleton, self.motion)
+        step = int(numbers[1] - numbers[0]) if len(numbers) > 1 else 1
+        per_frame = self.motion.frame_time if self.motion.frame_time else 1.0 / job.fps
+        ensure_directory(os.path.dirname(os.path.abspath(path)))
+        if self.options.resume or self.options.force:
+            sweep_stale([path])
+        self.fd, self.tmp = create_temporary(path)
+        self._write(format_header(self.skeleton, len(numbers), per_frame * step, self.unit).encode())
+
+    def _write(self, data: bytes) -> None:
+        with removed_on_error(self.tmp, self.options.path):
+            view = memoryview(data)
+            while view.nbytes:
+                view = view[os.write(self.fd, view):]
+        self.written += len(data)
+
+    def write(self, chunk) -> None:
+        if self.fd is None:
+            return
+        m = self.motion
+        rows = np.searchsorted(m.frame_numbers, chunk.frame_numbers)
+        moved = None if m.translations is None else m.translations[rows]
+        world, _ = forward_kinematics(self.skeleton, m.root_translation[rows], m.angles[rows], moved)
+        self._write(format_frames(self.skeleton, world, self.unit))
+
+    def close(self) -> Summary:
+        if self.fd is None:
+            return Summary(label=self.label, frames=self.frames, skipped=1)
+        with removed_on_error(self.tmp, self.options.path):
+            os.close(self.fd)
+            self.fd = None
+            replace(self.tmp, self.options.path)
+        return Summary(label=self.label, frames=self.frames, files=1, bytes=self.written)
+
+    def abort(self) -> None:
+        if self.fd is not None:
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+            self.fd = None
+            remove(self.tmp)
+
+
+register(Format("bvh", "FILE", "the parsed motion as BVH (skeleton and joint rotations; no skin needed), in "
+                               "metres or --units", "Blender, MotionBuilder, Maya, any BVH reader", BvhSink))
