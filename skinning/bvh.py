@@ -258,7 +258,10 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
         raise ParseError(source, where, f"expected {n_frames} motion lines (Frames: {n_frames}), got {len(used)}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        flat = np.fromstring(text, dtype=np.float64, sep=" ") if len(starts) else np.zeros(0)
+        try:                     # numpy's C parser; it stops (or, in newer numpy, raises) at a bad token
+            flat = np.fromstring(text, dtype=np.float64, sep=" ") if len(starts) else np.zeros(0)
+        except ValueError:
+            flat = np.zeros(0)
     suspect = flat.size != len(starts) or not np.isfinite(flat).all()
     if not suspect and len(starts):                          # tokens strtod reads that are not plain numbers
         suspect = bool(np.isin(data[starts], np.frombuffer(b"+-.0123456789", dtype=np.uint8), invert=True).any())

@@ -119,10 +119,13 @@ GROUP_ROLES = (("elbows", DEFAULT_ROLES[0:2]), ("knees", DEFAULT_ROLES[2:4]), ("
 
 
 def _role_joint(skeleton: Skeleton, role) -> str | None:
-    """The joint name of ``role`` (or of the first present of a tuple of roles), None if none."""
+    """The joint name of ``role`` (or of the first present of a tuple of roles) that can be
+    measured (its bone and its parent's have a length: a BVH release may drop the CMU wrist
+    bone), None if none."""
+    lengths = skeleton.lengths
     for r in (role,) if isinstance(role, str) else role:
         j = skeleton.role(r)
-        if j is not None:
+        if j is not None and skeleton.parents[j] >= 0 and lengths[j] > 0 and lengths[skeleton.parents[j]] > 0:
             return skeleton.names[j]
     return None
 

@@ -1,0 +1,415 @@
+"""BVH in (the whole grammar, units, rest pose, joint roles) and out (export bvh), checked against
+a plain per-frame reader (tests/reference_bvh.py), a BVH worked out on paper, the shared CMU BVH
+release and its subject's ASF, and AMC round trips."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+from skinning.asfamc import load_amc, load_asf
+from skinning.bvh import UNITS, fps_of, load_bvh, parse_bvh
+from skinning.errors import MocapskinError, ParseError
+from skinning.kinematics import bind_pose, bone_ends, motion_world
+from skinning.roles import find_roles
+
+import reference_bvh
+from conftest import CMU_CLIPS, MESHES, ROOT, SAMPLES, SHARED, cmu_path, needs_gl
+
+BVH = SHARED / "data" / "bvh"
+ASF_UNIT = 0.0254 / 0.45
+
+
+def bvh_path(name):
+    path = BVH / name
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    return path
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+# A BVH worked out on paper: the root turned 90 deg about Y, a chest with channels in X Z Y order
+# (90, 90, 0), a joint with a position channel (Xposition 2 replaces its OFFSET x of 1).
+PAPER = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 1 0
+  CHANNELS 6 Xposition Yposition Zposition Yrotation Xrotation Zrotation
+  JOINT Chest
+  {
+    OFFSET 0 1 0
+    CHANNELS 3 Xrotation Zrotation Yrotation
+    JOINT Slider
+    {
+      OFFSET 1 0 0
+      CHANNELS 4 Xposition Zrotation Yrotation Xrotation
+      End Site
+      {
+        OFFSET 0 0 1
+      }
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.04
+0 1 0 0 0 0 0 0 0 1 0 0 0
+10 2 3 90 0 0 90 90 0 2 0 0 0
+"""
+
+
+def test_a_bvh_worked_out_on_paper():
+    sk, motion = parse_bvh(PAPER, units="m")
+    world, ends = motion_world(sk, motion)
+    assert sk.names == ("Hips", "Chest", "Slider") and motion.fps == 25.0
+    # frame 1: the rest pose (the Xposition equals the OFFSET)
+    np.testing.assert_allclose(world[0, :, :3, 3], [[0, 1, 0], [0, 2, 0], [1, 2, 0]], atol=1e-12)
+    np.testing.assert_allclose(ends[0, 2], [1, 2, 1], atol=1e-12)
+    # frame 2: root at (10, 2, 3) turned Ry(90); the chest 1 up; the slider at chest +
+    # Ry(90) Rx(90) Rz(90) (2, 0, 0) = (2, 0, 0); its end site (0, 0, 1) turns to (0, -1, 0).
+    np.testing.assert_allclose(world[1, :, :3, 3], [[10, 2, 3], [10, 3, 3], [12, 3, 3]], atol=1e-12)
+    np.testing.assert_allclose(ends[1, 2], [12, 2, 3], atol=1e-12)
+
+
+def test_line_endings_tabs_and_number_syntax_do_not_matter():
+    odd = PAPER.replace("0 1 0 0 0 0 0 0 0 1 0 0 0", "+0 1. .0 -0 0e0 0 0.0 0 0 1E0 0 0 0")
+    mixed = "".join(line + ("\r\n" if k % 3 == 0 else "\r" if k % 3 == 1 else "\n")
+                    for k, line in enumerate(odd.replace("  ", "\t").split("\n")))
+    a, b = parse_bvh(PAPER, units="m"), parse_bvh(mixed, units="m")
+    np.testing.assert_array_equal(motion_world(*a)[0], motion_world(*b)[0])
+
+
+@pytest.mark.parametrize("name", ["131_01.bvh", "131_02.bvh", "scaled_131_01.bvh"])
+def test_shared_files_equal_the_plain_reader(name):
+    path = bvh_path(name)
+    sk, motion = load_bvh(path)
+    joints, frame_time, frames = reference_bvh.read(path)
+    assert [j["name"] for j in joints] == list(sk.names) and motion.n_frames == len(frames)
+    assert motion.frame_time == frame_time and motion.fps == 120.0
+    world, ends = motion_world(sk, motion)
+    for f in range(0, len(frames), 97):
+        expected, sites = reference_bvh.positions(joints, frames[f])
+        np.testing.assert_allclose(world[f, :, :3, 3], expected * sk.length_scale, atol=1e-9)
+        leaves = [j for j in range(sk.n_joints) if j not in sk.parents]
+        np.testing.assert_allclose(ends[f, leaves], sites * sk.length_scale, atol=1e-9)
+
+
+def test_bone_lengths_equal_the_subjects_asf():
+    """The CMU BVH release keeps 131.asf's lengths (in ASF units), except two bones it drops: the
+    thorax (Chest2's children start where it starts) and the wrist (lhand starts at LeftWrist)."""
+    sk, _ = load_bvh(bvh_path("131_01.bvh"), units="asf")
+    asf = load_asf(cmu_path("131.asf"), length_unit="asf")
+    assert sk.unit_note == "asf" and sk.length_scale == ASF_UNIT
+    compared = 0
+    for role, joints in asf.roles.items():
+        for a, b in zip(joints, sk.roles[role]):
+            length = sk.lengths[b] / ASF_UNIT
+            if sk.names[b] in ("Chest2", "LeftWrist", "RightWrist"):
+                assert length == 0
+                continue
+            assert length == pytest.approx(asf.lengths[a], abs=2e-5), (role, sk.names[b])
+            compared += 1
+    assert compared == 28                      # 31 joints, three dropped
+
+
+def test_the_metre_file_is_the_asf_unit_file_scaled():
+    sk, motion = load_bvh(bvh_path("131_01.bvh"))
+    metres, scaled = load_bvh(bvh_path("scaled_131_01.bvh"))
+    assert sk.unit_note.startswith("asf (guessed") and metres.unit_note.startswith("m (guessed")
+    a, b = motion_world(sk, motion)[0], motion_world(metres, scaled)[0]
+    assert scaled.n_frames == motion.n_frames + 1              # its last frame repeated once (SOURCES.md)
+    np.testing.assert_allclose(b[:994, :, :3, 3], a[:, :, :3, 3], atol=2e-5)
+
+
+def test_units_given_guessed_and_refused():
+    text = bvh_path("131_01.bvh").read_text()
+    assert parse_bvh(text, units="cm")[0].length_scale == 0.01
+    assert parse_bvh(text, units="0.5")[0].length_scale == 0.5
+    tiny = PAPER.replace("OFFSET 0 1 0", "OFFSET 0 0.001 0")
+    with pytest.raises(MocapskinError, match="--units"):
+        parse_bvh(tiny)
+    with pytest.raises(MocapskinError, match="--units"):
+        parse_bvh(PAPER, units="furlong")
+    height = {name: parse_bvh(PAPER.replace("OFFSET 0 1 0", f"OFFSET 0 {1.7 / k} 0"))[0] for name, k in UNITS.items()}
+    for name, sk in height.items():
+        assert sk.unit_note.startswith(f"{name} (guessed"), (name, sk.unit_note)
+
+
+def test_frame_time_rounds_to_a_usual_rate_and_keeps_the_exact_value():
+    assert fps_of(0.0083333) == 120.0 and fps_of(1 / 30.0) == 30.0 and fps_of(0.0333667) == pytest.approx(29.97, 1e-3)
+    assert fps_of(0.0123) == pytest.approx(81.30081, 1e-5)
+    _, motion = parse_bvh(PAPER.replace("Frame Time: 0.04", "Frame Time: 0.0083333"), units="m")
+    assert motion.fps == 120.0 and motion.frame_time == 0.0083333
+
+
+def test_several_roots_hang_from_one_world_joint():
+    two = PAPER.replace("MOTION", "ROOT Prop\n{\n OFFSET 5 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                                  " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION")
+    two = two.replace("0 1 0 0 0 0 0 0 0 1 0 0 0", "0 1 0 0 0 0 0 0 0 1 0 0 0 5 0 0")
+    two = two.replace("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 2 0 0 0 7 8 9")
+    sk, motion = parse_bvh(two, units="m")
+    assert sk.names[0] == "world" and sk.parents.tolist() == [-1, 0, 1, 2, 0]
+    world = motion_world(sk, motion)[0]
+    np.testing.assert_allclose(world[1, 1:, :3, 3], [[10, 2, 3], [10, 3, 3], [12, 3, 3], [7, 8, 9]], atol=1e-12)
+    np.testing.assert_allclose(world[0, 4, :3, 3], [5, 0, 0], atol=1e-12)
+
+
+def _broken(old, new, count=1):
+    assert old in PAPER
+    return PAPER.replace(old, new, count)
+
+
+@pytest.mark.parametrize("text,line,message", [
+    ("", None, "empty file"),
+    (PAPER.split("MOTION")[0], 21, "expected a MOTION section"),
+    (_broken("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 2 0 0"), 25, "expected 13 values"),
+    (_broken("Frames: 2", "Frames: 3"), 25, "expected 3 motion lines"),
+    (_broken("Frames: 2", "Frames: 1"), 25, "expected 1 motion lines"),
+    (_broken("      }\n    }\n  }\n}", "      }\n    }\n  }"), 20, "unbalanced braces"),
+    (_broken("}\nMOTION", "}\n}\nMOTION"), 21, "'}' closes nothing"),
+    (_broken("Xrotation Zrotation Yrotation", "Xrotation Zrotation Wrotation"), 9, "unknown channel 'Wrotation'"),
+    (_broken("JOINT Slider", "JOINT Chest"), 10, "joint name 'Chest' repeated"),
+    (_broken("10 2 3 90", "10 2 x 90"), 25, "expected a finite number on a motion line, got 'x'"),
+    (_broken("10 2 3 90", "10 2 nan 90"), 25, "got 'nan'"),
+    (_broken("10 2 3 90", "10 2 inf 90"), 25, "got 'inf'"),
+    (_broken("OFFSET 1 0 0", "OFFSET 1 zero 0"), 12, "expected a number for the OFFSET"),
+    (_broken("Frame Time: 0.04", "Frame Time: 0"), 23, "positive Frame Time"),
+    (_broken("HIERARCHY", "HIERARCHIE"), 1, "expected HIERARCHY"),
+])
+def test_bad_input_is_one_line_naming_the_line(text, line, message):
+    with pytest.raises(ParseError) as caught:
+        parse_bvh(text, source="bad.bvh", units="m")
+    assert caught.value.line == line and message in str(caught.value), str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_bad_input_through_the_command_line(tmp_path):
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(_broken("10 2 3 90", "10 2 x 90"))
+    result = run("info", bad)
+    assert result.exit_code == 1 and result.output.strip() == (
+        f"Error: {bad}:25: expected a finite number on a motion line, got 'x'")
+
+
+# ------------------------------------------------------------------------------------ roles
+
+
+def test_roles_of_the_naming_families():
+    sk, _ = load_bvh(bvh_path("131_01.bvh"))
+    names = {r: [sk.names[j] for j in js] for r, js in sk.roles.items()}
+    assert names["left_upper_arm"] == ["LeftShoulder"] and names["left_clavicle"] == ["LeftCollar"]
+    assert names["left_thigh"] == ["LeftHip"] and names["right_shin"] == ["RightKnee"]
+    assert names["spine"] == ["lowerback", "Chest", "Chest2"] and names["head"] == ["Head"]
+    # the same skeleton with Mixamo's names: LeftShoulder is then the clavicle, LeftArm the upper arm
+    mixamo = {"Hips": "Hips", "LeftHip": "LeftUpLeg", "LeftKnee": "LeftLeg", "LeftAnkle": "LeftFoot",
+              "LeftToe": "LeftToeBase", "RightHip": "RightUpLeg", "RightKnee": "RightLeg", "RightAnkle": "RightFoot",
+              "RightToe": "RightToeBase", "LeftCollar": "LeftShoulder", "LeftShoulder": "LeftArm",
+              "LeftElbow": "LeftForeArm", "lhand": "LeftHand", "RightCollar": "RightShoulder",
+              "RightShoulder": "RightArm", "RightElbow": "RightForeArm", "rhand": "RightHand", "Chest": "Spine1"}
+    renamed = tuple("mixamorig:" + mixamo.get(n, n) for n in sk.names)
+    rest = _rest(sk)
+    roles = find_roles(renamed, sk.parents, rest)
+    by_name = {r: [renamed[j] for j in js] for r, js in roles.items()}
+    assert by_name["left_clavicle"] == ["mixamorig:LeftShoulder"] and by_name["left_upper_arm"] == ["mixamorig:LeftArm"]
+    assert by_name["left_forearm"] == ["mixamorig:LeftForeArm"] and by_name["right_thigh"] == ["mixamorig:RightUpLeg"]
+    # game-rig names
+    game = ("pelvis", "thigh_l", "calf_l", "foot_l", "ball_l", "upperarm_r", "lowerarm_r", "hand_r", "clavicle_r")
+    roles = find_roles(game, np.array([-1, 0, 1, 2, 3, 0, 5, 6, 0]), np.zeros((9, 2, 3)))
+    assert roles["left_shin"] == (2,) and roles["right_forearm"] == (6,) and roles["left_toes"] == (4,)
+
+
+def _rest(sk):
+    world, ends = bind_pose(sk)
+    return np.stack([world[:, :3, 3], ends], axis=1)
+
+
+@pytest.mark.parametrize("name", ["131.asf", "131_01.bvh"])
+def test_roles_by_structure_alone(name):
+    """With meaningless names (j0, j1 ...) the shape finds the limbs the names found."""
+    sk = load_asf(cmu_path(name)) if name.endswith(".asf") else load_bvh(bvh_path(name))[0]
+    plain = tuple(f"j{k}" for k in range(sk.n_joints))
+    found = find_roles(plain, sk.parents, _rest(sk))
+    for role in ("left_thigh", "left_shin", "left_foot", "right_thigh", "right_shin", "left_upper_arm",
+                 "left_forearm", "right_upper_arm", "right_forearm", "left_clavicle"):
+        assert found.get(role) == sk.roles[role], role
+
+
+def test_joint_map_file_and_bind_error_without_roles(tmp_path):
+    plain = PAPER  # a three-joint stick: no legs, no arms
+    path = tmp_path / "stick.bvh"
+    path.write_text(plain)
+    mesh = SAMPLES / "body.obj"
+    result = run("parse", path, "--units", "m", "bind", mesh)
+    assert result.exit_code == 1 and "--joint-map" in result.output and result.output.count("\n") == 1
+    joint_map = tmp_path / "map.toml"
+    joint_map.write_text('Slider = "left_forearm"\n')
+    result = run("info", path, "--units", "m", "--joint-map", joint_map)
+    assert result.exit_code == 0 and "Slider" in result.output and "[left_forearm]" in result.output
+    (tmp_path / "bad.json").write_text('{"Slider": "elbow"}')
+    result = run("info", path, "--units", "m", "--joint-map", tmp_path / "bad.json")
+    assert result.exit_code == 1 and "unknown role 'elbow'" in result.output
+
+
+# ------------------------------------------------------------------------------------ export
+
+
+def _export(skeleton, motion, unit=1.0):
+    from skinning.bvh import format_frames, format_header
+
+    world = motion_world(skeleton, motion)[0]
+    return format_header(skeleton, motion.n_frames, 1 / motion.fps, unit) + format_frames(skeleton, world, unit).decode()
+
+
+@pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS)
+def test_every_shared_amc_round_trips_through_bvh(subject, clip, frames):
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    motion = load_amc(cmu_path(f"{clip}.amc"), sk)
+    back, again = parse_bvh(_export(sk, motion))
+    assert back.names == sk.names and again.n_frames == frames and back.unit_note.startswith("m (guessed")
+    a, b = motion_world(sk, motion), motion_world(back, again)
+    np.testing.assert_allclose(b[0][..., :3, 3], a[0][..., :3, 3], atol=1e-5)
+    np.testing.assert_allclose(b[1], a[1], atol=1e-5)          # bone ends (end sites) too
+
+
+def test_the_plain_reader_reads_what_export_writes(tmp_path):
+    """Another reader (the per-frame one, channel order as Blender reads it) gets the same joints."""
+    sk = load_asf(SAMPLES / "sample.asf")
+    motion = load_amc(SAMPLES / "walk.amc", sk).frames_between(1, 200, 7)
+    path = tmp_path / "walk.bvh"
+    result = run("parse", SAMPLES / "sample.asf", SAMPLES / "walk.amc", "--frames", "1:200:7", "export", "bvh", path,
+                 "--units", "cm")
+    assert result.exit_code == 0, result.output
+    text = path.read_text()
+    assert re.search(r"Frames: 29\nFrame Time: 0\.058333", text)
+    assert "CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation" in text
+    assert text.count("CHANNELS 3 Zrotation Yrotation Xrotation") == sk.n_joints - 1
+    joints, _, frames = reference_bvh.read(path)
+    world = motion_world(sk, motion)[0]
+    for f in (0, 13, 28):
+        expected, _ = reference_bvh.positions(joints, frames[f])
+        np.testing.assert_allclose(expected * 0.01, world[f, :, :3, 3], atol=2e-7)
+    assert [p.name for p in tmp_path.iterdir()] == ["walk.bvh"]
+
+
+def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
+    """A skeleton with branches off a bone's side (attach offsets) writes them where they were."""
+    sk, motion = load_bvh(bvh_path("131_01.bvh"))
+    moved = PAPER  # noqa: F841  (the paper file has a position channel: refused below)
+    back, again = parse_bvh(_export(sk, motion.frames_between(1, 300, 10)))
+    a = motion_world(sk, motion.frames_between(1, 300, 10))[0]
+    np.testing.assert_allclose(motion_world(back, again)[0][..., :3, 3], a[..., :3, 3], atol=1e-5)
+    path = tmp_path / "paper.bvh"
+    path.write_text(PAPER)
+    result = run("parse", path, "--units", "m", "export", "bvh", tmp_path / "out.bvh")
+    assert result.exit_code == 1 and "position channels" in result.output
+    assert not (tmp_path / "out.bvh").exists() and [p.name for p in tmp_path.iterdir()] == ["paper.bvh"]
+
+
+def test_rest_holds_joints_at_their_rest_rotation():
+    path = bvh_path("131_01.bvh")
+    from skinning.clips import ClipOptions, read_clip
+
+    sk, held = read_clip(str(path), None, ClipOptions(rest=("hands",)))
+    _, free = read_clip(str(path), None, ClipOptions())
+    hands = [sk.index(n) for n in ("lhand", "LFingers", "LThumb", "rhand", "RFingers", "RThumb")]
+    assert np.all(held.angles[:, hands] == 0) and np.any(free.angles[:, hands] != 0)
+    others = [j for j in range(sk.n_joints) if j not in hands]
+    np.testing.assert_array_equal(held.angles[:, others], free.angles[:, others])
+    asf, amc = cmu_path("09.asf"), cmu_path("09_06.amc")
+    result = run("parse", asf, amc, "--rest", "lwrist,right_thumb", "export", "npz", "/dev/null")
+    assert result.exit_code in (0, 1)          # /dev/null is not a regular file; the option itself parses
+    sk, motion = read_clip(str(asf), str(amc), ClipOptions(rest=("lwrist", "right_thumb")))
+    assert np.all(motion.angles[:, [sk.index("lwrist"), sk.index("rthumb")]] == 0)
+    with pytest.raises(MocapskinError, match="unknown joint 'lwirst'"):
+        read_clip(str(asf), str(amc), ClipOptions(rest=("lwirst",)))
+
+
+# ------------------------------------------------------------------------------------ binding
+
+
+def outside_bones(skeleton, binding, roles, samples=7):
+    from skinning.geometry import points_inside, triangulate
+
+    rig = binding.rig(skeleton)
+    ends = bone_ends(rig, binding.bind_world)
+    tri = triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    bad = []
+    for role in roles:
+        for j in rig.roles.get(role, ()):
+            start = binding.bind_world[j, :3, 3]
+            if np.linalg.norm(ends[j] - start) == 0:
+                continue
+            pts = start + np.linspace(0.05, 0.95, samples)[:, None] * (ends[j] - start)
+            if not points_inside(binding.mesh.vertices, tri, pts).all():
+                bad.append(rig.names[j])
+    return bad
+
+
+@pytest.mark.parametrize("mesh", ["makehuman_body.obj", "quaternius_superhero_male_body.obj"])
+@pytest.mark.parametrize("name", ["131_01.bvh", "scaled_131_01.bvh"])
+def test_shared_bvh_binds_onto_both_meshes_with_bones_inside(mesh, name):
+    """Its rest pose hangs the arms down (the ASF holds them out): the alignment measures the
+    mesh's arms and turns the skeleton's to them whatever the rest pose was."""
+    from skinning.bind import bind
+    from skinning.exchange.meshes import load_mesh
+
+    if not (MESHES / mesh).exists():
+        pytest.skip("../shared is absent")
+    sk, _ = load_bvh(bvh_path(name))
+    binding = bind(sk, load_mesh(MESHES / mesh))
+    roles = ["left_thigh", "left_shin", "right_thigh", "right_shin", "left_foot", "right_foot", "spine", "neck",
+             "left_upper_arm", "left_forearm", "right_upper_arm", "right_forearm"]
+    assert outside_bones(sk, binding, roles) == [], binding.summary
+
+
+def test_full_chain_on_a_bvh_clip(tmp_path):
+    """bind, skin, every export, metrics with its joints found by role; render in the GL test below."""
+    path = bvh_path("131_01.bvh")
+    body = SAMPLES / "body.obj"
+    result = run("parse", path, "--frames", "100:130:3", "bind", body, "skin",
+                 "export", "obj", tmp_path / "obj", "export", "ply", tmp_path / "ply", "export", "pc2",
+                 tmp_path / "c.pc2", "export", "npz", tmp_path / "a.npz", "export", "bvh", tmp_path / "b.bvh",
+                 "metrics", tmp_path / "report")
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "obj").iterdir())) == 20 and len(list((tmp_path / "ply").iterdir())) == 20
+    data = np.load(tmp_path / "a.npz")
+    assert data["vertices_lbs"].shape[0] == 10 and list(data["joint_names"][:3]) == ["Hips", "LHipJoint", "LeftHip"]
+    csv = (tmp_path / "report" / "metrics.csv").read_text()
+    for joint in ("LeftElbow", "RightElbow", "LeftKnee", "LeftShoulder", "RightHip"):
+        assert f",{joint}," in csv, joint
+    # this release drops the wrist bone (LeftWrist has no length, lhand starts on it): no twist rows
+    assert ",LeftWrist," not in csv and ",lhand," not in csv
+    html = (tmp_path / "report" / "index.html").read_text()
+    assert "elbows" in html
+
+
+@needs_gl()
+def test_render_focus_by_role_on_a_bvh_clip(tmp_path):
+    path = bvh_path("131_01.bvh")
+    out = tmp_path / "still"
+    result = run("parse", path, "--frames", "200", "bind", SAMPLES / "body.obj", "skin", "render", out,
+                 "--focus", "left_forearm", "--size", "64x64")
+    assert result.exit_code == 0, result.output
+    assert [p.name for p in out.iterdir()] == ["frame_00200.png"]
+    result = run("parse", path, "--frames", "200", "bind", SAMPLES / "body.obj", "skin", "render", tmp_path / "x",
+                 "--focus", "left_elbowz", "--size", "64x64")
+    assert result.exit_code == 1 and "unknown joint 'left_elbowz'" in result.output
+
+
+def test_parse_help_and_usage():
+    result = run("parse", "--help")
+    assert result.exit_code == 0 and "BVH" in result.output and "--units" in result.output and "--rest" in result.output
+    result = run("parse", "a.asf", "b.amc", "c.amc")
+    assert result.exit_code == 2
+    proc = subprocess.run([sys.executable, "-m", "cli.main", "info", str(SAMPLES / "walk.amc")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
