@@ -62,6 +62,8 @@ _CHANNEL_NAMES = {"xposition": "Xposition", "yposition": "Yposition", "zposition
 #: Largest offset or position (file units) accepted: beyond, sums could overflow.
 MAX_LENGTH = 1e12
 MAX_FRAMES = 100_000_000
+#: Deepest nesting of joints accepted (a human has about 10; this bounds the recursion).
+MAX_DEPTH = 200
 WORLD = "world"
 
 
@@ -129,7 +131,9 @@ def _hierarchy(lines: list, motion_at: int, source: str) -> list:
             raise ParseError(source, line, f"expected an OFFSET below {MAX_LENGTH:g}")
         return values
 
-    def body(node):
+    def body(node, depth=0):
+        if depth > MAX_DEPTH:
+            raise ParseError(source, node.line, f"joints nested more than {MAX_DEPTH} deep")
         token, line = take("{")
         if token != "{":
             raise ParseError(source, line, f"expected '{{' after {quote(node.name)}, got {quote(token)}")
@@ -159,7 +163,7 @@ def _hierarchy(lines: list, motion_at: int, source: str) -> list:
                 child = _Node(name, node, line)
                 nodes.append(child)
                 node.children.append(child)
-                body(child)
+                body(child, depth + 1)
             elif upper == "END":
                 site, l2 = take("Site")
                 if site.upper() != "SITE":
@@ -243,9 +247,10 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
         return np.zeros((n_frames, 0))
     text = "\n".join(lines[first:])
     data = np.frombuffer(text.encode("ascii", "replace"), dtype=np.uint8)
-    space = (data == 32) | (data == 9) | (data == 10) | (data == 11) | (data == 12) | (data == 13)
+    space = _SPACE[data]
     starts = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))      # first byte of each token
-    line_of = np.cumsum(data == 10)[starts]                                    # 0-based line within text
+    del space
+    line_of = np.searchsorted(np.flatnonzero(data == 10), starts)            # 0-based line within text
     counts = np.bincount(line_of, minlength=len(lines) - first)
     used = np.flatnonzero(counts)
     wrong = used[counts[used] != n_channels]
@@ -275,6 +280,10 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
                 if not math.isfinite(value) or "_" in token:
                     raise ParseError(source, k + 1, f"expected a finite number on a motion line, got {quote(token)}")
     return flat.reshape(n_frames, n_channels)
+
+
+_SPACE = np.zeros(256, dtype=bool)
+_SPACE[[9, 10, 11, 12, 13, 32]] = True
 
 
 def _main_child(node: _Node, subtree: dict):

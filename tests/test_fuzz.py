@@ -815,3 +815,34 @@ def test_fuzz_bvh_bytes_are_refused_cleanly(tmp_path):
     for path in paths[:2] + paths[-2:]:
         result = run_cli(f"BVH {os.path.basename(path)}", "parse", path, path, "export", "npz", tmp_path / "x.npz")
         assert result.returncode == 1 and not (tmp_path / "x.npz").exists()
+
+
+def test_fuzz_bvh_reader(tmp_path):
+    """The shared BVH files, whole and mutated (seeded), read as BVH: a skeleton and motion with
+    finite joint positions, or a one-line error naming the file; never another exception, a
+    warning or a hang. A few through the CLI too."""
+    from conftest import SHARED
+    from skinning import bvh
+    from skinning.kinematics import motion_world
+
+    bvh_dir = SHARED / "data" / "bvh"
+    if not bvh_dir.is_dir():
+        pytest.skip("../shared/data/bvh absent")
+    rng = random.Random("bvh reader")
+    seeds = [p.read_bytes() for p in sorted(bvh_dir.glob("*.bvh"))]
+    accepted = refused = 0
+    paths = []
+    for k in range(40):
+        data = seeds[k % len(seeds)] if k < len(seeds) else mutate(rng.choice(seeds), rng)
+        path = _write(str(tmp_path), f"clip{k}.bvh", data)
+        paths.append(path)
+        result = outcome(f"BVH case {k}", path, bvh.load_bvh, path)
+        if result is not None:
+            skeleton, motion = result
+            world, ends = motion_world(skeleton, motion.select(slice(0, 20)))
+            assert np.isfinite(world).all() and np.isfinite(ends).all(), f"BVH case {k}"
+        accepted, refused = accepted + (result is not None), refused + (result is None)
+    assert accepted >= len(seeds) and refused > 0
+    for path in paths[:1] + paths[-3:]:
+        run_cli(f"BVH {os.path.basename(path)}", "parse", path, "--frames", "1:20", "export", "npz",
+                tmp_path / "x.npz", "--force")
