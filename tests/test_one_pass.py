@@ -212,7 +212,10 @@ def test_the_table_order_does_not_depend_on_import_order():
             "print(' '.join(formats()))")
     orders = {subprocess.run([sys.executable, "-c", code.format(first=first)], capture_output=True, text=True,
                              check=True, cwd=SAMPLES.parent).stdout.strip() for first in ("npz", "ply", "obj")}
-    assert orders == {"obj ply pc2 npz"}
+    from skinning.exchange.formats import BUILTIN
+
+    builtin = " ".join(m.rsplit(".", 1)[1] for m in BUILTIN)        # each built-in module registers its name
+    assert orders == {builtin} and builtin.startswith("obj ply pc2 npz")
 
 
 # ------------------------------------------------------------------------------ temporaries and links
