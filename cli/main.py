@@ -173,58 +173,86 @@ def _frames_option(ctx, param, text: str | None):
     return start, stop, step or 1
 
 
-@cli.command("parse", epilog="\b\nExample:\n  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz")
-@click.argument("asf", type=click.Path(dir_okay=False))
-@click.argument("amc", type=click.Path(dir_okay=False))
+def _clip_options(units, fps, frames=None, rest=None, joint_map=None):
+    from skinning.clips import ClipOptions
+
+    words = tuple(w for w in (rest or "").split(",") if w.strip())
+    return ClipOptions(units=units, fps=fps, frames=frames, rest=words, joint_map=joint_map)
+
+
+_UNITS_HELP = ("ASF/AMC: m (default) converts to metres, asf keeps the ASF's units. BVH (which has no "
+               "units): the file's unit, m|cm|mm|in|asf (the CMU ASF unit, 0.0254/0.45 m) or metres per unit; "
+               "default: guessed from the skeleton's height. After parse everything is in metres.")
+_JOINT_MAP_HELP = ("JSON or TOML file of joint name -> role (e.g. {\"Bip01_L_Forearm\": \"left_forearm\"}) for "
+                   "skeletons whose roles the naming tables do not find; see 'info'.")
+
+
+@cli.command("parse", epilog="""\b
+Examples:
+  mocapskin parse 07.asf 07_01.amc --frames 1:300:4 export npz walk.npz
+  mocapskin parse 131_01.bvh --rest hands export bvh out/131_01_metres.bvh
+  mocapskin parse 09.asf 09_12.amc export bvh out/09_12.bvh""")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False), metavar="ASF AMC | BVH")
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
-              help="AMC frame numbers to keep, Python-slice style (STOP excluded; negative numbers count "
-                   "from the end: -120: is the last second). Default: all.")
-@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
-              help="Frame rate of the capture (AMC files do not store it; CMU is 120).")
-@click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
-              help="Lengths in metres (x 0.0254 / ':units length') or kept in ASF units.")
+              help="Frame numbers to keep (AMC numbers; BVH frames are numbered 1..N), Python-slice style "
+                   "(STOP excluded; negative numbers count from the end: -120: is the last second). Default: all.")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+              help="Frame rate of the capture. Default: 120 for AMC (the files do not store it; CMU is 120), "
+                   "the file's Frame Time for BVH.")
+@click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
+@click.option("--rest", metavar="JOINT[,JOINT...]", default=None,
+              help="Hold these joints at their rest rotation in every frame: joint names, roles (left_hand) or "
+                   "groups (hands, fingers, thumbs, feet, toes), e.g. --rest hands for CMU's glitchy hands.")
+@click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)
 @click.option("--extreme-deg", type=click.FloatRange(0, 180), default=150.0, show_default=True, metavar="DEG",
               help="Joints rotated more than this relative to their parent (or outside the ASF's limits) are "
                    "counted, by frame, in the summary at the end.")
-def parse_cmd(asf, amc, frames, fps, units, extreme_deg):
-    """Read an ASF skeleton and an AMC motion; compute per-frame joint transforms."""
-    selection = frames
+def parse_cmd(files, frames, fps, units, rest, joint_map, extreme_deg):
+    """Read a skeleton and its motion (an ASF and an AMC file, or one BVH file); compute per-frame
+    joint transforms."""
+    if len(files) > 2:
+        raise click.UsageError(f"parse takes an ASF and an AMC file, or one BVH file; got {len(files)} files")
+    options = _clip_options(units, fps, frames, rest, joint_map)
 
     def stage(state: State) -> State:
-        from skinning import asfamc
+        from skinning.clips import read_clip
 
-        state.skeleton = asfamc.load_asf(asf, length_unit=units)
-        motion = asfamc.load_amc(amc, state.skeleton, fps=fps)
-        if selection is not None:
-            motion = motion.frames_between(*selection, source=amc)
-        state.motion, state.amc_path = motion, amc
+        state.skeleton, state.motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
+        state.amc_path = files[-1]
         if not state.quiet:
             from skinning.extremes import find_extremes
 
-            state.extremes = find_extremes(state.skeleton, motion, extreme_deg)
+            state.extremes = find_extremes(state.skeleton, state.motion, extreme_deg)
         return state
 
     return Stage("parse", "parse", stage)
 
 
-@cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
-@click.argument("asf", type=click.Path(dir_okay=False))
-@click.argument("amc", type=click.Path(dir_okay=False), required=False)
-@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
-              help="Frame rate used for the duration.")
+@cli.command("info", epilog="\b\nExamples:\n  mocapskin info 09.asf 09_12.amc\n  mocapskin info 131_01.bvh")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False), metavar="ASF [AMC] | BVH")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+              help="Frame rate used for the duration (default: 120 for AMC, the file's for BVH).")
+@click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
+@click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)
 @click.option("--extreme-deg", type=click.FloatRange(0, 180), default=150.0, show_default=True, metavar="DEG",
               help="List joints rotated more than this relative to their parent, or outside the ASF's limits.")
-def info_cmd(asf, amc, fps, extreme_deg):
-    """Print a summary of a skeleton (and a motion): joints, dofs, units, height, frames, and the
-    joints past a rotation threshold or the ASF's limits, with their frame ranges."""
+def info_cmd(files, fps, units, joint_map, extreme_deg):
+    """Print a summary of a skeleton (and a motion): joints, roles, dofs, units, height, frames, and
+    the joints past a rotation threshold or the ASF's limits, with their frame ranges."""
+    if len(files) > 2:
+        raise click.UsageError(f"info takes an ASF (and an AMC) file, or one BVH file; got {len(files)} files")
+    options = _clip_options(units, fps, joint_map=joint_map)
 
     def stage(state: State) -> State:
         from cli.summary import describe
-        from skinning import asfamc
+        from skinning.bvh import is_bvh
+        from skinning.clips import read_clip, skeleton_only
 
-        skeleton = asfamc.load_asf(asf)
-        motion = asfamc.load_amc(amc, skeleton, fps=fps) if amc else None
-        click.echo(describe(skeleton, asf, motion, amc, extreme_deg))
+        if len(files) == 2 or is_bvh(files[0]):
+            skeleton, motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
+        else:
+            skeleton, motion = skeleton_only(files[0], options), None
+        click.echo(describe(skeleton, files[0], motion, files[-1] if motion is not None else None, extreme_deg))
         return state
 
     return Stage("info", "info", stage)
@@ -368,7 +396,8 @@ Examples:
   ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
   ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
   ... skin export npz out/walk.npz export ply out/ply/     (one pass, two outputs)
-  mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz""")
+  mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz
+  mocapskin parse samples/sample.asf samples/walk.amc export bvh out/walk.bvh   (ASF/AMC -> BVH)""")
 @click.argument("fmt", metavar="FORMAT", type=FormatChoice())
 @click.argument("path", type=click.Path())
 @click.option("--pattern", default=None,
@@ -379,17 +408,23 @@ Examples:
 @click.option("--normals/--no-normals", default=None,
               help="Write skinned normals (obj: always when the input OBJ has vn lines; default: as 'skin "
                    "--normals').")
-def export_cmd(fmt, path, pattern, resume, force, normals):
+@click.option("--units", default=None, metavar="UNIT",
+              help="bvh: the length unit written, m (default), cm, mm, in, asf (CMU's 0.0254/0.45 m) or metres "
+                   "per unit.")
+def export_cmd(fmt, path, pattern, resume, force, normals, units):
     """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
     written atomically; existing output needs --force or --resume. Formats that need skinned
-    frames (all but npz) need 'bind MESH skin' before them; npz without skin writes the
-    skeleton's frames (and the binding after bind)."""
+    frames (all but npz and bvh) need 'bind MESH skin' before them; npz without skin writes the
+    skeleton's frames (and the binding after bind); bvh writes the parsed motion."""
     from skinning.exchange.formats import ExportOptions, formats
 
     if fmt not in formats():       # a FORMAT given as an option default in a test
         raise click.BadParameter(f"unknown format {fmt!r}")
+    if units is not None and fmt != "bvh":
+        raise click.BadParameter(f"--units sets the lengths of bvh output; {fmt} writes the mesh's or metres",
+                                 param_hint="'--units'")
     sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
-                                                    normals=normals))
+                                                    normals=normals, units=units))
     if pattern is not None and not formats()[fmt].per_frame:
         raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
                                  "method", param_hint="'--pattern'")
@@ -428,7 +463,9 @@ Examples:
               help="follow: the framing tracks the character's position and size, smoothed (the direction stays "
                    "--view's); fixed: one framing, the box of every rendered frame (with --focus: of the joint's "
                    "track).")
-@click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
+@click.option("--focus", metavar="JOINT", default=None,
+              help="Close-up of one joint, by name or role: lradius or left_forearm (the elbow starts the forearm), "
+                   "lwrist or left_forearm_twist, left_shin (knee); 'info' lists the roles.")
 @click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
 @click.option("--diff-max", type=Finite(min=0, min_open=True), default=None, metavar="MM",
               help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
@@ -463,7 +500,8 @@ close-ups of each method's worst frames and index.html; prints per method the wo
 loss, collapse ratio and torn edges (stretched beyond twice their rest length) and where.""")
 @click.argument("directory", type=click.Path(file_okay=False))
 @click.option("--joint", "joints", multiple=True,
-              help="Joint (child bone) to measure; repeat. Default: elbows, knees, forearm twists, shoulders, hips.")
+              help="Joint (child bone) to measure, by name or role (left_forearm: the elbow; elbows, knees); "
+                   "repeat. Default: elbows, knees, forearm twists, shoulders, hips, found by role.")
 @click.option("--thumbnails/--no-thumbnails", default=True, show_default=True,
               help="Render each method's worst frames (largest edge stretch, lowest collapse, local volume) as "
                    "close-ups on the page (needs offscreen GL; without it the page says why).")

@@ -173,3 +173,26 @@ def test_the_chain_summary_says_it_in_one_line(tmp_path):
     quiet = cli("-q", "parse", "samples/sample.asf", "samples/stress.amc", "--frames", "300:400:5",
                 "export", "npz", str(tmp_path / "y.npz"))
     assert quiet.returncode == 0 and quiet.stderr == ""
+
+
+def test_a_bvh_skeleton_has_no_limits_and_its_rotations_are_the_channels():
+    """A BVH skeleton (no limits): only rotations are reported, each joint's angle that of its own
+    Euler channels composed in the skeleton's application order (scipy, extrinsic), not of the
+    kinematics."""
+    from conftest import SHARED
+    from skinning.bvh import load_bvh
+
+    path = SHARED / "data" / "bvh" / "131_01.bvh"
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared is absent)")
+    skeleton, motion = load_bvh(path)
+    angles = np.degrees(relative_angles(skeleton, motion))
+    for name in ("RightElbow", "LeftKnee", "LeftShoulder"):
+        j = skeleton.index(name)
+        order = "".join(d[1] for d in skeleton.dofs[j])
+        expected = np.degrees(Rotation.from_euler(order, motion.angles[:, j, :len(order)]).magnitude())
+        np.testing.assert_allclose(angles[:, j], expected, atol=1e-7)
+    found = find_extremes(skeleton, motion, 120.0)
+    assert found.found and all(e.cause == "rotation" for e in found.found)
+    elbow = next(e for e in found.found if e.joint == "RightElbow")
+    assert elbow.frames == int((angles[:, skeleton.index("RightElbow")] > 120).sum())
