@@ -98,7 +98,13 @@ def measure_all(frames=None, log=print) -> dict:
 def table(results: dict) -> str:
     """A markdown table: per mesh, clip and method, projection against heat."""
     lines = ["| mesh | clip | method | most torn edges in a frame (projection → heat) | mean torn edges per frame | "
-             "largest edge stretch | local volume at a joint, largest loss / gain |", "|---|---|---|---|---|---|---|"]
+             "largest edge stretch | local volume at a joint, largest loss / gain | most folded triangles at a joint |",
+             "|---|---|---|---|---|---|---|---|"]
+
+    def fold(f):
+        entry = f.get("fold")
+        return "-" if not entry or entry["fraction"] is None else f"{100 * entry['fraction']:.1f} % {entry['joint']}"
+
 
     def volume(f):
         low, high = f["local_volume_lowest"], f["local_volume_highest"]
@@ -112,7 +118,8 @@ def table(results: dict) -> str:
                 lines.append(f"| {mesh.split('_')[0]} | {clip} ({proj['frames']} frames) | {method} | "
                              f"{100 * a['tear_max']:.2f} % → {100 * b['tear_max']:.2f} % | "
                              f"{100 * a['tear_mean']:.3f} % → {100 * b['tear_mean']:.3f} % | "
-                             f"×{a['stretch_max']:.1f} → ×{b['stretch_max']:.1f} | {volume(a)} → {volume(b)} |")
+                             f"×{a['stretch_max']:.1f} → ×{b['stretch_max']:.1f} | {volume(a)} → {volume(b)} | "
+                             f"{fold(a)} → {fold(b)} |")
     return "\n".join(lines)
 
 

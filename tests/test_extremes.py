@@ -179,8 +179,9 @@ def test_a_bvh_skeleton_has_no_limits_and_its_rotations_are_the_channels():
     """A BVH skeleton (no limits): only rotations are reported, each joint's angle that of its own
     Euler channels composed in the skeleton's application order (scipy, extrinsic), not of the
     kinematics."""
-    from conftest import SHARED
     from skinning.bvh import load_bvh
+
+    from conftest import SHARED
 
     path = SHARED / "data" / "bvh" / "131_01.bvh"
     if not path.exists():
