@@ -78,6 +78,15 @@ def welded(vertices: np.ndarray, triangles: np.ndarray) -> tuple:
     return positions, triangles[keep], np.asarray(inverse, dtype=np.int64)
 
 
+def sound(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles whose doubled area is at least :data:`DEGENERATE` times the mean
+    (the others have unbounded cotangents)."""
+    p = np.asarray(positions, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    double_area = np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    return double_area > DEGENERATE * max(float(double_area.mean()) if len(t) else 0.0, 1e-300)
+
+
 def cotangent_laplacian(positions: np.ndarray, triangles: np.ndarray) -> tuple:
     """The cotangent matrix and the barycentric vertex areas of a triangle mesh.
 
@@ -102,10 +111,9 @@ def cotangent_laplacian(positions: np.ndarray, triangles: np.ndarray) -> tuple:
     p = np.asarray(positions, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     U = len(p)
+    t = t[sound(p, t)]
     a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
     double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)            # T
-    keep = double_area > DEGENERATE * max(float(double_area.mean()) if len(t) else 0.0, 1e-300)
-    t, double_area = t[keep], double_area[keep]
     rows, cols, values = [], [], []
     for k in range(3):                       # the angle at corner k is opposite edge (k+1, k+2)
         i, j, o = t[:, (k + 1) % 3], t[:, (k + 2) % 3], t[:, k]
@@ -248,6 +256,7 @@ def heat_weights_dense(vertices: np.ndarray, triangles: np.ndarray, starts: np.n
 
     where = f"{source}: " if source else ""
     positions, tri, inverse = welded(vertices, triangles)
+    tri = tri[sound(positions, tri)]     # a vertex only on degenerate triangles is a piece of its own
     U, B = len(positions), len(starts)
     with np.errstate(all="ignore"):
         dist, t = segment_distances(positions, starts, ends)                          # U x B
@@ -272,8 +281,9 @@ def heat_weights_dense(vertices: np.ndarray, triangles: np.ndarray, starts: np.n
     d = np.maximum(nearest_visible, 1e-6 * size)
     H = np.where(np.isfinite(nearest_visible), heat / d ** 2, 0.0)
     L, areas = cotangent_laplacian(positions, tri)
-    # A vertex on no (non-degenerate) triangle has no area: give it a unit one, so that its row
-    # reads H w = H p (its nearest bone).
+    # A vertex on no (non-degenerate) triangle has no area: give it one (of a hundredth of the
+    # mesh's size, squared), so that its row reads H w = H p (its nearest bone, being a blind
+    # piece of its own if it sees none).
     areas = np.where(areas > 0, areas, (size / 100.0) ** 2)
     A = (-L + sparse.diags(areas * H)).tocsc()
     try:

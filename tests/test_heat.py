@@ -227,3 +227,21 @@ def test_heat_weights_do_not_depend_on_where_the_character_stands_or_its_units(r
     moved, _, stats = heat.heat_weights_dense(move(vertices), faces, move(STARTS), move(ENDS))
     assert stats["invisible"] == 0
     np.testing.assert_allclose(moved, reference, atol=1e-7)
+
+
+def test_a_vertex_only_on_degenerate_triangles_that_sees_no_bone():
+    """A sliver from a tube vertex out into the air: the two outer corners see no bone and lie on no
+    triangle with an area (an empty Laplacian row, no heat: a singular system if they counted as
+    part of the tube); each is weighted as a piece of its own (its nearest bone), and the tube's
+    weights do not change."""
+    tube, faces = small_cylinder()
+    n = len(tube)
+    k = int(np.flatnonzero(np.isclose(tube[:, 0], 1.6) & np.isclose(tube[:, 1], 0.1))[0])
+    sliver = tube[k] + np.array([[0.0, 0.4, 0.0], [0.0, 0.8, 0.0]])                  # collinear with it
+    vertices = np.concatenate([tube, sliver])
+    all_faces = np.concatenate([faces, [[k, n, n + 1]]])
+    dense, _, stats = heat.heat_weights_dense(vertices, all_faces, STARTS, ENDS)
+    assert stats["invisible"] == 2
+    np.testing.assert_allclose(dense[n:], [[0.0, 1.0]] * 2, atol=1e-9)
+    alone, _, _ = heat.heat_weights_dense(tube, faces, STARTS, ENDS)
+    np.testing.assert_allclose(dense[:n], alone, rtol=1e-7, atol=1e-9)
