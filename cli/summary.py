@@ -91,8 +91,11 @@ def extremes_line(extremes) -> str:
         more = len(ranked) - JOINTS_NAMED
         return (text + (f" and {more} more" if more > 0 else "")) or "none"
 
+    if not extremes.found:
+        return (f"past the limits: no frame of {len(extremes.flagged)} (no joint rotated over "
+                f"{extremes.threshold_deg:g} deg from its parent, none outside the skeleton's limits)")
     rotations = [e for e in extremes.found if e.cause == "rotation"]
     limits = [e for e in extremes.found if e.cause != "rotation"]
     return (f"past the limits in {extremes.n_flagged} of {len(extremes.flagged)} frames: rotated over "
             f"{extremes.threshold_deg:g} deg from the parent: {named(rotations)}; outside the skeleton's limits: "
-            f"{named(limits)}" + (" ('mocapskin info' lists the frame ranges)" if extremes.found else ""))
+            f"{named(limits)} ('mocapskin info' lists the frame ranges)")

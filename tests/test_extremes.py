@@ -197,3 +197,11 @@ def test_a_bvh_skeleton_has_no_limits_and_its_rotations_are_the_channels():
     assert found.found and all(e.cause == "rotation" for e in found.found)
     elbow = next(e for e in found.found if e.joint == "RightElbow")
     assert elbow.frames == int((angles[:, skeleton.index("RightElbow")] > 120).sum())
+
+
+def test_the_chain_summary_of_a_clip_within_the_limits(tmp_path):
+    result = cli("parse", "samples/sample.asf", "samples/walk.amc", "--frames", "1:5", "export", "npz",
+                 str(tmp_path / "w.npz"))
+    assert result.returncode == 0, result.stderr
+    assert ("past the limits: no frame of 4 (no joint rotated over 150 deg from its parent, none outside the "
+            "skeleton's limits)") in result.stderr.splitlines()
