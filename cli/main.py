@@ -216,6 +216,10 @@ def parse_cmd(files, frames, fps, units, rest, joint_map):
 
         state.skeleton, state.motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
         state.amc_path = files[-1]
+        sk, motion = state.skeleton, state.motion
+        if sk.unit_note and not state.quiet:        # BVH: say which unit its lengths were read in
+            click.echo(f"parsed {files[0]}: {sk.n_joints} joints, {motion.n_frames} frames at {motion.fps:g} fps, "
+                       f"length unit {sk.unit_note}", err=True)
         return state
 
     return Stage("parse", "parse", stage)

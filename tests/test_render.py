@@ -654,7 +654,7 @@ def test_existing_outputs_and_bad_options_are_one_line_errors(gl, bound, tmp_pat
         options = {"path": tmp_path / "new", **options}
         with pytest.raises(MocapskinError, match=message):
             render.RenderSink(**options).check()
-    with pytest.raises(MocapskinError, match="no such joint"):
+    with pytest.raises(MocapskinError, match="unknown joint"):
         _run(context, tmp_path / "focus", focus="nosuchjoint")
     with pytest.raises(MocapskinError, match="no such joint"):
         _run(context, tmp_path / "focus.mp4", focus="nosuchjoint")
