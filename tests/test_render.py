@@ -656,7 +656,7 @@ def test_existing_outputs_and_bad_options_are_one_line_errors(gl, bound, tmp_pat
             render.RenderSink(**options).check()
     with pytest.raises(MocapskinError, match="unknown joint"):
         _run(context, tmp_path / "focus", focus="nosuchjoint")
-    with pytest.raises(MocapskinError, match="no such joint"):
+    with pytest.raises(MocapskinError, match="unknown joint"):
         _run(context, tmp_path / "focus.mp4", focus="nosuchjoint")
     assert not (tmp_path / "focus.mp4").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
