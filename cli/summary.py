@@ -6,7 +6,6 @@ from __future__ import annotations
 def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None) -> str:
     """A multi-line summary of a skeleton and optionally a motion."""
     from skinning.kinematics import rest_height
-
     from skinning.roles import REQUIRED, ROLES
 
     n_dof = len(skeleton.root_order) + sum(len(d) for d in skeleton.dofs[1:])

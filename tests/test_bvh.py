@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+import reference_bvh
 from click.testing import CliRunner
 
 from cli.main import cli
@@ -19,7 +20,6 @@ from skinning.errors import MocapskinError, ParseError
 from skinning.kinematics import bind_pose, bone_ends, motion_world
 from skinning.roles import find_roles
 
-import reference_bvh
 from conftest import CMU_CLIPS, MESHES, ROOT, SAMPLES, SHARED, cmu_path, needs_gl
 
 BVH = SHARED / "data" / "bvh"
@@ -266,7 +266,8 @@ def _export(skeleton, motion, unit=1.0):
     from skinning.bvh import format_frames, format_header
 
     world = motion_world(skeleton, motion)[0]
-    return format_header(skeleton, motion.n_frames, 1 / motion.fps, unit) + format_frames(skeleton, world, unit).decode()
+    header = format_header(skeleton, motion.n_frames, 1 / motion.fps, unit)
+    return header + format_frames(skeleton, world, unit).decode()
 
 
 @pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS)
@@ -303,7 +304,6 @@ def test_the_plain_reader_reads_what_export_writes(tmp_path):
 def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
     """A skeleton with branches off a bone's side (attach offsets) writes them where they were."""
     sk, motion = load_bvh(bvh_path("131_01.bvh"))
-    moved = PAPER  # noqa: F841  (the paper file has a position channel: refused below)
     back, again = parse_bvh(_export(sk, motion.frames_between(1, 300, 10)))
     a = motion_world(sk, motion.frames_between(1, 300, 10))[0]
     np.testing.assert_allclose(motion_world(back, again)[0][..., :3, 3], a[..., :3, 3], atol=1e-5)

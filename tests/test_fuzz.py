@@ -821,9 +821,10 @@ def test_fuzz_bvh_reader(tmp_path):
     """The shared BVH files, whole and mutated (seeded), read as BVH: a skeleton and motion with
     finite joint positions, or a one-line error naming the file; never another exception, a
     warning or a hang. A few through the CLI too."""
-    from conftest import SHARED
     from skinning import bvh
     from skinning.kinematics import motion_world
+
+    from conftest import SHARED
 
     bvh_dir = SHARED / "data" / "bvh"
     if not bvh_dir.is_dir():
