@@ -14,12 +14,12 @@ MOCAPSKIN := $(VENV)/bin/mocapskin
 # Another apt run (unattended upgrades, a second make) may hold the dpkg lock: wait for it.
 APT_WAIT := -o DPkg::Lock::Timeout=600
 
-.PHONY: help setup osmesa demo still golden regress paper test test-fast test-slow bench lint samples clean
+.PHONY: help setup osmesa gltf-validator demo still golden regress paper test test-fast test-slow bench lint samples clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
 
-setup: $(STAMP) osmesa  ## create .venv and install everything (idempotent)
+setup: $(STAMP) osmesa gltf-validator  ## create .venv and install everything (idempotent)
 
 # Re-installs only when pyproject.toml changes. pyrender 0.1.45 pins PyOpenGL==3.1.0, whose
 # OSMesa binding is broken; it is installed without its pins, and pyproject's 'render' extra
@@ -43,6 +43,24 @@ osmesa:  ## install libosmesa6 with apt-get when it is missing (needs root or su
 	  ( $$SUDO apt-get $(APT_WAIT) update -qq && \
 	    DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq libosmesa6 ) >/dev/null \
 	  || echo "warning: could not install libosmesa6 (apt-get failed: see above); 'render' will say what is missing" >&2; \
+	fi
+
+# The Khronos glTF Validator (tests/test_gltf.py): Debian's nodejs and npm, and the npm package in
+# .node/ (project-local, ignored by git); tools/validate_gltf.js runs it.
+GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
+
+gltf-validator:  ## install nodejs/npm (apt-get) and the npm package gltf-validator into .node/ when missing
+	@if ! command -v node >/dev/null || ! command -v npm >/dev/null; then \
+	  echo "installing nodejs and npm (for the glTF validator) ..."; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  ( $$SUDO apt-get $(APT_WAIT) update -qq && \
+	    DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq nodejs npm ) >/dev/null \
+	  || echo "warning: could not install nodejs/npm (apt-get failed: see above); the glTF validator test will skip" >&2; \
+	fi
+	@if command -v npm >/dev/null && [ ! -f .node/node_modules/gltf-validator/package.json ]; then \
+	  echo "installing $(GLTF_VALIDATOR) into .node/ ..."; \
+	  npm install --silent --no-audit --no-fund --prefix .node $(GLTF_VALIDATOR) \
+	  || echo "warning: npm could not install $(GLTF_VALIDATOR); the glTF validator test will skip" >&2; \
 	fi
 
 demo: setup  ## the main job on the bundled sample: LBS | DQBS | difference video + PLY sequence -> out/

@@ -386,6 +386,8 @@ Examples:
   ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
   ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
   ... skin export npz out/walk.npz export ply out/ply/     (one pass, two outputs)
+  ... skin export usd out/walk.usdc --skel   baked LBS and DQBS meshes + a UsdSkel rig
+  ... bind body.obj export gltf out/walk.glb  skinned glTF: LBS, played by the viewer
   mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz
   mocapskin parse samples/sample.asf samples/walk.amc export bvh out/walk.bvh   (ASF/AMC -> BVH)""")
 @click.argument("fmt", metavar="FORMAT", type=FormatChoice())
@@ -401,7 +403,10 @@ Examples:
 @click.option("--units", default=None, metavar="UNIT",
               help="bvh: the length unit written, m (default), cm, mm, in, asf (CMU's 0.0254/0.45 m) or metres "
                    "per unit.")
-def export_cmd(fmt, path, pattern, resume, force, normals, units):
+@click.option("--skel", is_flag=True,
+              help="usd only: also write a UsdSkel rig (skeleton, per-frame joint rotations and translations, "
+                   "joint weights) beside the baked meshes, so a DCC can re-skin the mesh itself (LBS).")
+def export_cmd(fmt, path, pattern, resume, force, normals, units, skel):
     """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
     written atomically; existing output needs --force or --resume. Formats that need skinned
     frames (all but npz and bvh) need 'bind MESH skin' before them; npz without skin writes the
@@ -413,8 +418,10 @@ def export_cmd(fmt, path, pattern, resume, force, normals, units):
     if units is not None and fmt != "bvh":
         raise click.BadParameter(f"--units sets the lengths of bvh output; {fmt} writes the mesh's or metres",
                                  param_hint="'--units'")
+    if skel and fmt != "usd":
+        raise click.BadParameter(f"--skel writes a UsdSkel rig: it applies to usd, not {fmt}", param_hint="'--skel'")
     sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
-                                                    normals=normals, units=units))
+                                                    normals=normals, units=units, skel=skel))
     if pattern is not None and not formats()[fmt].per_frame:
         raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
                                  "method", param_hint="'--pattern'")

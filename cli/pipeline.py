@@ -91,6 +91,9 @@ def check_order(stages) -> None:
         seen.add(previous.kind)
     has_skin = "skin" in kinds
     for stage in stages:
+        if stage.kind == "sink" and getattr(stage.sink, "needs_binding", False) and "bind" not in kinds:
+            raise StageOrderError(f"'{stage.sink.label}' needs a bound mesh: put 'bind MESH' before it "
+                                  f"(stages run in the order {ORDER})")
         if stage.kind == "sink" and stage.sink.needs_skin and not has_skin:
             missing = "'skin'" if "bind" in kinds else "'bind MESH skin'"
             raise StageOrderError(f"'{stage.sink.label}' needs skinned frames: put {missing} before it "

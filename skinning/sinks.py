@@ -140,6 +140,8 @@ class Sink:
         How messages name the sink, e.g. ``"export ply out/"``.
     needs_skin : bool
         True when the sink needs skinned positions.
+    needs_binding : bool
+        True when the sink needs a bound mesh but not skinned positions (glTF: the player skins).
     needs_prepass : bool
         True when the sink wants :meth:`prepass` before the pass.
     concurrent : bool
@@ -153,6 +155,7 @@ class Sink:
 
     label = "sink"
     needs_skin = True
+    needs_binding = False
     needs_prepass = False
     #: True when ``write`` may run on a worker thread, beside the other sinks' (file writers:
     #: their system calls and checksums release the GIL); False keeps it on the calling thread

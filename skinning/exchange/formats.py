@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 #: Modules of the built-in formats, imported by :func:`formats`.
 BUILTIN = ("skinning.exchange.obj", "skinning.exchange.ply", "skinning.exchange.pc2", "skinning.exchange.npz",
-           "skinning.exchange.bvh")
+           "skinning.exchange.bvh", "skinning.exchange.usd", "skinning.exchange.gltf")
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,8 @@ class ExportOptions:
     units : str or None
         Length unit of formats that write a skeleton in units of their own (bvh): a key of
         :data:`skinning.bvh.UNITS` or metres per unit; None: metres.
+    skel : bool
+        USD: also write a UsdSkel rig (``export usd --skel``).
     """
 
     path: str
@@ -43,6 +45,7 @@ class ExportOptions:
     force: bool = False
     normals: bool | None = None
     units: str | None = None
+    skel: bool = False
 
 
 @dataclass(frozen=True)
