@@ -409,8 +409,10 @@ Examples:
 def export_cmd(fmt, path, pattern, resume, force, normals, units, skel):
     """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
     written atomically; existing output needs --force or --resume. Formats that need skinned
-    frames (all but npz and bvh) need 'bind MESH skin' before them; npz without skin writes the
-    skeleton's frames (and the binding after bind); bvh writes the parsed motion."""
+    frames (all but npz, bvh and gltf) need 'bind MESH skin' before them; npz without skin writes
+    the skeleton's frames (and the binding after bind); bvh writes the parsed motion; gltf needs
+    'bind MESH' and is LBS only (the only skinning glTF has: the viewer skins the mesh with the
+    file's joints and weights)."""
     from skinning.exchange.formats import ExportOptions, formats
 
     if fmt not in formats():       # a FORMAT given as an option default in a test

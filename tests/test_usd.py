@@ -93,6 +93,19 @@ def usd_lbs(stage, rig_path, time):
     return out, joints, parents
 
 
+def usdskel_lbs(stage, rig_path, time):
+    """The rig mesh at ``time`` as USD's own UsdSkel skins it (what a DCC's importer computes)."""
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetPrimAtPath(rig_path))
+    cache.Populate(root, Usd.TraverseInstanceProxies())
+    (binding,) = cache.ComputeSkelBindings(root, Usd.TraverseInstanceProxies())
+    query = cache.GetSkelQuery(binding.GetSkeleton())
+    (target,) = binding.GetSkinningTargets()
+    points = UsdGeom.Mesh(target.GetPrim()).GetPointsAttr().Get()
+    assert target.ComputeSkinnedPoints(query.ComputeSkinningTransforms(time), points, time)
+    return np.array(points, dtype=np.float64)
+
+
 def check_stage(path, npz_path, mesh_path, methods, skel, frames_to_check):
     """Everything the issue asks of a USD file, against the npz of the same chain."""
     data = np.load(npz_path, allow_pickle=False)
@@ -129,6 +142,7 @@ def check_stage(path, npz_path, mesh_path, methods, skel, frames_to_check):
     for f in frames_to_check:
         skinned, joints, parents = usd_lbs(stage, rig, float(numbers[f]))
         assert np.abs(skinned - data["vertices_lbs"][f]).max() < tolerance, numbers[f]
+        assert np.abs(usdskel_lbs(stage, rig, float(numbers[f])) - data["vertices_lbs"][f]).max() < tolerance
     assert len(joints) == len(data["joint_names"])
     assert parents == list(data["parents"])
     names = UsdSkel.Skeleton(stage.GetPrimAtPath(rig.AppendChild("skeleton"))).GetJointNamesAttr().Get()

@@ -300,4 +300,5 @@ class GltfSink(Sink):
 
 register(Format("gltf", "FILE", "a skinned glTF 2.0 asset (.glb default, .gltf): mesh, skin, one animation; "
                 "LBS only, played by the viewer (the only skinning glTF has)",
-                "Blender, three.js and browser viewers, Unity/Unreal importers, trimesh", GltfSink))
+                "Blender, three.js and browser viewers (model-viewer, Babylon.js), engines' glTF importers, trimesh",
+                GltfSink))
