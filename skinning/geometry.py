@@ -158,3 +158,22 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, accumulator=None
     n /= length[:, None]
     n[unused] = (0.0, 1.0, 0.0)
     return n
+
+
+def frame_bounds(points: np.ndarray, width: int = 1024) -> np.ndarray:
+    """(F, 2, 3) per-frame bounding boxes (min, max) of (F, V, 3) points, in their dtype.
+
+    numpy reduces a (F, V, 3) array over V with an inner loop of 3 values (slow, about 10x
+    below memory speed); viewed as (F, V / m, 3 m) blocks the inner loop runs over 3 m values,
+    then the m partial results of each frame are reduced.
+    """
+    F, V, _ = points.shape
+    m = max(1, min(V, width))
+    head = (V // m) * m
+    out = np.empty((F, 2, 3), dtype=points.dtype)
+    for k, reduce in enumerate((np.minimum, np.maximum)):
+        partial = reduce.reduce(points[:, :head].reshape(F, head // m, 3 * m), axis=1).reshape(F, m, 3)
+        out[:, k] = reduce.reduce(partial, axis=1)
+        if head < V:
+            out[:, k] = reduce(out[:, k], reduce.reduce(points[:, head:], axis=1))
+    return out

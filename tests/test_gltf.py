@@ -130,6 +130,10 @@ def check_gltf(path, npz_path, frames_to_check):
     numbers = data["frame_numbers"]
     assert np.allclose(times, (numbers - numbers[0]) / float(data["fps"]), atol=1e-6)
     assert [gltf.nodes[n].name for n in gltf.skins[0].joints] == list(data["joint_names"])
+    for sampler in gltf.animations[0].samplers:        # q and -q alike, but players interpolate: no sign flips
+        q = accessor(gltf, sampler.output)
+        if q.shape[1] == 4:
+            assert (np.einsum("fi,fi->f", q[1:], q[:-1]) > 0).all()
     rest = data["rest_vertices"]
     C = units_node(gltf)
     metres = np.cbrt(np.linalg.det(C[:3, :3]))
@@ -146,7 +150,7 @@ def check_gltf(path, npz_path, frames_to_check):
 
 
 def test_sample_gltf_validates_and_skins_as_the_project(tmp_path):
-    ok("parse", ASF, WALK, "--frames", "1:360:7", "bind", BODY, "skin", "--method", "lbs",
+    ok("parse", ASF, WALK, "--frames", "1:360:7", "bind", BODY, "skin", "--method", "lbs", "--chunk-frames", "5",
        "export", "gltf", tmp_path / "walk.glb", "export", "gltf", tmp_path / "walk.gltf",
        "export", "npz", tmp_path / "walk.npz")
     check_gltf(tmp_path / "walk.glb", tmp_path / "walk.npz", [0, 25, 51])

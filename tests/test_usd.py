@@ -128,6 +128,10 @@ def check_stage(path, npz_path, mesh_path, methods, skel, frames_to_check):
         for f in frames_to_check:
             got = np.array(points.Get(float(numbers[f])), dtype=np.float32)
             assert np.array_equal(got, data[f"vertices_{method}"][f]), (method, numbers[f])
+        f = frames_to_check[-1]
+        extent = np.array(mesh.GetExtentAttr().Get(float(numbers[f])))
+        skinned = data[f"vertices_{method}"][f]
+        assert np.array_equal(extent, np.stack([skinned.min(axis=0), skinned.max(axis=0)]))
         visible = UsdGeom.Imageable(mesh).ComputeVisibility(float(numbers[len(numbers) // 2]))
         assert visible == ("inherited" if k == 0 else "invisible")
         if uv_index is not None:

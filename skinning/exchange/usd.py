@@ -48,6 +48,7 @@ from skinning.exchange import rigs
 from skinning.exchange.atomic import PART, create_temporary, remove, replace, sweep_stale
 from skinning.exchange.formats import Format, register
 from skinning.exchange.sequence import check_existing, ensure_directory
+from skinning.geometry import frame_bounds
 from skinning.sinks import Sink, Summary
 
 EXTENSIONS = (".usdc", ".usd", ".usda")
@@ -238,10 +239,10 @@ class UsdSink(Sink):
         times = [float(n) for n in chunk.frame_numbers]
         for method, (points, extent, normals) in self.meshes.items():
             block = chunk.points[method]
-            lows, highs = block.min(axis=1), block.max(axis=1)
+            bounds = frame_bounds(block)
             for i, time in enumerate(times):
                 points.Set(Vt.Vec3fArray.FromNumpy(block[i]), time)
-                extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([lows[i], highs[i]])), time)
+                extent.Set(Vt.Vec3fArray.FromNumpy(bounds[i]), time)
             if normals is not None:
                 turned = chunk.normals[self.normals][method]
                 for i, time in enumerate(times):
