@@ -3,10 +3,11 @@ animation, for engines, three.js and every browser viewer. The container is pygl
 
 glTF has one kind of skinning, linear blend (LBS), done by the player: the file carries the
 binding (joints, inverse bind matrices, weights) and the joints' motion, not skinned vertices, so
-DQBS cannot be expressed. (Baked DQBS as morph targets, one target per frame, would weigh the
-same as the point caches, 12 bytes per vertex and frame, 161 MB for 1,000 frames of a
-13,380-vertex mesh, plus a weights animation of F x F floats, 4 MB for 1,000 frames and 15 MB for
-1,918, which players evaluate every frame: not offered. Use ``export usd`` or ``pc2`` for it.)
+DQBS cannot be expressed. (Baked DQBS as morph targets, one target per frame, would weigh at least
+as much as the point caches, 12 bytes per glTF vertex and frame: 174 MB for 1,000 frames of
+makehuman_body.obj, 14,517 glTF vertices after the UV split, plus a weights animation of F x F
+floats, 4 MB for 1,000 frames and 15 MB for 1,918, with a thousand targets a player blends every
+frame: not offered. Use ``export usd`` or ``pc2`` for DQBS.)
 
 What the asset holds:
 

@@ -140,8 +140,8 @@ class UsdSink(Sink):
         self.meshes, self.warnings = {}, []
         for k, method in enumerate(self.methods):
             prim = self._mesh(root.GetPath().AppendChild(rigs.usd_identifier(method)), mesh, rest, hidden=k > 0)
-            self.meshes[method] = (prim.GetPointsAttr(), prim.GetExtentAttr(),
-                                   prim.GetNormalsAttr() if self.normals else None)
+            self.meshes[method] = (prim.GetPointsAttr().GetPath(), prim.GetExtentAttr().GetPath(),
+                                   prim.GetNormalsAttr().GetPath() if self.normals else None)
         self.animation = None
         if self.options.skel:
             self._rig(root.GetPath().AppendChild("rig"), rig, binding, rest, hidden=bool(self.methods))
@@ -206,7 +206,7 @@ class UsdSink(Sink):
         animation = UsdSkel.Animation.Define(self.stage, path.AppendChild("motion"))
         animation.CreateJointsAttr(joints)
         animation.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(rig.names), 3), dtype=np.float16)))
-        self.animation = (animation.CreateTranslationsAttr(), animation.CreateRotationsAttr())
+        self.animation = (animation.CreateTranslationsAttr().GetPath(), animation.CreateRotationsAttr().GetPath())
         self.previous_q = None
         UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
         mesh = binding.mesh
@@ -236,17 +236,23 @@ class UsdSink(Sink):
         if self.layer is None:
             return
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
+        with Sdf.ChangeBlock():          # samples go straight into the layer's specs, notices once a chunk
+            self._write(chunk, Sdf, Vt)
+        self._save()
+
+    def _write(self, chunk, Sdf, Vt) -> None:
         times = [float(n) for n in chunk.frame_numbers]
+        sample = self.layer.SetTimeSample
         for method, (points, extent, normals) in self.meshes.items():
             block = chunk.points[method]
             bounds = frame_bounds(block)
             for i, time in enumerate(times):
-                points.Set(Vt.Vec3fArray.FromNumpy(block[i]), time)
-                extent.Set(Vt.Vec3fArray.FromNumpy(bounds[i]), time)
+                sample(points, time, Vt.Vec3fArray.FromNumpy(block[i]))
+                sample(extent, time, Vt.Vec3fArray.FromNumpy(bounds[i]))
             if normals is not None:
                 turned = chunk.normals[self.normals][method]
                 for i, time in enumerate(times):
-                    normals.Set(Vt.Vec3fArray.FromNumpy(turned[i]), time)
+                    sample(normals, time, Vt.Vec3fArray.FromNumpy(turned[i]))
         if self.animation is not None:
             frames = rigs.rigid_frames(chunk.joint_world, self.scale)
             translations, q = rigs.translations_rotations(rigs.local_from_world(frames, self.parents))
@@ -254,11 +260,10 @@ class UsdSink(Sink):
             self.previous_q = q[-1].copy()
             xyzw = np.ascontiguousarray(q[..., [1, 2, 3, 0]], dtype=np.float32)
             translations = np.ascontiguousarray(translations, dtype=np.float32)
-            attr_t, attr_r = self.animation
+            path_t, path_r = self.animation
             for i, time in enumerate(times):
-                attr_t.Set(Vt.Vec3fArray.FromNumpy(translations[i]), time)
-                attr_r.Set(Vt.QuatfArray.FromNumpy(xyzw[i]), time)
-        self._save()
+                sample(path_t, time, Vt.Vec3fArray.FromNumpy(translations[i]))
+                sample(path_r, time, Vt.QuatfArray.FromNumpy(xyzw[i]))
 
     def close(self) -> Summary:
         if self.layer is None:
