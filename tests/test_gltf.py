@@ -184,3 +184,20 @@ def test_real_clip_and_mesh_gltf(tmp_path):
     import trimesh
 
     assert len(trimesh.load(tmp_path / "run.glb").geometry) == 1
+
+
+def test_a_z_up_mesh_plays_y_up(tmp_path):
+    """The sample body turned Z up (x, y, z) -> (x, -z, y): its glTF shows the same as the Y-up one."""
+    with open(BODY) as source, open(tmp_path / "bodyz.obj", "w") as turned:
+        for line in source:
+            if line.startswith(("v ", "vn ")):
+                tag, x, y, z = line.split()
+                line = f"{tag} {x} {-float(z)!r} {y}\n"
+            turned.write(line)
+    shown = {}
+    for name, mesh in (("y", BODY), ("z", tmp_path / "bodyz.obj")):
+        ok("parse", ASF, WALK, "--frames", "1:100:9", "bind", mesh, "skin", "--method", "lbs",
+           "export", "gltf", tmp_path / f"{name}.glb", "export", "npz", tmp_path / f"{name}.npz")
+        gltf, _ = check_gltf(tmp_path / f"{name}.glb", tmp_path / f"{name}.npz", [7])
+        shown[name] = gltf_lbs(gltf, 7)[0]
+    assert np.abs(shown["z"] - shown["y"]).max() < METRES_TOLERANCE

@@ -227,8 +227,10 @@ class UsdSink(Sink):
             return
         try:
             saved = self.layer.Save()
-        except Exception as error:                     # pxr raises Tf errors of its own types
-            raise MocapskinError(f"{self.path}: cannot write: {error}") from None
+        except Exception as error:                     # pxr raises Tf errors of its own types, over lines
+            lines = [line.strip(" '") for line in str(error).splitlines() if line.strip()]
+            raise MocapskinError(f"{self.path}: cannot write: {lines[-1] if lines else type(error).__name__}") \
+                from None
         if not saved:
             raise MocapskinError(f"{self.path}: cannot write: USD could not save the layer")
 
