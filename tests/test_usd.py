@@ -166,6 +166,8 @@ def test_sample_usd_with_skel_reads_back(tmp_path):
                           data["normals_dqbs"][5])
     # the rig is hidden (the first baked method shows), the rig mesh keeps the rest points
     assert UsdGeom.Imageable(stage.GetPrimAtPath("/walk/rig")).ComputeVisibility(1.0) == "invisible"
+    for hidden in ("/walk/dqbs", "/walk/rig"):      # animated: Blender's importer keeps it ("Visible Prims Only")
+        assert UsdGeom.Imageable(stage.GetPrimAtPath(hidden)).GetVisibilityAttr().ValueMightBeTimeVarying()
     with open(tmp_path / "walk.usdc", "rb") as handle:
         assert handle.read(8) == b"PXR-USDC"
     with open(tmp_path / "walk.usda") as handle:
