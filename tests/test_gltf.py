@@ -104,11 +104,13 @@ def gltf_lbs(gltf, frame):
     joint_matrices = np.stack([world(n) for n in skin.joints]) @ ibm
     primitive = gltf.meshes[0].primitives[0]
     positions = accessor(gltf, primitive.attributes.POSITION).astype(np.float64)
-    joints = accessor(gltf, primitive.attributes.JOINTS_0)
-    weights = accessor(gltf, primitive.attributes.WEIGHTS_0).astype(np.float64)
+    groups = [g for g in range(4) if getattr(primitive.attributes, f"JOINTS_{g}", None) is not None]
+    joints = np.concatenate([accessor(gltf, getattr(primitive.attributes, f"JOINTS_{g}")) for g in groups], axis=1)
+    weights = np.concatenate([accessor(gltf, getattr(primitive.attributes, f"WEIGHTS_{g}")) for g in groups],
+                             axis=1).astype(np.float64)
     homogeneous = np.concatenate([positions, np.ones((len(positions), 1))], axis=1)
     out = np.zeros_like(positions)
-    for k in range(4):
+    for k in range(joints.shape[1]):
         out += weights[:, k, None] * np.einsum("vij,vj->vi", joint_matrices[joints[:, k]], homogeneous)[:, :3]
     return out, positions
 
@@ -187,7 +189,8 @@ def test_real_clip_and_mesh_gltf(tmp_path):
 
 
 def test_a_z_up_mesh_plays_y_up(tmp_path):
-    """The sample body turned Z up (x, y, z) -> (x, -z, y): its glTF shows the same as the Y-up one."""
+    """The sample body turned Z up (x, y, z) -> (x, -z, y): its glTF shows the same as the Y-up one
+    (with 6 influences: JOINTS_1 / WEIGHTS_1 too)."""
     with open(BODY) as source, open(tmp_path / "bodyz.obj", "w") as turned:
         for line in source:
             if line.startswith(("v ", "vn ")):
@@ -196,8 +199,9 @@ def test_a_z_up_mesh_plays_y_up(tmp_path):
             turned.write(line)
     shown = {}
     for name, mesh in (("y", BODY), ("z", tmp_path / "bodyz.obj")):
-        ok("parse", ASF, WALK, "--frames", "1:100:9", "bind", mesh, "skin", "--method", "lbs",
+        ok("parse", ASF, WALK, "--frames", "1:100:9", "bind", mesh, "--influences", "6", "skin", "--method", "lbs",
            "export", "gltf", tmp_path / f"{name}.glb", "export", "npz", tmp_path / f"{name}.npz")
         gltf, _ = check_gltf(tmp_path / f"{name}.glb", tmp_path / f"{name}.npz", [7])
         shown[name] = gltf_lbs(gltf, 7)[0]
+        assert gltf.meshes[0].primitives[0].attributes.JOINTS_1 is not None
     assert np.abs(shown["z"] - shown["y"]).max() < METRES_TOLERANCE
