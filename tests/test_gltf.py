@@ -205,3 +205,14 @@ def test_a_z_up_mesh_plays_y_up(tmp_path):
         shown[name] = gltf_lbs(gltf, 7)[0]
         assert gltf.meshes[0].primitives[0].attributes.JOINTS_1 is not None
     assert np.abs(shown["z"] - shown["y"]).max() < METRES_TOLERANCE
+
+
+@pytest.mark.slow
+def test_bvh_clip_gltf(tmp_path):
+    """A BVH skeleton (other joint names, another hierarchy) through the same checks."""
+    mesh, bvh = MESHES / "makehuman_body.obj", MESHES.parent / "bvh" / "131_01.bvh"
+    if not (mesh.exists() and bvh.exists()):
+        pytest.skip("../shared/data absent")
+    ok("parse", bvh, "--frames", "1:400:20", "bind", mesh, "skin", "--method", "lbs",
+       "export", "gltf", tmp_path / "bvh.glb", "export", "npz", tmp_path / "bvh.npz")
+    check_gltf(tmp_path / "bvh.glb", tmp_path / "bvh.npz", [0, 19])

@@ -186,6 +186,17 @@ def test_real_clip_and_mesh_usd_with_skel(tmp_path):
     check_stage(tmp_path / "run.usd", tmp_path / "run.npz", mesh, ("lbs", "dqbs"), True, [0, 16, 31])
 
 
+@pytest.mark.slow
+def test_bvh_clip_usd_with_skel(tmp_path):
+    """A BVH skeleton (other joint names, another hierarchy) through the same checks."""
+    mesh, bvh = MESHES / "makehuman_body.obj", MESHES.parent / "bvh" / "131_01.bvh"
+    if not (mesh.exists() and bvh.exists()):
+        pytest.skip("../shared/data absent")
+    ok("parse", bvh, "--frames", "1:400:20", "bind", mesh, "skin",
+       "export", "usd", tmp_path / "bvh.usdc", "--skel", "export", "npz", tmp_path / "bvh.npz")
+    check_stage(tmp_path / "bvh.usdc", tmp_path / "bvh.npz", mesh, ("lbs", "dqbs"), True, [0, 19])
+
+
 def test_usd_joint_paths_are_sanitised_deterministically():
     names = ["mixamorig:Hips", "mixamorig:Spine", "mixamorig:Spine", "1st bone", "mixamorig:Spine"]
     parents = [-1, 0, 0, 1, 0]
