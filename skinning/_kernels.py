@@ -195,6 +195,24 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
         _store(out_normals, nbuf, v0, v1)
 
 
+@njit(**_OPTS)
+def frame_bounds(points, out):
+    """out[f] = (min, max) over the vertices of points[f], one pass per frame (parallel over
+    frames); points (F, V, 3), out (F, 2, 3). :func:`skinning.geometry.frame_bounds` is the
+    numpy reference."""
+    F, V = points.shape[0], points.shape[1]
+    for f in prange(F):
+        lo0, lo1, lo2 = points[f, 0, 0], points[f, 0, 1], points[f, 0, 2]
+        hi0, hi1, hi2 = lo0, lo1, lo2
+        for v in range(1, V):
+            x, y, z = points[f, v, 0], points[f, v, 1], points[f, v, 2]
+            lo0, hi0 = min(lo0, x), max(hi0, x)
+            lo1, hi1 = min(lo1, y), max(hi1, y)
+            lo2, hi2 = min(lo2, z), max(hi2, z)
+        out[f, 0, 0], out[f, 0, 1], out[f, 0, 2] = lo0, lo1, lo2
+        out[f, 1, 0], out[f, 1, 1], out[f, 1, 2] = hi0, hi1, hi2
+
+
 def thread_count() -> int:
     """Threads the kernels use (numba's setting; the NUMBA_NUM_THREADS variable changes it)."""
     return numba.get_num_threads()

@@ -160,13 +160,21 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray, accumulator=None
     return n
 
 
-def frame_bounds(points: np.ndarray, width: int = 1024) -> np.ndarray:
-    """(F, 2, 3) per-frame bounding boxes (min, max) of (F, V, 3) points, in their dtype.
+def frame_bounds(points: np.ndarray, backend: str = "auto", width: int = 1024) -> np.ndarray:
+    """(F, 2, 3) per-frame bounding boxes (min, max) of (F, V, 3) points (V >= 1), in their dtype.
 
-    numpy reduces a (F, V, 3) array over V with an inner loop of 3 values (slow, about 10x
-    below memory speed); viewed as (F, V / m, 3 m) blocks the inner loop runs over 3 m values,
-    then the m partial results of each frame are reduced.
+    ``backend="auto"`` runs the compiled kernel (:func:`skinning._kernels.frame_bounds`, one pass)
+    on float32 input, numpy otherwise; ``"numpy"``: numpy, the reference. numpy reduces a
+    (F, V, 3) array over V with an inner loop of 3 values (about 10x below memory speed); viewed
+    as (F, V / m, 3 m) blocks the inner loop runs over 3 m values, then the m partial results of
+    each frame are reduced.
     """
+    if backend == "auto" and points.dtype == np.float32 and points.shape[1]:
+        from skinning import _kernels
+
+        out = np.empty((points.shape[0], 2, 3), dtype=np.float32)
+        _kernels.frame_bounds(np.ascontiguousarray(points), out)
+        return out
     F, V, _ = points.shape
     m = max(1, min(V, width))
     head = (V // m) * m

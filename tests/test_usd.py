@@ -236,3 +236,13 @@ def test_a_failed_usd_export_leaves_nothing(tmp_path, monkeypatch):
                                       "--chunk-frames", "4", "export", "usd", str(tmp_path / "c.usdc")])
     assert result.exit_code == 1 and "No space left" in result.output and len(calls) == 2
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("V", [1, 7, 1024, 2500])
+def test_frame_bounds_compiled_and_numpy_equal_a_plain_min_max(V):
+    from skinning.geometry import frame_bounds
+
+    points = np.random.default_rng(V).normal(size=(5, V, 3)).astype(np.float32)
+    expected = np.stack([points.min(axis=1), points.max(axis=1)], axis=1)
+    assert np.array_equal(frame_bounds(points), expected)
+    assert np.array_equal(frame_bounds(points, backend="numpy"), expected)
