@@ -133,7 +133,7 @@ def check_stage(path, npz_path, mesh_path, methods, skel, frames_to_check):
         skinned = data[f"vertices_{method}"][f]
         assert np.array_equal(extent, np.stack([skinned.min(axis=0), skinned.max(axis=0)]))
         visible = UsdGeom.Imageable(mesh).ComputeVisibility(float(numbers[len(numbers) // 2]))
-        assert visible == ("inherited" if k == 0 else "invisible")
+        assert visible == ("inherited" if k == 0 and not skel else "invisible")      # one prim shows
         if uv_index is not None:
             st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
             assert st.GetInterpolation() == "faceVarying"
@@ -164,10 +164,8 @@ def test_sample_usd_with_skel_reads_back(tmp_path):
     normals = UsdGeom.Mesh(stage.GetPrimAtPath("/walk/dqbs")).GetNormalsAttr()
     assert np.array_equal(np.array(normals.Get(float(data["frame_numbers"][5])), dtype=np.float32),
                           data["normals_dqbs"][5])
-    # the rig is hidden (the first baked method shows), the rig mesh keeps the rest points
-    assert UsdGeom.Imageable(stage.GetPrimAtPath("/walk/rig")).ComputeVisibility(1.0) == "invisible"
-    for hidden in ("/walk/dqbs", "/walk/rig"):      # animated: Blender's importer keeps it ("Visible Prims Only")
-        assert UsdGeom.Imageable(stage.GetPrimAtPath(hidden)).GetVisibilityAttr().ValueMightBeTimeVarying()
+    # with --skel the rig shows, the baked meshes are hidden
+    assert UsdGeom.Imageable(stage.GetPrimAtPath("/walk/rig/mesh")).ComputeVisibility(1.0) == "inherited"
     with open(tmp_path / "walk.usdc", "rb") as handle:
         assert handle.read(8) == b"PXR-USDC"
     with open(tmp_path / "walk.usda") as handle:

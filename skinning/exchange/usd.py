@@ -17,14 +17,16 @@ Stage metadata: ``upAxis`` the mesh's, ``metersPerUnit`` from the alignment (the
 ``timeCodesPerSecond`` = ``framesPerSecond`` = the clip's fps, a time code per AMC frame number
 (``startTimeCode``/``endTimeCode`` the first and last frame numbers).
 
-**Several methods: one mesh prim per method, only the first visible.** A variant set ``method``
+**Several methods: one mesh prim per method, one prim visible.** A variant set ``method``
 would compose one method at a time: a DCC that imports the composed stage (Blender does) would
 see only the selected variant, with no way to put LBS and DQBS side by side or compare their
 vertices, and time samples written into variant specs are harder for other tools to reach. Plain
-sibling prims are read by every USD reader; since they lie at the same place, the second and later
-methods (and the rig) carry ``visibility = invisible``, authored as time samples at the first
-and last time code: Blender's importer skips prims with a constant ``invisible`` ("Visible
-Primitives Only") but always imports animated visibility, so every method arrives and one shows.
+sibling prims are read by every USD reader; since they lie at the same place, one is visible: the
+rig with ``--skel`` (what that option asks for), else the first method; the others carry
+``visibility = invisible``. usdview, Houdini and Omniverse show the visible one and toggle the
+others; Blender's importer (4.2, checked) imports the visible prims only by default ("Visible
+Primitives Only"; unticked, it imports every prim, all shown: hide all but one), and takes the
+clip's frames as time codes = Blender frames (set the scene's frame rate to the clip's fps).
 
 The joints are rigid frames in mesh coordinates (:mod:`skinning.exchange.rigs`: the alignment's
 scale taken out), so a DCC's UsdSkel LBS ``sum_k w_k joint_k(t) inv(bind_k) p`` equals the
@@ -135,16 +137,16 @@ class UsdSink(Sink):
         stage.SetDefaultPrim(root.GetPrim())
         normals = self.options.normals if self.options.normals is not None else job.normals
         self.normals = "vertex" if normals else None
-        self.hidden_times = (float(numbers[0]), float(numbers[-1]))
         rest = np.ascontiguousarray(mesh.vertices, dtype=np.float32)
         self.meshes, self.warnings = {}, []
         for k, method in enumerate(self.methods):
-            prim = self._mesh(root.GetPath().AppendChild(rigs.usd_identifier(method)), mesh, rest, hidden=k > 0)
+            hidden = k > 0 or self.options.skel
+            prim = self._mesh(root.GetPath().AppendChild(rigs.usd_identifier(method)), mesh, rest, hidden=hidden)
             self.meshes[method] = (prim.GetPointsAttr().GetPath(), prim.GetExtentAttr().GetPath(),
                                    prim.GetNormalsAttr().GetPath() if self.normals else None)
         self.animation = None
         if self.options.skel:
-            self._rig(root.GetPath().AppendChild("rig"), rig, binding, rest, hidden=bool(self.methods))
+            self._rig(root.GetPath().AppendChild("rig"), rig, binding, rest)
         self._save()
 
     def _mesh(self, path, mesh, rest, hidden):
@@ -185,18 +187,16 @@ class UsdSink(Sink):
             st.SetIndices(Vt.IntArray.FromNumpy(face_uvs.astype(np.int32)))
 
     def _hide(self, imageable) -> None:
-        attribute = imageable.CreateVisibilityAttr()
-        for time in self.hidden_times:
-            attribute.Set("invisible", time)
+        imageable.CreateVisibilityAttr().Set("invisible")
 
-    def _rig(self, path, rig, binding, rest, hidden) -> None:
+    def _rig(self, path, rig, binding, rest) -> None:
         """SkelRoot, Skeleton, SkelAnimation and the bound rest mesh (see the module docstring)."""
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
         self.scale = rigs.frame_scale(binding.bind_world)
         bind = rigs.rigid_frames(binding.bind_world, self.scale)
         self.parents = np.asarray(rig.parents, dtype=np.int64)
         joints = Vt.TokenArray(rigs.usd_joint_paths(rig.names, self.parents))
-        root = UsdSkel.Root.Define(self.stage, path)
+        UsdSkel.Root.Define(self.stage, path)
         skeleton = UsdSkel.Skeleton.Define(self.stage, path.AppendChild("skeleton"))
         skeleton.CreateJointsAttr(joints)
         skeleton.CreateJointNamesAttr(Vt.TokenArray([str(n) for n in rig.names]))
@@ -219,8 +219,6 @@ class UsdSink(Sink):
         skin.CreateJointWeightsPrimvar(False, K).Set(
             Vt.FloatArray.FromNumpy(np.asarray(binding.weights.weights, dtype=np.float32).ravel()))
         skin.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
-        if hidden:
-            self._hide(root)
 
     def _save(self) -> None:
         if not self.streamed:
@@ -286,5 +284,5 @@ class UsdSink(Sink):
 
 
 register(Format("usd", "FILE", "one USD stage (.usdc default, .usd, .usda): a mesh prim per method with "
-                "time-sampled points (only the first visible); --skel adds a UsdSkel rig (skeleton, animation, "
+                "time-sampled points (the first visible); --skel adds a UsdSkel rig (skeleton, animation, "
                 "weights)", "Blender, Houdini, Maya, Omniverse, usdview", UsdSink))
