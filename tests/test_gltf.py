@@ -167,6 +167,9 @@ def test_sample_gltf_validates_and_skins_as_the_project(tmp_path):
 def test_gltf_needs_a_binding_not_skin(tmp_path):
     ok("parse", ASF, WALK, "--frames", "1:30", "bind", BODY, "export", "gltf", tmp_path / "a.glb")
     assert (tmp_path / "a.glb").stat().st_size > 0
+    result = CliRunner().invoke(cli, ["-q", "parse", ASF, WALK, "--frames", "1:3", "bind", BODY, "skin", "--method",
+                                      "dqbs", "export", "gltf", str(tmp_path / "c.glb")])
+    assert result.exit_code == 0 and "warning: " in result.output and "LBS" in result.output
     result = CliRunner().invoke(cli, ["-q", "parse", ASF, WALK, "export", "gltf", str(tmp_path / "b.glb")])
     assert result.exit_code == 2 and "bind MESH" in result.output
     assert not (tmp_path / "b.glb").exists()

@@ -215,7 +215,11 @@ class GltfSink(Sink):
             buffers = gltf.save_to_bytes()
         size = write_atomic(self.path, buffers)
         self.translations = None
-        return Summary(label=self.label, frames=self.frames, files=1, bytes=size)
+        methods = self.context.job.methods
+        warnings = () if not methods or "lbs" in methods else (
+            f"{self.path}: glTF players skin with LBS, the only skinning glTF has: "
+            f"'skin --method {' '.join(methods)}' does not apply to it (export usd or pc2 bake other methods)",)
+        return Summary(label=self.label, frames=self.frames, files=1, bytes=size, warnings=warnings)
 
     def abort(self) -> None:
         self.translations = None                 # nothing is on disk before close's atomic write
