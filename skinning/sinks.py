@@ -192,8 +192,11 @@ class Sink:
 
 
 def check_order(sinks, has_binding: bool, methods: tuple) -> None:
-    """Raise MocapskinError when a sink needs skinned frames the chain does not make."""
+    """Raise MocapskinError when a sink needs a binding or skinned frames the chain does not make."""
     for sink in sinks:
+        if sink.needs_binding and not has_binding:
+            raise MocapskinError(f"'{sink.label}' needs a bound mesh: put 'bind MESH' before it "
+                                 f"(stages run in the order {ORDER})")
         if sink.needs_skin and not methods:
             missing = "'skin'" if has_binding else "'bind MESH skin'"
             raise MocapskinError(f"'{sink.label}' needs skinned frames: put {missing} before it "

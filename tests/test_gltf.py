@@ -219,3 +219,15 @@ def test_bvh_clip_gltf(tmp_path):
     ok("parse", bvh, "--frames", "1:400:20", "bind", mesh, "skin", "--method", "lbs",
        "export", "gltf", tmp_path / "bvh.glb", "export", "npz", tmp_path / "bvh.npz")
     check_gltf(tmp_path / "bvh.glb", tmp_path / "bvh.npz", [0, 19])
+
+
+def test_the_library_order_check_asks_gltf_for_a_binding_only():
+    from skinning import sinks
+    from skinning.errors import MocapskinError
+    from skinning.exchange.formats import ExportOptions
+    from skinning.exchange.gltf import GltfSink
+
+    sink = GltfSink("gltf", ExportOptions(path="a.glb"))
+    with pytest.raises(MocapskinError, match="bind MESH"):
+        sinks.check_order([sink], has_binding=False, methods=())
+    sinks.check_order([sink], has_binding=True, methods=())
