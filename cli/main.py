@@ -41,7 +41,7 @@ Examples (from the repository root, on the bundled samples):
 \b
 Commands run on their own: info, compare. The others chain in the order
 parse -> bind -> skin -> export / render / metrics; everything after skin is fed
-from one pass over the frames.
+from one pass over the frames. 'batch CLIPS...' in place of parse runs the line per clip.
 """
 
 
@@ -188,16 +188,57 @@ def parse_cmd(asf, amc, frames, fps, units):
     selection = frames
 
     def stage(state: State) -> State:
-        from skinning import asfamc
+        from skinning.clips import ClipOptions, clip_subject, load_clip
 
-        state.skeleton = asfamc.load_asf(asf, length_unit=units)
-        motion = asfamc.load_amc(amc, state.skeleton, fps=fps)
-        if selection is not None:
-            motion = motion.frames_between(*selection, source=amc)
-        state.motion, state.amc_path = motion, amc
+        state.skeleton, state.motion = load_clip(amc, asf, ClipOptions(frames=selection, fps=fps, units=units))
+        state.amc_path, state.subject = amc, clip_subject(amc, asf)
         return state
 
     return Stage("parse", "parse", stage)
+
+
+@cli.command("batch", epilog="""\b
+Examples:
+  mocapskin batch ../shared/data/cmu/ --workers 2 bind body.obj skin export npz 'out/{stem}.npz'
+  mocapskin batch clips/ --scheduler local --summary out/batch.csv bind body.obj skin \\
+      export pc2 'out/{subject}/{stem}.pc2' render 'out/{stem}.mp4' --diff
+  mocapskin batch clips/ --scheduler tcp://head:8786 bind body.obj skin export npz 'out/{stem}.npz'
+\b
+Exit status: 0 every clip done (or complete already), 1 a clip failed (see its line and the
+summary) or the plan was refused, 2 usage, 130 interrupted (--resume finishes).""")
+@click.argument("clips", nargs=-1, required=True, type=click.Path())
+@click.option("--asf", type=click.Path(dir_okay=False), default=None,
+              help="The skeleton of every AMC (default: SS.asf beside SS_TT.amc, CMU naming).")
+@click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
+              help="AMC frame numbers to keep in every clip, as for parse. Default: all.")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=120.0, show_default=True,
+              help="Frame rate of the captures (AMC files do not store it; CMU is 120).")
+@click.option("--units", type=click.Choice(["m", "asf"]), default="m", show_default=True,
+              help="Lengths in metres or kept in ASF units.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes (local pool or --scheduler local) [default: the number of cores].")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Compiled kernel threads per worker [default: cores / workers, at least 1].")
+@click.option("--scheduler", metavar="ADDRESS|local", default=None,
+              help="Run on Dask distributed: a scheduler's address (tcp://host:8786; workers need the same "
+                   "paths) or 'local' (a LocalCluster of --workers processes). Default: a local process pool.")
+@click.option("--summary", type=click.Path(dir_okay=False), default=None,
+              help="Write one row per clip (skeleton, frames, seconds, outputs, bytes, status, error) to a .csv "
+                   "or .json file.")
+@click.option("--cache", type=click.Path(file_okay=False), default=None,
+              help="Binding cache and done records [default: .mocapskin-cache in the outputs' folder].")
+@click.option("--resume", is_flag=True, help="Skip clips that are complete; finish the partial ones.")
+@click.option("--force", is_flag=True, help="Overwrite every output.")
+def batch_cmd(clips, asf, frames, fps, units, workers, threads, scheduler, summary, cache, resume, force):
+    """Run the stages after it (bind, skin, export, render, metrics) on every clip: AMC files, BVH
+    files, or directories searched for them. Output paths take {stem} (the clip's name) and
+    {subject} (its skeleton's); clips run on long-lived workers that share one binding per subject."""
+    from skinning.clips import ClipOptions
+
+    options = dict(clips=clips, asf=asf, clip_options=ClipOptions(frames=frames, fps=fps, units=units),
+                   workers=workers, threads=threads, scheduler=scheduler, summary=summary, cache=cache,
+                   resume=resume, force=force)
+    return Stage("batch", "batch", options=options)
 
 
 @cli.command("info", epilog="\b\nExample:\n  mocapskin info 09.asf 09_12.amc")
@@ -291,7 +332,10 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         state.binding = binding
         return state
 
-    return Stage("bind", "bind", stage)
+    options = dict(mesh=mesh, align=align, up=up, scale=scale, offset=offset, arm_angle=arm_angle,
+                   leg_angle=leg_angle, limbs=limbs, weights=weights, smooth=smooth, influences=influences,
+                   save_weights=save_weights)
+    return Stage("bind", "bind", stage, options=options)
 
 
 @cli.command("skin", epilog="""\b
@@ -358,7 +402,7 @@ Examples:
 @click.argument("fmt", metavar="FORMAT", type=FormatChoice())
 @click.argument("path", type=click.Path())
 @click.option("--pattern", default=None,
-              help="File names of per-frame formats; fields {stem} {method} {frame} {ext} with plain format "
+              help="File names of per-frame formats; fields {stem} {subject} {method} {frame} {ext} with plain format "
                    "specs. Default: {stem}_{method}_{frame:05d}.{ext}")
 @click.option("--resume", is_flag=True, help="Keep files that are already complete; write the rest.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
@@ -370,16 +414,16 @@ def export_cmd(fmt, path, pattern, resume, force, normals):
     written atomically; existing output needs --force or --resume. Formats that need skinned
     frames (all but npz) need 'bind MESH skin' before them; npz without skin writes the
     skeleton's frames (and the binding after bind)."""
-    from skinning.exchange.formats import ExportOptions, formats
+    from skinning.exchange.formats import export_sink, formats
 
     if fmt not in formats():       # a FORMAT given as an option default in a test
         raise click.BadParameter(f"unknown format {fmt!r}")
-    sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
-                                                    normals=normals))
+    recipe = dict(fmt=fmt, path=path, pattern=pattern, resume=resume, force=force, normals=normals)
+    sink = export_sink(**recipe)
     if pattern is not None and not formats()[fmt].per_frame:
         raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
                                  "method", param_hint="'--pattern'")
-    return Stage("sink", f"export {fmt}", sink=sink)
+    return Stage("sink", f"export {fmt}", sink=sink, options={"recipe": (export_sink, recipe, "path")})
 
 
 #: Largest panel side: software OpenGL (OSMesa) renders up to 16384, and three panels of 8192
@@ -435,9 +479,9 @@ def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay
 
     from skinning.render.sink import RenderSink
 
-    sink = RenderSink(path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
-                      every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
-    return Stage("sink", "render", sink=sink)
+    recipe = dict(path=path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
+                  every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
+    return Stage("sink", "render", sink=RenderSink(**recipe), options={"recipe": (RenderSink, recipe, "path")})
 
 
 @cli.command("metrics", epilog="""\b
@@ -455,7 +499,8 @@ def metrics_cmd(directory, joints):
 
     from skinning.report import MetricsSink
 
-    return Stage("sink", "metrics", sink=MetricsSink(directory, joints or None))
+    recipe = dict(directory=directory, joints=joints or None)
+    return Stage("sink", "metrics", sink=MetricsSink(**recipe), options={"recipe": (MetricsSink, recipe, "directory")})
 
 
 @cli.command("compare", epilog="""\b

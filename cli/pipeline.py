@@ -54,6 +54,7 @@ class State:
     skeleton: object = None
     motion: object = None
     amc_path: str | None = None
+    subject: str = ""
     binding: object = None
     methods: tuple = ()
     normals: bool = False
@@ -73,14 +74,15 @@ def check_order(stages) -> None:
             raise StageOrderError(f"'{other}' runs on its own: give it a command line of its own, not with "
                                   f"'{mixed[0]}'")
         return
+    kinds = ["parse" if k == "batch" else k for k in kinds]      # batch: parse, per clip
     if kinds[0] != "parse":
         first = stages[0].name
         raise StageOrderError(f"'{first}' needs a motion: put 'parse ASF AMC' before it (stages run in the order "
                               f"{ORDER})")
-    rank = {"parse": 0, "bind": 1, "skin": 2, "sink": 3}
+    rank = {"parse": 0, "batch": 0, "bind": 1, "skin": 2, "sink": 3}
     seen: set = set()
     for previous, stage in zip(stages, stages[1:]):
-        if stage.kind != "sink" and stage.kind in seen | {previous.kind}:
+        if stage.kind != "sink" and stage.kind in seen | {previous.kind} or stage.kind == "batch":
             raise StageOrderError(f"'{stage.name}' appears twice: a command line runs one clip "
                                   f"(stages run in the order {ORDER})")
         if rank[stage.kind] < rank[previous.kind]:
@@ -102,6 +104,10 @@ def run(stages, state: State) -> State:
     from skinning import sinks as sinkmod
 
     check_order(stages)
+    if stages and stages[0].kind == "batch":
+        from cli.batching import run_batch
+
+        return run_batch(stages, state)
     sinks = [s for s in stages if s.kind == "sink"]
     for stage in sinks:
         stage.sink.check()
@@ -141,7 +147,7 @@ def _job(state: State, stages):
     stem = os.path.splitext(os.path.basename(state.amc_path or "motion"))[0]
     methods = state.methods if has_skin else ()
     return Job(stem=stem, methods=methods, frame_numbers=state.motion.frame_numbers, fps=state.motion.fps,
-               normals=state.normals if has_skin else False)
+               normals=state.normals if has_skin else False, subject=state.subject)
 
 
 def _plan(sinks, state: State, stages) -> None:

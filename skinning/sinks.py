@@ -85,6 +85,8 @@ class Job:
         Frames per second of the capture.
     normals : bool
         ``skin --normals``: every sink that can write normals does.
+    subject : str
+        The clip's skeleton (the ASF file's name, without extension): ``{subject}`` in patterns.
     """
 
     stem: str
@@ -92,6 +94,7 @@ class Job:
     frame_numbers: np.ndarray
     fps: float
     normals: bool = False
+    subject: str = ""
 
 
 @dataclass(frozen=True)

@@ -100,3 +100,10 @@ def markdown_table() -> str:
     for fmt in formats().values():
         rows.append(f"| `{fmt.name}` | {fmt.target} | {fmt.summary} | {fmt.opens_in} |")
     return "\n".join(rows)
+
+
+def export_sink(fmt: str, path: str, pattern: str | None = None, resume: bool = False, force: bool = False,
+                normals: bool | None = None):
+    """The sink of ``export FMT PATH`` (a batch makes one per clip from these keywords)."""
+    return formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
+                                                    normals=normals))

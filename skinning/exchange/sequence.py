@@ -1,6 +1,6 @@
 """Where outputs go on disk: frame-sequence names, overwrite / resume rules, atomic files.
 
-Names come from a pattern with ``{stem}`` (the motion's name), ``{method}``, ``{frame}`` (the
+Names come from a pattern with ``{stem}`` (the motion's name), ``{subject}`` (its skeleton's), ``{method}``, ``{frame}`` (the
 frame number) and ``{ext}``; fields take plain format specs only (``{frame:05d}``,
 ``{method:>6}``): no attribute or index access, no conversions. A pattern may name sub-folders
 of the output directory (``{method}/{frame:04d}.{ext}``); a sub-folder that is a symbolic link
@@ -29,7 +29,7 @@ from skinning.exchange.atomic import sweep_stale, write_atomic
 from skinning.sinks import Sink, Summary
 
 DEFAULT_PATTERN = "{stem}_{method}_{frame:05d}.{ext}"
-FIELDS = ("stem", "method", "frame", "ext")
+FIELDS = ("stem", "subject", "method", "frame", "ext")
 #: Format specs a field may take: fill/align, sign, zero padding, width, and a type (d for the
 #: frame number, s for text).
 _SPEC = re.compile(r"^(.?[<>=^])?[+\- ]?0?\d{0,4}[ds]?$")
@@ -100,7 +100,8 @@ def refuse_linked_folders(root: str, folder: str) -> None:
                                  "one (remove it, or point the output directory at the target)")
 
 
-def frame_names(directory: str, pattern: str | None, stem: str, methods: tuple, frame_numbers, ext: str) -> dict:
+def frame_names(directory: str, pattern: str | None, stem: str, methods: tuple, frame_numbers, ext: str,
+                subject: str = "") -> dict:
     """(method, frame) -> path for every frame, checking the pattern: names inside the
     directory, no two frames with one name. Writes nothing."""
     pattern = pattern or DEFAULT_PATTERN
@@ -108,7 +109,7 @@ def frame_names(directory: str, pattern: str | None, stem: str, methods: tuple, 
     names, seen = {}, {}
     for method in methods:
         for frame in frame_numbers:
-            name = render_name(pattern, stem=stem, method=method, frame=int(frame), ext=ext)
+            name = render_name(pattern, stem=stem, subject=subject, method=method, frame=int(frame), ext=ext)
             parts = name.replace("\\", "/").split("/")
             if os.path.isabs(name) or ".." in parts or "" in parts or "." in parts:
                 raise MocapskinError(f"--pattern {pattern!r} must give names inside the directory: {name!r}")
@@ -129,12 +130,12 @@ class FrameFiles:
     """
 
     def __init__(self, directory: str, ext: str, stem: str, methods: tuple, frame_numbers, pattern: str | None,
-                 resume: bool = False, force: bool = False):
+                 resume: bool = False, force: bool = False, subject: str = ""):
         self.directory = os.fspath(directory)
         self.resume, self.force = resume, force
         if os.path.exists(self.directory) and not os.path.isdir(self.directory):
             raise MocapskinError(f"{self.directory}: exists and is not a directory")
-        self.names = frame_names(self.directory, pattern, stem, methods, frame_numbers, ext)
+        self.names = frame_names(self.directory, pattern, stem, methods, frame_numbers, ext, subject)
         self.skip = check_existing(list(self.names.values()), resume, force)
         self.files = 0
         self.bytes = 0
@@ -188,7 +189,7 @@ class FrameSequence(Sink):
     def plan(self, job) -> list:
         o = self.options
         self.files = FrameFiles(o.path, self.ext, job.stem, job.methods, job.frame_numbers, o.pattern,
-                                resume=o.resume, force=o.force)
+                                resume=o.resume, force=o.force, subject=job.subject)
         return list(self.files.names.values())
 
     def normal_set(self, mesh, normals: bool | None) -> str | None:

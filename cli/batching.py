@@ -1,0 +1,86 @@
+"""'mocapskin batch': the command line's stages as a recipe for every clip (the engine is
+:mod:`skinning.batch`); progress, per-clip messages and the exit status here."""
+
+from __future__ import annotations
+
+import time
+
+import click
+
+from skinning.errors import MocapskinError
+
+
+def recipe_of(stages):
+    """The stages after ``batch`` as a :class:`skinning.batch.plan.Recipe`."""
+    from skinning.batch.plan import Recipe, SinkRecipe
+
+    head = stages[0].options
+    bind = skin = None
+    sinks = []
+    for stage in stages[1:]:
+        if stage.kind == "bind":
+            bind = dict(stage.options)
+            if bind.pop("save_weights", None):
+                raise MocapskinError("bind --save-weights writes one file per command: in a batch the binding "
+                                     "cache keeps every subject's weights (--cache DIR)")
+        elif stage.kind == "skin":
+            skin = dict(stage.options)
+        else:
+            factory, kwargs, key = stage.options["recipe"]
+            sinks.append(SinkRecipe(factory, dict(kwargs), key, stage.sink.label))
+    return Recipe(clip_options=head["clip_options"], bind=bind, skin=skin, sinks=tuple(sinks))
+
+
+def run_batch(stages, state):
+    """Run a batch command line; exits 1 when a clip failed, 130 when interrupted."""
+    from cli.exporting import progress_bar
+    from skinning import sinks as sinkmod
+    from skinning.batch.discovery import discover
+    from skinning.batch.runner import BatchOptions, cores, run_batch as run_clips
+
+    head = stages[0].options
+    recipe = recipe_of(stages)
+    for stage in stages[1:]:
+        if stage.kind == "sink":
+            stage.sink.check()
+    clips = discover(head["clips"], head["asf"])
+    workers = head["workers"] or cores()
+    options = BatchOptions(workers=workers, threads=head["threads"], scheduler=head["scheduler"],
+                           resume=head["resume"], force=head["force"], cache=head["cache"], summary=head["summary"])
+    counts = {"done": 0, "failed": 0, "skipped": 0, "interrupted": 0}
+    frames = [0]
+    warned: set = set()
+    started = time.perf_counter()
+    where = (f"Dask {options.scheduler}" if options.scheduler else "a local pool") + \
+        f", {workers} worker{'s' if workers > 1 else ''}"
+    if not state.quiet:
+        click.echo(f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''} on {where}", err=True)
+    with progress_bar(len(clips), "batch", state.progress) as bar:
+        def on_result(result):
+            counts[result.status] = counts.get(result.status, 0) + 1
+            frames[0] += result.frames if result.status == "done" else 0
+            if result.status == "failed":
+                click.echo(f"\nfailed: {result.clip}: {result.error}" if state.progress else
+                           f"failed: {result.clip}: {result.error}", err=True)
+            for warning in result.warnings:
+                if warning not in warned and not state.quiet:
+                    warned.add(warning)
+                    click.echo(f"warning: {warning}", err=True)
+            bar.update(1)
+
+        results, finished = run_clips(clips, recipe, options, on_result=on_result,
+                                      cancelled=sinkmod._CANCEL.is_set)
+    seconds = time.perf_counter() - started
+    if not state.quiet:
+        computed = sum(r.binding == "computed" for r in results)
+        reused = sum(r.binding in ("disk", "memory") for r in results)
+        bindings = f"; bindings computed {computed}, reused {reused}" if computed or reused else ""
+        click.echo(f"batch: {counts['done']} done, {counts['skipped']} complete already, {counts['failed']} failed"
+                   f"{', %d interrupted' % counts['interrupted'] if counts['interrupted'] else ''}; {frames[0]} frames "
+                   f"in {seconds:.2f} s ({frames[0] / max(seconds, 1e-9):.0f} frames/s){bindings}", err=True)
+    if not finished or counts.get("interrupted"):
+        raise sinkmod.Interrupted("interrupted: every output written so far is complete, the rest was removed; "
+                                  "rerun with --resume to finish")
+    if counts["failed"]:
+        raise click.exceptions.Exit(1)
+    return state

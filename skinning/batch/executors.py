@@ -1,0 +1,184 @@
+"""Executors: where the clips of a batch run. Both run :func:`.job.run_clip` on each task and
+hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
+
+* :class:`LocalPool` -- ``--workers N`` long-lived worker processes (``spawn``: a fresh
+  interpreter each, whose numba kernels load once and serve every clip it runs). At most N clips
+  are in flight, so the clips in flight are the ones running. A worker that dies mid-clip
+  breaks the pool: the pool is started again and the clips that were in flight run again
+  (their finished files are kept, their temporaries swept), up to :data:`ATTEMPTS` times each.
+  Ctrl-C sets an event the workers watch: each stops its clip at the next safe point, and every
+  sink removes its temporaries.
+* :class:`DaskPool` -- ``--scheduler ADDRESS`` (a running Dask distributed scheduler) or
+  ``--scheduler local`` (a ``distributed.LocalCluster`` of N worker processes, one thread
+  each). Dask re-runs the clip of a worker that died on another worker (up to its
+  ``distributed.scheduler.allowed-failures``). Ctrl-C cancels the clips not started.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from skinning.batch.job import ClipResult, run_clip
+from skinning.errors import MocapskinError
+
+#: Times a clip is started before a worker dying under it makes it a failed clip.
+ATTEMPTS = 3
+#: Seconds between looks at the cancel flag while waiting for clips.
+POLL = 0.2
+
+
+def _watch(stop) -> None:
+    """Worker side: call :func:`skinning.sinks.cancel` when the batch's stop event is set."""
+    from skinning import sinks
+
+    stop.wait()
+    sinks.cancel()
+
+
+def _start_worker(threads, stop) -> None:
+    """Initializer of a local worker process: kernel threads set before numba loads; Ctrl-C from
+    the terminal is the batch's to handle (it sets ``stop``)."""
+    import signal
+    import threading
+
+    from skinning.batch.job import set_threads
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    set_threads(threads)
+    threading.Thread(target=_watch, args=(stop,), daemon=True, name="batch-stop").start()
+
+
+def _died(task, attempts: int, why: str) -> ClipResult:
+    return ClipResult(index=task.index, clip=task.clip.motion, skeleton=task.clip.skeleton or "", status="failed",
+                      error=f"{why} ({attempts} attempts)", attempts=attempts)
+
+
+class LocalPool:
+    """A pool of ``workers`` local processes, ``threads`` kernel threads each."""
+
+    def __init__(self, workers: int, threads: int | None = None):
+        self.workers, self.threads = max(1, int(workers)), threads
+
+    def run(self, tasks, on_result, cancelled) -> bool:
+        """Run ``tasks``; False when cancelled (clips not started are left out)."""
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool, ProcessPoolExecutor
+
+        context = multiprocessing.get_context("spawn")
+        stop = context.Event()
+        queue = list(tasks)[::-1]                 # popped from the end: in order
+        attempts = {t.index: 0 for t in queue}
+        interrupted = False
+        while queue and not interrupted:
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context, initializer=_start_worker,
+                                       initargs=(self.threads, stop))
+            running: dict = {}
+            try:
+                while (queue or running) and not interrupted:
+                    while queue and len(running) < self.workers and not cancelled():
+                        task = queue.pop()
+                        attempts[task.index] += 1
+                        running[pool.submit(run_clip, task)] = task
+                    if cancelled():
+                        stop.set()
+                        interrupted = True
+                        queue.clear()
+                    done, _ = wait(list(running), timeout=None if interrupted else POLL,
+                                   return_when=FIRST_COMPLETED)
+                    broken = []
+                    for future in done:
+                        task = running.pop(future)
+                        try:
+                            result = future.result()
+                        except BrokenProcessPool:
+                            broken.append(task)
+                            continue
+                        result.attempts = attempts[task.index]
+                        on_result(result)
+                    if broken:
+                        for future, task in running.items():     # the pool ends them all
+                            broken.append(task)
+                        running.clear()
+                        for task in sorted(broken, key=lambda t: t.index, reverse=True):
+                            if attempts[task.index] >= ATTEMPTS:
+                                on_result(_died(task, attempts[task.index], "its worker process died"))
+                            else:
+                                queue.append(task)               # first of the next pool
+                        break
+                    if interrupted:
+                        for future in list(running):
+                            task = running.pop(future)
+                            try:
+                                result = future.result()
+                            except BrokenProcessPool:
+                                result = _died(task, attempts[task.index], "interrupted")
+                                result.status = "interrupted"
+                            on_result(result)
+            finally:
+                if interrupted:
+                    stop.set()
+                pool.shutdown(wait=True, cancel_futures=True)
+        return not interrupted
+
+
+class DaskPool:
+    """Clips on Dask distributed: ``address`` of a running scheduler, or ``"local"`` for a
+    LocalCluster of ``workers`` processes (one thread each, ``threads`` kernel threads)."""
+
+    def __init__(self, address: str, workers: int, threads: int | None = None):
+        self.address, self.workers, self.threads = address, max(1, int(workers)), threads
+
+    def _client(self):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise MocapskinError("--scheduler needs Dask distributed: pip install 'dask[distributed]'") from None
+        import logging
+
+        if self.address == "local":
+            env = {"NUMBA_NUM_THREADS": str(self.threads)} if self.threads else {}
+            cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR, env=env)
+            return Client(cluster), cluster
+        try:
+            return Client(self.address, timeout="15s"), None
+        except (OSError, TimeoutError) as error:
+            raise MocapskinError(f"cannot reach the Dask scheduler at {self.address}: {error}") from None
+
+    def run(self, tasks, on_result, cancelled) -> bool:
+        from distributed import FIRST_COMPLETED, wait
+        from distributed.scheduler import KilledWorker
+
+        client, cluster = self._client()
+        interrupted = False
+        try:
+            token = f"{os.getpid()}-{time.time_ns()}"
+            futures = {client.submit(run_clip, task, key=f"mocapskin-clip-{task.index}-{token}", pure=False): task
+                       for task in tasks}
+            while futures:
+                if cancelled():
+                    interrupted = True
+                    client.cancel(list(futures))
+                    break
+                try:
+                    done, _ = wait(list(futures), timeout=POLL, return_when=FIRST_COMPLETED)
+                except TimeoutError:
+                    continue
+                for future in done:
+                    task = futures.pop(future)
+                    try:
+                        result = future.result()
+                    except KilledWorker:
+                        result = _died(task, ATTEMPTS, "its Dask worker died")
+                    except Exception as error:  # noqa: BLE001  (a lost worker, a cancelled future)
+                        from skinning.batch.job import one_line
+
+                        result = _died(task, 1, f"Dask: {one_line(error)}")
+                    on_result(result)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        return not interrupted

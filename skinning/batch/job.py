@@ -1,0 +1,152 @@
+"""The per-clip job: the one function every executor runs (a local worker process, a Dask worker).
+
+:func:`run_clip` reads the clip (:func:`skinning.clips.load_clip`), plans its sinks for its real
+frames, takes the binding from the cache (:mod:`.cache`), runs the one pass
+(:func:`skinning.sinks.run`) and records the clip as done. It never raises for a clip's own
+failure: a bad file, a failed write or an unexpected error comes back as a failed
+:class:`ClipResult` with its one-line error, so the other clips go on.
+
+Outputs are planned with ``resume`` unless ``force``: whatever a clip finds under a final name
+was written complete by this batch (a worker that died after finishing some of the clip's files,
+or an earlier run that ``--resume`` continues; files that existed before a batch without
+``--resume`` were refused by :func:`.plan.plan_clips`), and the temporaries of dead writers are
+swept.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+from skinning.errors import MocapskinError
+
+
+@dataclass(frozen=True)
+class ClipTask:
+    """One clip to run.
+
+    Attributes
+    ----------
+    index : int
+        The clip's position in the batch.
+    clip : Clip
+    recipe : Recipe
+    cache : str or None
+        The cache directory (bindings, done records); None: no disk cache.
+    force : bool
+        Overwrite outputs (else complete ones are kept).
+    threads : int or None
+        Compiled kernel threads of the worker process (None: numba's default).
+    """
+
+    index: int
+    clip: object
+    recipe: object
+    cache: str | None = None
+    force: bool = False
+    threads: int | None = None
+
+
+@dataclass
+class ClipResult:
+    """What became of one clip: a row of the batch summary."""
+
+    index: int
+    clip: str
+    skeleton: str = ""
+    status: str = "failed"           # done, failed, skipped (complete already), interrupted
+    frames: int = 0
+    seconds: float = 0.0
+    outputs: str = ""
+    files: int = 0
+    bytes: int = 0
+    error: str = ""
+    binding: str = ""                # computed, disk, memory ("" without bind)
+    bind_seconds: float = 0.0
+    worker: str = ""
+    attempts: int = 1
+    warnings: list = field(default_factory=list)
+
+
+def set_threads(threads: int | None) -> None:
+    """Make the compiled kernels of this process use ``threads`` threads: the NUMBA_NUM_THREADS
+    variable before numba loads (numba's pool, the default of every thread), else its setting
+    for the calling thread."""
+    if not threads:
+        return
+    if "numba" not in sys.modules:
+        os.environ["NUMBA_NUM_THREADS"] = str(int(threads))
+        return
+    import numba
+
+    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+
+
+def one_line(error: BaseException) -> str:
+    """An error as one line (the CLI's form of a MocapskinError; a class name for others)."""
+    text = " ".join(str(error).split())
+    if isinstance(error, MocapskinError):
+        return text
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__
+
+
+def run_clip(task: ClipTask) -> ClipResult:
+    """Run one clip of the batch (see the module docstring); never raises for the clip's failure."""
+    set_threads(task.threads)
+    from skinning import sinks as sinkmod
+
+    clip, recipe = task.clip, task.recipe
+    result = ClipResult(index=task.index, clip=clip.motion, skeleton=clip.skeleton or "",
+                        worker=f"{socket.gethostname()}:{os.getpid()}")
+    started = time.perf_counter()
+    try:
+        sinkmod.check_cancelled()
+        _run(task, result)
+        result.status = "done"
+    except sinkmod.Interrupted:
+        result.status, result.error = "interrupted", "interrupted"
+    except Exception as error:  # noqa: BLE001  one clip's failure, whatever it is, is that clip's row
+        result.status, result.error = "failed", one_line(error)
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def _run(task: ClipTask, result: ClipResult) -> None:
+    from skinning import sinks as sinkmod
+    from skinning.batch.cache import cached_binding
+    from skinning.batch.plan import record_path, write_record
+    from skinning.clips import load_clip
+
+    clip, recipe = task.clip, task.recipe
+    if clip.problem:
+        raise MocapskinError(clip.problem)
+    skeleton, motion = load_clip(clip.motion, clip.skeleton, recipe.clip_options)
+    result.frames = motion.n_frames
+    sinks = [s.make(clip, resume=not task.force, force=task.force) for s in recipe.sinks]
+    for sink in sinks:
+        sink.check()
+    skin = recipe.skin or {}
+    job = sinkmod.Job(stem=clip.stem, methods=recipe.methods, frame_numbers=motion.frame_numbers, fps=motion.fps,
+                      normals=bool(skin.get("normals")), subject=clip.subject)
+    outputs = {sink.label: sink.plan(job) for sink in sinks}   # (collisions: refused for the whole batch)
+    binding = None
+    if recipe.bind is not None:
+        started = time.perf_counter()
+        binding, result.binding = cached_binding(skeleton, recipe.bind, task.cache)
+        result.bind_seconds = time.perf_counter() - started
+        result.warnings += list(binding.warnings)
+    result.outputs = "; ".join(outputs)
+    if not sinks:
+        return
+    rig = binding.rig(skeleton) if binding is not None else skeleton
+    context = sinkmod.Context(job=job, skeleton=rig, motion=motion, binding=binding)
+    summaries = sinkmod.run(sinks, context, skin.get("chunk_frames"))
+    for summary in summaries:
+        result.files += summary.files
+        result.bytes += summary.bytes
+        result.warnings += list(summary.warnings)
+    if task.cache is not None:
+        write_record(record_path(task.cache, clip, recipe), [p for paths in outputs.values() for p in paths])

@@ -1,0 +1,182 @@
+"""A batch's command line as data, and every clip's outputs planned before any work.
+
+:class:`Recipe` is what the stages after ``batch`` ask for, as plain picklable values (it goes
+to worker processes and Dask workers): how clips are read, the bind options, the skin options,
+and one :class:`SinkRecipe` per output stage. Output paths are templates: ``{stem}`` (the
+clip's name) and ``{subject}`` (its skeleton's) are filled in per clip here; ``{method}`` and
+``{frame}`` stay for the sinks (:mod:`skinning.exchange.sequence`, :mod:`skinning.exchange.pc2`).
+
+:func:`plan_clips` plans every clip's sinks (with probe frame numbers: the frames are read only
+by the worker) and refuses, before anything runs, two clips writing one file and outputs that
+exist without ``--force``/``--resume``. Completed clips leave a *done record* (their outputs and
+sizes) in the cache directory: ``--resume`` skips a clip whose record matches the files on disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skinning.clips import ClipOptions
+from skinning.errors import MocapskinError
+
+#: Output path fields a batch fills in per clip.
+CLIP_FIELDS = ("{stem}", "{subject}")
+#: The cache directory's name when --cache is not given (inside the outputs' common folder).
+CACHE_NAME = ".mocapskin-cache"
+
+
+def expand(template: str, clip) -> str:
+    """``template`` with ``{stem}`` and ``{subject}`` of ``clip`` filled in (other fields kept)."""
+    return template.replace("{stem}", clip.stem).replace("{subject}", clip.subject)
+
+
+@dataclass(frozen=True)
+class SinkRecipe:
+    """How to make one output stage's sink for a clip.
+
+    Attributes
+    ----------
+    factory : callable
+        ``factory(**kwargs) -> Sink``; a module-level function or class (picklable by name).
+    kwargs : dict
+        Its arguments, with the output path template under ``path_key``; ``resume`` and
+        ``force``, when present, are set by the batch.
+    path_key : str
+    label : str
+        The stage as the command line wrote it, e.g. ``export npz out/{stem}.npz``.
+    """
+
+    factory: object
+    kwargs: dict
+    path_key: str = "path"
+    label: str = ""
+
+    @property
+    def template(self) -> str:
+        return os.fspath(self.kwargs[self.path_key])
+
+    def make(self, clip, resume: bool, force: bool):
+        """A fresh sink writing ``clip``'s outputs."""
+        kwargs = dict(self.kwargs)
+        kwargs[self.path_key] = expand(self.template, clip)
+        if "resume" in kwargs:
+            kwargs["resume"], kwargs["force"] = resume and not force, force
+        return self.factory(**kwargs)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Everything a worker needs to run one clip of the line (besides the clip).
+
+    Attributes
+    ----------
+    clip_options : ClipOptions
+    bind : dict or None
+        ``bind`` stage options (``mesh`` and the keywords of :func:`skinning.bind.bind`); None:
+        no bind.
+    skin : dict or None
+        ``methods``, ``normals``, ``chunk_frames``; None: no skin.
+    sinks : tuple of SinkRecipe
+    """
+
+    clip_options: ClipOptions = ClipOptions()
+    bind: dict | None = None
+    skin: dict | None = None
+    sinks: tuple = field(default_factory=tuple)
+
+    @property
+    def methods(self) -> tuple:
+        return tuple(self.skin["methods"]) if self.skin else ()
+
+    def fingerprint(self) -> str:
+        """A digest of the whole line (templates included): a done record applies to this line only."""
+        def name(obj):
+            return f"{getattr(obj, '__module__', '')}.{getattr(obj, '__qualname__', repr(obj))}"
+
+        parts = [repr(self.clip_options), repr(sorted((self.bind or {}).items())),
+                 repr(sorted((self.skin or {}).items()))]
+        parts += [f"{name(s.factory)}{sorted(s.kwargs.items())!r}" for s in self.sinks]
+        return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+
+
+def probe_frames(options: ClipOptions) -> np.ndarray:
+    """Frame numbers that stand for every clip's in the plan before the clips are read: the
+    selection's first one or two (CMU clips start at frame 1)."""
+    start, stop, step = options.frames or (None, None, 1)
+    first = start if start is not None and start > 0 else 1
+    if stop is not None and stop > 0 and stop <= first + step:
+        return np.array([first], dtype=np.int64)
+    return np.array([first, first + step], dtype=np.int64)
+
+
+def probe_job(clip, recipe: Recipe):
+    from skinning.sinks import Job
+
+    return Job(stem=clip.stem, methods=recipe.methods, frame_numbers=probe_frames(recipe.clip_options),
+               fps=recipe.clip_options.fps, normals=bool(recipe.skin and recipe.skin.get("normals")),
+               subject=clip.subject)
+
+
+def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
+    """Plan every clip's sinks; raise MocapskinError when two clips (or two sinks) would write
+    one file, or when an output exists without ``resume``/``force``. Writes nothing."""
+    owner: dict = {}
+    for clip in clips:
+        if clip.problem:
+            continue
+        for recipe_sink in recipe.sinks:
+            sink = recipe_sink.make(clip, resume, force)
+            sink.check()
+            for path in sink.plan(probe_job(clip, recipe)):
+                key = os.path.normcase(os.path.abspath(path))
+                if key in owner:
+                    other, label = owner[key]
+                    who = f"clips {other} and {clip.motion}" if other != clip.motion else f"clip {clip.motion}"
+                    raise MocapskinError(f"{who} would both write {path} ('{label}' and '{sink.label}'): put "
+                                         "{stem} in the output path")
+                owner[key] = (clip.motion, sink.label)
+
+
+def default_cache(recipe: Recipe) -> str:
+    """``.mocapskin-cache`` in the common folder of the outputs (the part of each path before its
+    first field), or in the current directory."""
+    folders = []
+    for sink in recipe.sinks:
+        prefix = sink.template.split("{")[0]
+        folders.append(os.path.abspath(prefix if prefix.endswith(("/", os.sep)) or os.path.isdir(prefix)
+                                       else os.path.dirname(prefix) or "."))
+    common = os.path.commonpath(folders) if folders else os.path.abspath(".")
+    return os.path.join(common, CACHE_NAME)
+
+
+# ------------------------------------------------------------------------------- done records
+
+
+def record_path(cache: str, clip, recipe: Recipe) -> str:
+    """Where the done record of ``clip`` under ``recipe`` lives."""
+    key = hashlib.sha256(f"{os.path.abspath(clip.motion)}\n{recipe.fingerprint()}".encode()).hexdigest()[:32]
+    return os.path.join(cache, "done", f"{clip.stem}.{key}.json")
+
+
+def write_record(path: str, outputs: list) -> None:
+    """Record a finished clip: ``outputs`` (paths) with their sizes now (written atomically)."""
+    from skinning.exchange.atomic import atomic_open
+
+    sizes = {p: os.path.getsize(p) for p in outputs}
+    with atomic_open(path, "w") as handle:
+        json.dump({"outputs": sizes}, handle)
+
+
+def is_complete(path: str) -> bool:
+    """True when the done record exists and every output it names is there with its size."""
+    try:
+        with open(path) as handle:
+            outputs = json.load(handle)["outputs"]
+        return all(os.path.isfile(p) and os.path.getsize(p) == size for p, size in outputs.items())
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False

@@ -1,0 +1,101 @@
+"""A whole batch: plan every clip, skip the complete ones (``--resume``), run the rest on an
+executor, write the summary."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+from skinning.batch.job import ClipResult, ClipTask
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch runs.
+
+    Attributes
+    ----------
+    workers : int
+        Worker processes (local pool or LocalCluster).
+    threads : int or None
+        Compiled kernel threads per worker (None: cores // workers, at least 1).
+    scheduler : str or None
+        None: the local pool; ``"local"``: a Dask LocalCluster; else a Dask scheduler's address.
+    resume, force : bool
+        Skip complete clips and finish partial ones / overwrite every output.
+    cache : str or None
+        The cache directory (bindings, done records); None: :func:`.plan.default_cache`.
+    summary : str or None
+        A .csv or .json file for the summary.
+    """
+
+    workers: int = 1
+    threads: int | None = None
+    scheduler: str | None = None
+    resume: bool = False
+    force: bool = False
+    cache: str | None = None
+    summary: str | None = None
+
+
+def cores() -> int:
+    """CPU cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(options: BatchOptions) -> int:
+    return options.threads or max(1, cores() // max(1, options.workers))
+
+
+def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=None) -> tuple:
+    """Run ``clips`` (:class:`.discovery.Clip`) with ``recipe``; returns (results in clip order,
+    finished: False when cancelled). ``on_result(result)`` is called as each clip ends (also for
+    clips skipped as complete and clips that cannot run). Raises MocapskinError before any work
+    when the plan fails (two clips on one file, existing outputs without resume/force)."""
+    from skinning.batch.executors import DaskPool, LocalPool
+    from skinning.batch.plan import default_cache, is_complete, plan_clips, record_path
+    from skinning.batch.summary import check_summary_path, write_summary
+
+    if options.summary:
+        check_summary_path(options.summary)
+    plan_clips(clips, recipe, options.resume, options.force)
+    cache = os.path.abspath(options.cache or default_cache(recipe))
+    results = []
+
+    def done(result: ClipResult) -> None:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+
+    tasks = []
+    threads = threads_per_worker(options)
+    for index, clip in enumerate(clips):
+        if clip.problem:
+            done(ClipResult(index=index, clip=clip.motion, skeleton="", status="failed", error=clip.problem,
+                            attempts=0))
+        elif options.resume and not options.force and is_complete(record_path(cache, clip, recipe)):
+            done(ClipResult(index=index, clip=clip.motion, skeleton=clip.skeleton or "", status="skipped",
+                            attempts=0))
+        else:
+            tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
+                                  threads=threads))
+    finished = True
+    if tasks:
+        if options.scheduler is None:
+            executor = LocalPool(min(options.workers, len(tasks)), threads)
+        else:
+            executor = DaskPool(options.scheduler, options.workers, threads)
+        finished = executor.run(tasks, done, cancelled or (lambda: False))
+    if not finished:
+        seen = {r.index for r in results}
+        for task in tasks:
+            if task.index not in seen:
+                done(ClipResult(index=task.index, clip=task.clip.motion, skeleton=task.clip.skeleton or "",
+                                status="interrupted", error="not started", attempts=0))
+    results.sort(key=lambda r: r.index)
+    if options.summary:
+        write_summary(options.summary, results)
+    return results, finished
