@@ -36,7 +36,8 @@ def run_batch(stages, state):
     from cli.exporting import progress_bar
     from skinning import sinks as sinkmod
     from skinning.batch.discovery import discover
-    from skinning.batch.runner import BatchOptions, cores, run_batch as run_clips
+    from skinning.batch.runner import BatchOptions, cores
+    from skinning.batch.runner import run_batch as run_clips
 
     head = stages[0].options
     recipe = recipe_of(stages)
@@ -75,9 +76,10 @@ def run_batch(stages, state):
         computed = sum(r.binding == "computed" for r in results)
         reused = sum(r.binding in ("disk", "memory") for r in results)
         bindings = f"; bindings computed {computed}, reused {reused}" if computed or reused else ""
+        stopped = f", {counts['interrupted']} interrupted" if counts["interrupted"] else ""
         click.echo(f"batch: {counts['done']} done, {counts['skipped']} complete already, {counts['failed']} failed"
-                   f"{', %d interrupted' % counts['interrupted'] if counts['interrupted'] else ''}; {frames[0]} frames "
-                   f"in {seconds:.2f} s ({frames[0] / max(seconds, 1e-9):.0f} frames/s){bindings}", err=True)
+                   f"{stopped}; {frames[0]} frames in {seconds:.2f} s ({frames[0] / max(seconds, 1e-9):.0f} "
+                   f"frames/s){bindings}", err=True)
     if not finished or counts.get("interrupted"):
         raise sinkmod.Interrupted("interrupted: every output written so far is complete, the rest was removed; "
                                   "rerun with --resume to finish")

@@ -98,8 +98,7 @@ class LocalPool:
                         result.attempts = attempts[task.index]
                         on_result(result)
                     if broken:
-                        for future, task in running.items():     # the pool ends them all
-                            broken.append(task)
+                        broken += list(running.values())          # the pool ends them all
                         running.clear()
                         for task in sorted(broken, key=lambda t: t.index, reverse=True):
                             if attempts[task.index] >= ATTEMPTS:

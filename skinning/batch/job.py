@@ -98,7 +98,7 @@ def run_clip(task: ClipTask) -> ClipResult:
     set_threads(task.threads)
     from skinning import sinks as sinkmod
 
-    clip, recipe = task.clip, task.recipe
+    clip = task.clip
     result = ClipResult(index=task.index, clip=clip.motion, skeleton=clip.skeleton or "",
                         worker=f"{socket.gethostname()}:{os.getpid()}")
     started = time.perf_counter()

@@ -1,7 +1,7 @@
 """Where outputs go on disk: frame-sequence names, overwrite / resume rules, atomic files.
 
-Names come from a pattern with ``{stem}`` (the motion's name), ``{subject}`` (its skeleton's), ``{method}``, ``{frame}`` (the
-frame number) and ``{ext}``; fields take plain format specs only (``{frame:05d}``,
+Names come from a pattern with ``{stem}`` (the motion's name), ``{subject}`` (its skeleton's),
+``{method}``, ``{frame}`` (the frame number) and ``{ext}``; fields take plain format specs only (``{frame:05d}``,
 ``{method:>6}``): no attribute or index access, no conversions. A pattern may name sub-folders
 of the output directory (``{method}/{frame:04d}.{ext}``); a sub-folder that is a symbolic link
 is refused (the output directory itself may be one: the user named it). Every file is written
