@@ -1,0 +1,367 @@
+"""mocapskin batch: a motion library through one command line, per clip, on long-lived workers.
+
+Checked here: discovery (CMU naming, --asf, directories, BVH routed to the one clip loader);
+{stem}/{subject} in output paths; two clips on one file refused before any work; the binding
+cache (computed once, reused, recomputed for a changed mesh or option, equal to a direct bind);
+the summary files read back by csv and json. Slow (whole batches as processes, real shared
+clips, short frame ranges): a broken clip among good ones (others complete, summary names it,
+exit 1); local pool and Dask LocalCluster byte-identical, with a Dask worker killed mid-run;
+a local worker killed mid-clip; Ctrl-C and kill -9 of the whole batch, then --resume, equal to
+an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from skinning.batch import cache as bcache
+from skinning.batch.discovery import discover
+from skinning.batch.job import ClipResult
+from skinning.batch.plan import Recipe, SinkRecipe, expand, plan_clips
+from skinning.batch.summary import COLUMNS, write_summary
+from skinning.clips import load_clip
+from skinning.errors import MocapskinError
+from skinning.exchange.formats import export_sink
+
+from conftest import CMU, MESHES, ROOT, SAMPLES, cmu_path
+
+ASF, WALK, STRESS, BODY = (str(SAMPLES / n) for n in ("sample.asf", "walk.amc", "stress.amc", "body.obj"))
+MH_BODY = str(MESHES / "makehuman_body.obj")
+
+
+def cli(*args, check=None, timeout=600):
+    """``mocapskin -q ARGS`` as a process (its workers are processes too)."""
+    result = subprocess.run([sys.executable, "-m", "cli.main", "-q", *[str(a) for a in args]], cwd=ROOT,
+                            capture_output=True, text=True, timeout=timeout)
+    if check is not None:
+        assert result.returncode == check, result.stderr
+    return result
+
+
+def tree(root, skip=(".mocapskin-cache",)) -> dict:
+    """relative path -> bytes of every file under ``root`` (the cache left out)."""
+    out = {}
+    for folder, dirs, names in os.walk(root):
+        dirs[:] = [d for d in dirs if d not in skip]
+        for name in names:
+            path = os.path.join(folder, name)
+            with open(path, "rb") as handle:
+                out[os.path.relpath(path, root)] = handle.read()
+    return out
+
+
+def temporaries(root) -> list:
+    return [os.path.join(f, n) for f, _, names in os.walk(root) for n in names if ".part" in n]
+
+
+def summary_rows(path) -> dict:
+    with open(path, newline="") as handle:
+        return {os.path.basename(r["clip"]): r for r in csv.DictReader(handle)}
+
+
+# ------------------------------------------------------------------------------- discovery
+
+
+def test_discovery_pairs_amc_with_asf_by_cmu_naming_and_searches_directories(tmp_path):
+    lib = tmp_path / "lib"
+    (lib / "a" / ".hidden").mkdir(parents=True)
+    (lib / "b").mkdir()
+    for name in ("a/07.asf", "a/07_01.amc", "a/07_02.AMC", "b/08_01.amc", "b/131_01.bvh", "a/.07_03.amc",
+                 "a/.hidden/07_04.amc", "a/notes.txt"):
+        (lib / name).write_text("x")
+    clips = discover([lib])
+    by_stem = {c.stem: c for c in clips}
+    assert sorted(by_stem) == ["07_01", "07_02", "08_01", "131_01"]     # hidden files and folders skipped
+    assert by_stem["07_01"].skeleton == str(lib / "a" / "07.asf") and by_stem["07_01"].subject == "07"
+    assert by_stem["07_01"].problem is None
+    assert by_stem["08_01"].skeleton is None and "08.asf" in by_stem["08_01"].problem
+    assert by_stem["131_01"].skeleton is None and by_stem["131_01"].subject == "131"
+    given = discover([lib / "b" / "08_01.amc", lib / "b" / "08_01.amc"], asf=str(lib / "a" / "07.asf"))
+    assert len(given) == 1 and given[0].skeleton == str(lib / "a" / "07.asf") and given[0].subject == "07"
+    for bad in ([tmp_path / "missing"], [lib / "a" / "notes.txt"]):
+        with pytest.raises(MocapskinError):
+            discover(bad)
+
+
+def test_a_bvh_clip_goes_to_the_one_loader_which_says_what_is_missing(tmp_path):
+    path = tmp_path / "131_01.bvh"
+    path.write_text("HIERARCHY\n")
+    with pytest.raises(MocapskinError, match="BVH is not supported yet"):
+        load_clip(path)
+    skeleton, motion = load_clip(WALK, ASF)
+    assert motion.n_frames > 100 and skeleton.n_joints == 31
+
+
+# ------------------------------------------------------------------------------- planning
+
+
+def _recipe(*templates, **kwargs) -> Recipe:
+    sinks = tuple(SinkRecipe(export_sink, dict(fmt=fmt, path=path, resume=False, force=False, **kwargs), "path")
+                  for fmt, path in templates)
+    return Recipe(skin={"methods": ("lbs", "dqbs"), "normals": False, "chunk_frames": None}, sinks=sinks)
+
+
+def _clips(tmp_path, *names):
+    for name in names:
+        path = tmp_path / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("x")
+        (path.parent / (path.name.split("_")[0] + ".asf")).write_text("x")
+    return discover([tmp_path / n for n in names])
+
+
+def test_stem_and_subject_fill_output_paths_and_patterns(tmp_path):
+    clip = _clips(tmp_path, "07_05.amc")[0]
+    assert expand("out/{subject}/{stem}_{method}.pc2", clip) == "out/07/07_05_{method}.pc2"
+    recipe = _recipe(("ply", str(tmp_path / "o" / "{subject}")), pattern="{stem}/{method}_{frame:03d}.{ext}")
+    sink = recipe.sinks[0].make(clip, resume=False, force=False)
+    from skinning.batch.plan import probe_job
+
+    assert sink.plan(probe_job(clip, recipe))[0] == str(tmp_path / "o" / "07" / "07_05" / "lbs_001.ply")
+
+
+def test_two_clips_writing_one_file_are_refused_before_any_work(tmp_path):
+    clips = _clips(tmp_path, "x/07_01.amc", "y/07_01.amc")
+    with pytest.raises(MocapskinError, match="would both write .*put \\{stem\\}"):
+        plan_clips(clips, _recipe(("npz", str(tmp_path / "out" / "{stem}.npz"))), False, False)
+    with pytest.raises(MocapskinError, match="would both write"):        # a pattern without {stem}
+        plan_clips(_clips(tmp_path, "07_02.amc", "07_03.amc"),
+                   _recipe(("ply", str(tmp_path / "out")), pattern="{method}_{frame}.{ext}"), False, False)
+    plan_clips(_clips(tmp_path, "07_02.amc", "07_03.amc"), _recipe(("ply", str(tmp_path / "out"))), False, False)
+    assert not (tmp_path / "out").exists()
+    # The same through the command line: exit 1, one line, nothing written, no worker started.
+    result = cli("batch", tmp_path / "x", tmp_path / "y", "--workers", "1", "bind", BODY, "skin", "export", "npz",
+                 tmp_path / "cli" / "{stem}.npz", check=1)
+    assert result.stderr.count("\n") == 1 and "would both write" in result.stderr
+    assert not (tmp_path / "cli").exists()
+
+
+def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):
+    clips = _clips(tmp_path, "07_02.amc")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "07_02.npz").write_bytes(b"old")
+    recipe = _recipe(("npz", str(tmp_path / "out" / "{stem}.npz")))
+    with pytest.raises(MocapskinError, match="already exists"):
+        plan_clips(clips, recipe, False, False)
+    plan_clips(clips, recipe, True, False)
+    plan_clips(clips, recipe, False, True)
+
+
+def test_the_summary_reads_back_as_csv_and_json(tmp_path):
+    results = [ClipResult(index=1, clip="b.amc", status="failed", error="b.amc:3: bad, \"quoted\""),
+               ClipResult(index=0, clip="a.amc", skeleton="a.asf", status="done", frames=8, bytes=123,
+                          binding="computed")]
+    write_summary(str(tmp_path / "s.csv"), results)
+    write_summary(str(tmp_path / "s.json"), results)
+    with open(tmp_path / "s.csv", newline="") as handle:
+        table = list(csv.DictReader(handle))
+    assert tuple(table[0]) == COLUMNS and [r["clip"] for r in table] == ["a.amc", "b.amc"]
+    assert table[1]["error"] == 'b.amc:3: bad, "quoted"' and table[0]["frames"] == "8"
+    listed = json.loads((tmp_path / "s.json").read_text())
+    assert listed[0]["bytes"] == 123 and listed[1]["status"] == "failed"
+    with pytest.raises(MocapskinError):
+        write_summary(str(tmp_path / "s.txt"), results)
+
+
+# ------------------------------------------------------------------------------- binding cache
+
+
+def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_path, monkeypatch):
+    from skinning import asfamc
+    from skinning.bind import bind
+    from skinning.exchange.meshes import load_mesh
+
+    skeleton = asfamc.load_asf(ASF)
+    options = dict(mesh=BODY, align="auto", smooth=1, influences=4, weights="projection")
+    monkeypatch.setattr(bcache, "_MEMORY", {})
+    first, how = bcache.cached_binding(skeleton, options, str(tmp_path))
+    assert how == "computed"
+    assert bcache.cached_binding(skeleton, options, str(tmp_path))[1] == "memory"
+    monkeypatch.setattr(bcache, "_MEMORY", {})              # another worker: the same entry from disk
+    again, how = bcache.cached_binding(asfamc.load_asf(ASF), options, str(tmp_path))
+    assert how == "disk"
+    direct = bind(skeleton, load_mesh(BODY), smooth=1, max_influences=4)   # the binding, computed directly
+    for got in (first, again):
+        np.testing.assert_array_equal(got.weights.joints, direct.weights.joints)
+        np.testing.assert_array_equal(got.weights.weights, direct.weights.weights)
+        np.testing.assert_array_equal(got.bind_world, direct.bind_world)
+        np.testing.assert_array_equal(got.mesh_from_skeleton, direct.mesh_from_skeleton)
+        np.testing.assert_array_equal(got.skeleton.lengths, direct.skeleton.lengths)
+        assert got.summary == direct.summary and got.scale == direct.scale
+    monkeypatch.setattr(bcache, "_MEMORY", {})
+    assert bcache.cached_binding(skeleton, dict(options, smooth=2), str(tmp_path))[1] == "computed"
+    moved = tmp_path / "moved.obj"                          # the mesh with one vertex moved
+    lines = open(BODY).read().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("v "))
+    x, y, z = (float(v) for v in lines[k].split()[1:4])
+    lines[k] = f"v {x + 1e-3} {y} {z}"
+    moved.write_text("\n".join(lines) + "\n")
+    changed, how = bcache.cached_binding(skeleton, dict(options, mesh=str(moved)), str(tmp_path))
+    assert how == "computed" and changed.mesh.vertices[0, 0] == pytest.approx(x + 1e-3)
+    entries = sorted(p.name for p in (tmp_path / "bindings").iterdir() if p.name.endswith(".binding.npz"))
+    assert len(entries) == 3
+
+
+# ------------------------------------------------------------------------------- whole batches
+
+CLIPS = ("07_01", "07_05", "09_06", "16_24")
+FRAMES = ["--frames", "1:9"]
+
+
+def _real_clips():
+    for name in CLIPS:
+        cmu_path(f"{name}.amc")
+    if not os.path.exists(MH_BODY):
+        pytest.skip(f"{MH_BODY} not available")
+    return [str(CMU / f"{n}.amc") for n in CLIPS]
+
+
+@pytest.mark.slow
+def test_a_broken_clip_fails_alone_and_the_summary_names_it(tmp_path):
+    clips = _real_clips()
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    shutil.copy(CMU / "07.asf", lib / "07.asf")
+    text = (CMU / "07_01.amc").read_text()
+    cut = text.index("\n3\n") + 40                                      # inside frame 3's root line
+    (lib / "07_77.amc").write_text(text[:cut])
+    (lib / "99_01.amc").write_text(text)                               # no 99.asf
+    out = tmp_path / "out"
+    result = cli("batch", *clips, lib, *FRAMES, "--workers", "2", "--summary", out / "s.csv", "bind", MH_BODY,
+                 "skin", "export", "npz", out / "{subject}" / "{stem}.npz", check=1)
+    rows = summary_rows(out / "s.csv")
+    assert {k: r["status"] for k, r in rows.items()} == {**{f"{n}.amc": "done" for n in CLIPS},
+                                                         "07_77.amc": "failed", "99_01.amc": "failed"}
+    assert f"07_77.amc:{text[:cut].count(chr(10)) + 1}: bone 'root'" in rows["07_77.amc"]["error"]
+    assert "99.asf" in rows["99_01.amc"]["error"]
+    assert "07_77.amc" in result.stderr and "99_01.amc" in result.stderr and "Traceback" not in result.stderr
+    for name in CLIPS:
+        with np.load(out / name.split("_")[0] / f"{name}.npz", allow_pickle=False) as data:
+            assert data["vertices_dqbs"].shape == (8, 13380, 3)
+            assert list(data["frame_numbers"]) == list(range(1, 9))
+    assert not (out / "07" / "07_77.npz").exists() and not temporaries(out)
+    # One binding per subject: 07 is computed once and reused by its other clips.
+    bindings = [rows[f"{n}.amc"]["binding"] for n in ("07_01", "07_05")]
+    assert sorted(bindings)[0] == "computed" and sorted(bindings)[1] in ("disk", "memory")
+    assert rows["09_06.amc"]["binding"] == "computed" and rows["16_24.amc"]["binding"] == "computed"
+    assert int(rows["07_05.amc"]["bytes"]) == os.path.getsize(out / "07" / "07_05.npz")
+
+
+def _children(pid: int) -> list:
+    """Worker processes (multiprocessing spawn) under process ``pid``."""
+    import psutil
+
+    try:
+        return [p for p in psutil.Process(pid).children(recursive=True)
+                if "spawn_main" in " ".join(p.cmdline()) and "resource_tracker" not in " ".join(p.cmdline())]
+    except psutil.Error:
+        return []
+
+
+def _kill_a_worker_mid_clip(process, out, deadline=180) -> bool:
+    """Once a worker has written part of a clip (a file in out/), kill -9 one worker; True if it
+    happened while the batch was still running."""
+    started = time.monotonic()
+    while process.poll() is None and time.monotonic() - started < deadline:
+        written = [n for _, _, names in os.walk(out) for n in names if n.endswith((".ply", ".part"))]
+        workers = _children(process.pid)
+        if written and workers:
+            workers[0].kill()
+            return process.poll() is None
+        time.sleep(0.05)
+    return False
+
+
+PLY_LINE = ["bind", MH_BODY, "skin", "export", "ply"]
+
+
+def _ply_batch(out, *extra):
+    return [sys.executable, "-m", "cli.main", "-q", "batch", *_real_clips(), "--frames", "1:41", *extra,
+            *PLY_LINE, str(out / "{stem}"), "export", "pc2", str(out / "{stem}.pc2")]
+
+
+@pytest.mark.slow
+def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worker_dies(tmp_path):
+    pytest.importorskip("distributed")
+    ref = tmp_path / "local"
+    subprocess.run(_ply_batch(ref, "--workers", "2"), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    expected = tree(ref)
+    assert len(expected) == len(CLIPS) * (40 * 2 + 2)
+    out = tmp_path / "dask"
+    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2", "--summary",
+                                          str(tmp_path / "dask.json")), cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    killed = _kill_a_worker_mid_clip(process, out)
+    _, stderr = process.communicate(timeout=600)
+    assert process.returncode == 0, stderr
+    assert killed, "the batch ended before a worker could be killed"
+    assert tree(out) == expected and not temporaries(out)
+    assert all(r["status"] == "done" for r in json.loads((tmp_path / "dask.json").read_text()))
+
+
+@pytest.mark.slow
+def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_path):
+    ref = tmp_path / "ref"
+    subprocess.run(_ply_batch(ref, "--workers", "1"), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    expected = tree(ref)
+
+    def started(out, **kwargs):
+        process = subprocess.Popen(_ply_batch(out, "--workers", "1"), cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                                   **kwargs)
+        records = out / ".mocapskin-cache" / "done"
+        while process.poll() is None and not (records.is_dir() and any(records.iterdir())):
+            time.sleep(0.05)
+        assert process.poll() is None, "the batch ended before it could be stopped"
+        return process
+
+    # Ctrl-C: the worker stops at its next safe point; every file under a final name is complete.
+    out = tmp_path / "int"
+    process = started(out)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130, stderr
+    assert not temporaries(out)
+    partial = tree(out)
+    assert partial and len(partial) < len(expected) and all(expected[k] == v for k, v in partial.items())
+    result = subprocess.run(_ply_batch(out, "--workers", "1", "--resume", "--summary", str(tmp_path / "r.csv")),
+                            cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert tree(out) == expected and not temporaries(out)
+    statuses = [r["status"] for r in summary_rows(tmp_path / "r.csv").values()]
+    assert "skipped" in statuses and "done" in statuses
+
+    # kill -9 of the whole batch (workers too): temporaries are left, never a partial final file.
+    out = tmp_path / "kill"
+    process = started(out, start_new_session=True)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=60)
+    assert all(expected[k] == v for k, v in tree(out).items())
+    subprocess.run(_ply_batch(out, "--workers", "1", "--resume"), cwd=ROOT, check=True, capture_output=True,
+                   timeout=600)
+    assert tree(out) == expected and not temporaries(out)
+
+
+@pytest.mark.slow
+def test_a_local_worker_killed_mid_clip_has_its_clip_run_again(tmp_path):
+    ref = tmp_path / "ref"
+    subprocess.run(_ply_batch(ref, "--workers", "2"), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    out = tmp_path / "out"
+    process = subprocess.Popen(_ply_batch(out, "--workers", "2", "--summary", str(tmp_path / "s.csv")), cwd=ROOT,
+                               stderr=subprocess.PIPE, text=True)
+    killed = _kill_a_worker_mid_clip(process, out)
+    _, stderr = process.communicate(timeout=600)
+    assert process.returncode == 0, stderr
+    assert killed, "the batch ended before a worker could be killed"
+    rows = summary_rows(tmp_path / "s.csv")
+    assert all(r["status"] == "done" for r in rows.values()) and max(int(r["attempts"]) for r in rows.values()) == 2
+    assert tree(out) == tree(ref) and not temporaries(out)
+
