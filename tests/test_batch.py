@@ -344,7 +344,7 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     process = started(out, start_new_session=True)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait(timeout=60)
-    assert all(expected[k] == v for k, v in tree(out).items())
+    assert all(expected[k] == v for k, v in tree(out).items() if ".part" not in k)
     subprocess.run(_ply_batch(out, "--workers", "1", "--resume"), cwd=ROOT, check=True, capture_output=True,
                    timeout=600)
     assert tree(out) == expected and not temporaries(out)

@@ -147,7 +147,7 @@ class DaskPool:
             raise MocapskinError(f"cannot reach the Dask scheduler at {self.address}: {error}") from None
 
     def run(self, tasks, on_result, cancelled) -> bool:
-        from distributed import FIRST_COMPLETED, wait
+        from distributed import wait
         from distributed.scheduler import KilledWorker
 
         client, cluster = self._client()
@@ -162,7 +162,7 @@ class DaskPool:
                     client.cancel(list(futures))
                     break
                 try:
-                    done, _ = wait(list(futures), timeout=POLL, return_when=FIRST_COMPLETED)
+                    done, _ = wait(list(futures), timeout=POLL, return_when="FIRST_COMPLETED")
                 except TimeoutError:
                     continue
                 for future in done:
