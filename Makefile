@@ -14,7 +14,7 @@ MOCAPSKIN := $(VENV)/bin/mocapskin
 # Another apt run (unattended upgrades, a second make) may hold the dpkg lock: wait for it.
 APT_WAIT := -o DPkg::Lock::Timeout=600
 
-.PHONY: help setup osmesa demo still golden regress paper test test-fast test-slow bench lint samples clean
+.PHONY: help setup osmesa demo batch still golden regress paper test test-fast test-slow bench lint samples clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -50,6 +50,18 @@ demo: setup  ## the main job on the bundled sample: LBS | DQBS | difference vide
 	$(MOCAPSKIN) parse $(SAMPLE_ASF) samples/demo.amc bind samples/body.obj skin \
 	  export ply $(OUT)/demo_ply/ --force \
 	  render $(OUT)/demo_compare.mp4 --diff --every 2 --force
+
+SHARED_CMU := ../shared/data/cmu
+SHARED_BODY := ../shared/data/meshes/makehuman_body.obj
+
+batch: setup  ## the batch form: the bundled clips, then the shared CMU library when present -> out/batch/
+	$(MOCAPSKIN) batch samples/walk.amc samples/stress.amc --asf $(SAMPLE_ASF) --frames 1:121 --force \
+	  --summary $(OUT)/batch/samples.csv bind samples/body.obj skin \
+	  export npz '$(OUT)/batch/samples/{stem}.npz' export pc2 '$(OUT)/batch/samples/{stem}.pc2'
+	@if [ -d $(SHARED_CMU) ] && [ -f $(SHARED_BODY) ]; then \
+	  $(MOCAPSKIN) batch $(SHARED_CMU) --frames 1:241 --force --summary $(OUT)/batch/cmu.csv \
+	    bind $(SHARED_BODY) skin export pc2 '$(OUT)/batch/cmu/{subject}/{stem}.pc2'; \
+	else echo "(../shared/data absent: the shared clips are skipped)"; fi
 
 still: setup  ## regenerate docs/demo_still.png, the README's still of the demo (forearm twist at 170 deg)
 	$(MOCAPSKIN) -q parse $(SAMPLE_ASF) samples/stress.amc --frames 361 bind samples/body.obj skin \

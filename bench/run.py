@@ -7,6 +7,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import bench_batch  # noqa: E402
 import bench_bind  # noqa: E402
 import bench_export  # noqa: E402
 import bench_parse  # noqa: E402
@@ -15,6 +16,6 @@ import bench_render  # noqa: E402
 import bench_skin  # noqa: E402
 
 if __name__ == "__main__":
-    for bench in (bench_parse, bench_skin, bench_bind, bench_export, bench_pass, bench_render):
+    for bench in (bench_parse, bench_skin, bench_bind, bench_export, bench_pass, bench_render, bench_batch):
         bench.main([])
         print()

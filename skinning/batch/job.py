@@ -68,6 +68,7 @@ class ClipResult:
     bind_seconds: float = 0.0
     worker: str = ""
     attempts: int = 1
+    rss_mb: float = 0.0              # the worker's peak resident memory when the clip ended
     warnings: list = field(default_factory=list)
 
 
@@ -111,7 +112,16 @@ def run_clip(task: ClipTask) -> ClipResult:
     except Exception as error:  # noqa: BLE001  one clip's failure, whatever it is, is that clip's row
         result.status, result.error = "failed", one_line(error)
     result.seconds = time.perf_counter() - started
+    result.rss_mb = _peak_rss_mb()
     return result
+
+
+def _peak_rss_mb() -> float:
+    try:
+        import resource
+    except ImportError:          # pragma: no cover  (not POSIX)
+        return 0.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _run(task: ClipTask, result: ClipResult) -> None:

@@ -11,7 +11,7 @@ from skinning.errors import MocapskinError
 
 #: Columns, in order.
 COLUMNS = ("clip", "skeleton", "status", "frames", "seconds", "outputs", "files", "bytes", "error", "binding",
-           "bind_seconds", "worker", "attempts")
+           "bind_seconds", "worker", "attempts", "rss_mb")
 
 
 def check_summary_path(path: str) -> None:
@@ -27,7 +27,7 @@ def rows(results) -> list:
         out.append({"clip": r.clip, "skeleton": r.skeleton, "status": r.status, "frames": r.frames,
                     "seconds": round(r.seconds, 3), "outputs": r.outputs, "files": r.files, "bytes": r.bytes,
                     "error": r.error, "binding": r.binding, "bind_seconds": round(r.bind_seconds, 3),
-                    "worker": r.worker, "attempts": r.attempts})
+                    "worker": r.worker, "attempts": r.attempts, "rss_mb": round(r.rss_mb, 1)})
     return out
 
 
