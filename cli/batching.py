@@ -31,9 +31,20 @@ def recipe_of(stages):
     return Recipe(clip_options=head["clip_options"], bind=bind, skin=skin, sinks=tuple(sinks))
 
 
+def _bar(clips: int, show):
+    """A bar over the clips (the frames done so far beside it), on the rule of the other bars."""
+    import sys
+
+    from cli.exporting import progress_bar
+
+    if show is False or (show is None and not sys.stderr.isatty()):
+        return progress_bar(clips, "batch", False)
+    return click.progressbar(length=clips, label="batch: clips", file=sys.stderr, show_pos=True, show_eta=True,
+                             item_show_func=lambda text: text)
+
+
 def run_batch(stages, state):
     """Run a batch command line; exits 1 when a clip failed, 130 when interrupted."""
-    from cli.exporting import progress_bar
     from skinning import sinks as sinkmod
     from skinning.batch.discovery import discover
     from skinning.batch.runner import BatchOptions, cores
@@ -56,7 +67,7 @@ def run_batch(stages, state):
         f", {workers} worker{'s' if workers > 1 else ''}"
     if not state.quiet:
         click.echo(f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''} on {where}", err=True)
-    with progress_bar(len(clips), "batch", state.progress) as bar:
+    with _bar(len(clips), state.progress) as bar:
         def on_result(result):
             counts[result.status] = counts.get(result.status, 0) + 1
             frames[0] += result.frames if result.status == "done" else 0
@@ -67,10 +78,10 @@ def run_batch(stages, state):
                 if warning not in warned and not state.quiet:
                     warned.add(warning)
                     click.echo(f"warning: {warning}", err=True)
-            bar.update(1)
+            bar.update(1, f"{frames[0]} frames")
 
         results, finished = run_clips(clips, recipe, options, on_result=on_result,
-                                      cancelled=sinkmod._CANCEL.is_set)
+                                      cancelled=sinkmod.cancelled)
     seconds = time.perf_counter() - started
     if not state.quiet:
         computed = sum(r.binding == "computed" for r in results)

@@ -14,7 +14,7 @@ class _Silent:
     def __exit__(self, *exc):
         return False
 
-    def update(self, n):
+    def update(self, n, current_item=None):
         pass
 
 

@@ -82,7 +82,10 @@ def check_order(stages) -> None:
     rank = {"parse": 0, "batch": 0, "bind": 1, "skin": 2, "sink": 3}
     seen: set = set()
     for previous, stage in zip(stages, stages[1:]):
-        if stage.kind != "sink" and stage.kind in seen | {previous.kind} or stage.kind == "batch":
+        if stage.kind == "batch":
+            raise StageOrderError("'batch' takes the place of 'parse': 'batch CLIPS... bind MESH skin export ...' "
+                                  f"(stages run in the order {ORDER})")
+        if stage.kind != "sink" and stage.kind in seen | {previous.kind}:
             raise StageOrderError(f"'{stage.name}' appears twice: a command line runs one clip "
                                   f"(stages run in the order {ORDER})")
         if rank[stage.kind] < rank[previous.kind]:

@@ -64,6 +64,11 @@ def check_cancelled() -> None:
                           "rerun with --resume to finish")
 
 
+def cancelled() -> bool:
+    """True once :func:`cancel` was called (a batch polls it between clips)."""
+    return _CANCEL.is_set()
+
+
 def reset_cancel() -> None:
     """Forget an earlier :func:`cancel` (a new command in the same process)."""
     _CANCEL.clear()

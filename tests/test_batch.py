@@ -35,7 +35,7 @@ from skinning.exchange.formats import export_sink
 
 from conftest import CMU, MESHES, ROOT, SAMPLES, cmu_path
 
-ASF, WALK, STRESS, BODY = (str(SAMPLES / n) for n in ("sample.asf", "walk.amc", "stress.amc", "body.obj"))
+ASF, WALK, BODY = (str(SAMPLES / n) for n in ("sample.asf", "walk.amc", "body.obj"))
 MH_BODY = str(MESHES / "makehuman_body.obj")
 
 
@@ -144,6 +144,24 @@ def test_two_clips_writing_one_file_are_refused_before_any_work(tmp_path):
                  tmp_path / "cli" / "{stem}.npz", check=1)
     assert result.stderr.count("\n") == 1 and "would both write" in result.stderr
     assert not (tmp_path / "cli").exists()
+
+
+def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_path):
+    from click.testing import CliRunner
+
+    from cli.main import cli as group
+
+    def invoke(*args):
+        return CliRunner().invoke(group, ["-q", *[str(a) for a in args]])
+
+    result = invoke("parse", ASF, WALK, "batch", WALK, "--asf", ASF)
+    assert result.exit_code == 2 and "'batch' takes the place of 'parse'" in result.output
+    assert invoke("batch").exit_code == 2                                   # CLIPS required
+    result = invoke("batch", WALK, "--asf", ASF, "bind", BODY, "--save-weights", tmp_path / "w.npz")
+    assert result.exit_code == 1 and "binding cache" in result.output and not (tmp_path / "w.npz").exists()
+    result = invoke("batch", WALK, "--asf", ASF, "--summary", tmp_path / "s.txt", "export", "npz",
+                    tmp_path / "{stem}.npz")
+    assert result.exit_code == 1 and ".csv or .json" in result.output and not list(tmp_path.iterdir())
 
 
 def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):

@@ -154,8 +154,10 @@ class DaskPool:
         interrupted = False
         try:
             token = f"{os.getpid()}-{time.time_ns()}"
-            futures = {client.submit(run_clip, task, key=f"mocapskin-clip-{task.index}-{token}", pure=False): task
-                       for task in tasks}
+            # Dask runs higher priorities first: the tasks' order (longest first).
+            futures = {client.submit(run_clip, task, key=f"mocapskin-clip-{task.index}-{token}", pure=False,
+                                     priority=len(tasks) - k): task
+                       for k, task in enumerate(tasks)}
             while futures:
                 if cancelled():
                     interrupted = True

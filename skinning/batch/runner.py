@@ -46,6 +46,13 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def _size(path: str) -> int:
+    try:
+        return os.path.getsize(path)
+    except OSError:
+        return 0
+
+
 def threads_per_worker(options: BatchOptions) -> int:
     return options.threads or max(1, cores() // max(1, options.workers))
 
@@ -82,6 +89,9 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         else:
             tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
                                   threads=threads))
+    # Longest first (file size for frames): the last clips to finish are short ones, so workers
+    # end together instead of one running a long clip alone.
+    tasks.sort(key=lambda t: -_size(t.clip.motion))
     finished = True
     if tasks:
         if options.scheduler is None:
