@@ -18,7 +18,8 @@ class BatchOptions:
     workers : int
         Worker processes (local pool or LocalCluster).
     threads : int or None
-        Compiled kernel threads per worker (None: cores // workers, at least 1).
+        Compiled kernel threads per worker (None: cores // workers, at least 1, for local
+        workers; a remote cluster's workers keep their own setting).
     scheduler : str or None
         None: the local pool; ``"local"``: a Dask LocalCluster; else a Dask scheduler's address.
     resume, force : bool
@@ -78,7 +79,10 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
             on_result(result)
 
     tasks = []
-    threads = threads_per_worker(options)
+    # This machine's split (cores / workers) for its own workers; a remote cluster's workers keep
+    # theirs (NUMBA_NUM_THREADS where they were started) unless --threads is given.
+    remote = options.scheduler not in (None, "local")
+    threads = options.threads if remote else threads_per_worker(options)
     for index, clip in enumerate(clips):
         if clip.problem:
             done(ClipResult(index=index, clip=clip.motion, skeleton="", status="failed", error=clip.problem,
