@@ -13,8 +13,9 @@ DQBS, ``export npz`` (about 1.6 GB a run), as
   processes).
 
 Targets: ``--workers 2`` >= 2x the loop and >= 1.5x ``--workers 1``; the LocalCluster within
-1.3x of ``--workers 2``. Prints clips/s and frames/s of each, and the peak RSS of each worker (from
-the batch summary: every clip records its worker's peak). ``--quick``: the first 200 frames of
+1.3x of ``--workers 2``. Prints wall and CPU seconds (user + system, all processes), clips/s and
+frames/s of each, and the peak RSS of each worker (from the batch summary: every clip records
+its worker's peak). On a machine others use too, the CPU seconds are the steadier figure. ``--quick``: the first 200 frames of
 each clip. One run each (the figures on a shared machine move by 10-20 %); outputs go to
 out/bench_batch/ and are removed after each run.
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 import glob
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -50,21 +52,29 @@ def _command() -> list:
     return [EXE] if os.path.exists(EXE) else [sys.executable, "-m", "cli.main"]
 
 
-def timed_shell(script: str) -> float:
+def _cpu() -> float:
+    """CPU seconds (user + system) of every finished child process so far (workers included:
+    their parents wait for them)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed_shell(script: str) -> tuple:
+    """(seconds, CPU seconds) of a shell script."""
     _clean()
-    started = time.perf_counter()
+    cpu, started = _cpu(), time.perf_counter()
     subprocess.run(["bash", "-c", script], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, _cpu() - cpu
 
 
 def timed_batch(args: list) -> tuple:
-    """(seconds, frames, peak RSS MB per worker) of one ``mocapskin -q batch ...``."""
+    """(seconds, frames, peak RSS MB per worker, CPU seconds) of one ``mocapskin -q batch ...``."""
     _clean()
     summary = os.path.join(OUT, "summary.json")
-    started = time.perf_counter()
+    cpu, started = _cpu(), time.perf_counter()
     process = subprocess.run([*_command(), "-q", "batch", *args[0], "--summary", summary, *args[1]], cwd=ROOT,
                              capture_output=True, text=True)
-    seconds = time.perf_counter() - started
+    seconds, cpu = time.perf_counter() - started, _cpu() - cpu
     if process.returncode != 0:
         raise SystemExit(f"failed: batch {' '.join(args[0])}: {process.stderr}")
     with open(summary) as handle:
@@ -72,7 +82,7 @@ def timed_batch(args: list) -> tuple:
     peaks: dict = {}
     for row in rows:
         peaks[row["worker"]] = max(peaks.get(row["worker"], 0.0), row["rss_mb"])
-    return seconds, sum(r["frames"] for r in rows), sorted(peaks.values())
+    return seconds, sum(r["frames"] for r in rows), sorted(peaks.values()), cpu
 
 
 def main(argv=None):
@@ -93,7 +103,7 @@ def main(argv=None):
             f"{exe} -q parse {os.path.join(cmu, os.path.basename(c).split('_')[0] + '.asf')} {c} {' '.join(frames)} "
             f"bind {body} skin export npz {os.path.join(OUT, os.path.basename(c)[:-4] + '.npz')} || exit 1"
             for c in clips)
-        loop_s = timed_shell(loop)
+        loop_s, loop_cpu = timed_shell(loop)
         runs = {}
         for name, extra in (("workers 1", ["--workers", "1"]), ("workers 2", ["--workers", "2"]),
                             ("workers 2 x threads 2", ["--workers", "2", "--threads", "2"]),
@@ -101,12 +111,12 @@ def main(argv=None):
                             ("scheduler local, 2 workers", ["--scheduler", "local", "--workers", "2"])):
             runs[name] = timed_batch(([*clips, *frames, *extra], line))
         total_frames = runs["workers 2"][1]
-        print(f"  shell loop of {len(clips)} commands: {loop_s:.2f} s, {len(clips) / loop_s:.2f} clips/s, "
-              f"{total_frames / loop_s:.0f} frames/s")
-        for name, (seconds, n, peaks) in runs.items():
+        print(f"  shell loop of {len(clips)} commands: {loop_s:.2f} s ({loop_cpu:.1f} CPU s), "
+              f"{len(clips) / loop_s:.2f} clips/s, {total_frames / loop_s:.0f} frames/s")
+        for name, (seconds, n, peaks, cpu) in runs.items():
             rss = ", ".join(f"{p:.0f}" for p in peaks)
-            print(f"  batch --{name}: {seconds:.2f} s, {len(clips) / seconds:.2f} clips/s, {n / seconds:.0f} frames/s; "
-                  f"peak RSS per worker {rss} MB")
+            print(f"  batch --{name}: {seconds:.2f} s ({cpu:.1f} CPU s), {len(clips) / seconds:.2f} clips/s, "
+                  f"{n / seconds:.0f} frames/s; peak RSS per worker {rss} MB")
         w1, w2, local = runs["workers 1"][0], runs["workers 2"][0], runs["scheduler local, 2 workers"][0]
         print(f"  --workers 2 is {loop_s / w2:.2f} x the loop (target >= 2: {verdict(loop_s >= 2 * w2)}), "
               f"{w1 / w2:.2f} x --workers 1 (target >= 1.5: {verdict(w1 >= 1.5 * w2)}); "

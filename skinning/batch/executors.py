@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import time
 
-from skinning.batch.job import ClipResult, run_clip
+from skinning.batch.job import ClipResult, one_line, run_clip
 from skinning.errors import MocapskinError
 
 #: Times a clip is started before a worker dying under it makes it a failed clip.
@@ -95,6 +95,8 @@ class LocalPool:
                         except BrokenProcessPool:
                             broken.append(task)
                             continue
+                        except Exception as error:  # noqa: BLE001  (the task could not be sent: pickling)
+                            result = _died(task, attempts[task.index], f"cannot run: {one_line(error)}")
                         result.attempts = attempts[task.index]
                         on_result(result)
                     if broken:
@@ -174,8 +176,6 @@ class DaskPool:
                     except KilledWorker:
                         result = _died(task, ATTEMPTS, "its Dask worker died")
                     except Exception as error:  # noqa: BLE001  (a lost worker, a cancelled future)
-                        from skinning.batch.job import one_line
-
                         result = _died(task, 1, f"Dask: {one_line(error)}")
                     on_result(result)
         finally:
