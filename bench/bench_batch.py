@@ -15,9 +15,9 @@ DQBS, ``export npz`` (about 1.6 GB a run), as
 Targets: ``--workers 2`` >= 2x the loop and >= 1.5x ``--workers 1``; the LocalCluster within
 1.3x of ``--workers 2``. Prints wall and CPU seconds (user + system, all processes), clips/s and
 frames/s of each, and the peak RSS of each worker (from the batch summary: every clip records
-its worker's peak). On a machine others use too, the CPU seconds are the steadier figure. ``--quick``: the first 200 frames of
-each clip. One run each (the figures on a shared machine move by 10-20 %); outputs go to
-out/bench_batch/ and are removed after each run.
+its worker's peak). On a machine others use too, the CPU seconds are the steadier figure.
+``--quick``: the first 200 frames of each clip. One run each (the figures on a shared machine
+move by 10-20 %); outputs go to out/bench_batch/ and are removed after each run.
 """
 
 from __future__ import annotations
