@@ -128,6 +128,10 @@ def test_stem_and_subject_fill_output_paths_and_patterns(tmp_path):
     from skinning.batch.plan import probe_job
 
     assert sink.plan(probe_job(clip, recipe))[0] == str(tmp_path / "o" / "07" / "07_05" / "lbs_001.ply")
+    from skinning.batch.plan import default_cache
+
+    both = _recipe(("npz", str(tmp_path / "o" / "{stem}.npz")), ("pc2", str(tmp_path / "o" / "pc2" / "{stem}")))
+    assert default_cache(both) == str(tmp_path / "o" / ".mocapskin-cache")
 
 
 def test_two_clips_writing_one_file_are_refused_before_any_work(tmp_path):

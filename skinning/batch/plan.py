@@ -144,13 +144,16 @@ def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
 
 def default_cache(recipe: Recipe) -> str:
     """``.mocapskin-cache`` in the common folder of the outputs (the part of each path before its
-    first field), or in the current directory."""
+    first field; the first output's folder when they share only the root), or in the current
+    directory."""
     folders = []
     for sink in recipe.sinks:
         prefix = sink.template.split("{")[0]
         folders.append(os.path.abspath(prefix if prefix.endswith(("/", os.sep)) or os.path.isdir(prefix)
                                        else os.path.dirname(prefix) or "."))
     common = os.path.commonpath(folders) if folders else os.path.abspath(".")
+    if os.path.dirname(common) == common:           # outputs on separate trees: not the root, the first's
+        common = folders[0]
     return os.path.join(common, CACHE_NAME)
 
 
