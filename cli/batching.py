@@ -71,9 +71,9 @@ def run_batch(stages, state):
         def on_result(result):
             counts[result.status] = counts.get(result.status, 0) + 1
             frames[0] += result.frames if result.status == "done" else 0
-            if result.status == "failed":
-                click.echo(f"\nfailed: {result.clip}: {result.error}" if state.progress else
-                           f"failed: {result.clip}: {result.error}", err=True)
+            if result.status == "failed":        # errors about a file start with its name
+                what = result.error if result.error.startswith(result.clip) else f"{result.clip}: {result.error}"
+                click.echo(f"\nfailed: {what}" if state.progress else f"failed: {what}", err=True)
             for warning in result.warnings:
                 if warning not in warned and not state.quiet:
                     warned.add(warning)
