@@ -63,8 +63,9 @@ def run_batch(stages, state):
     frames = [0]
     warned: set = set()
     started = time.perf_counter()
-    where = (f"Dask {options.scheduler}" if options.scheduler else "a local pool") + \
-        f", {workers} worker{'s' if workers > 1 else ''}"
+    where = f"Dask {options.scheduler}" if options.scheduler else "a local pool"
+    if options.scheduler in (None, "local"):         # a remote cluster has the workers it has
+        where += f", {workers} worker{'s' if workers > 1 else ''}"
     if not state.quiet:
         click.echo(f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''} on {where}", err=True)
     with _bar(len(clips), state.progress) as bar:
