@@ -5,7 +5,8 @@ Checked here: discovery (CMU naming, --asf, directories, BVH routed to the one c
 cache (computed once, reused, recomputed for a changed mesh or option, equal to a direct bind);
 the summary files read back by csv and json. Slow (whole batches as processes, real shared
 clips, short frame ranges): a broken clip among good ones (others complete, summary names it,
-exit 1); local pool and Dask LocalCluster byte-identical, with a Dask worker killed mid-run;
+exit 1); local pool, Dask LocalCluster (a Dask worker killed mid-run) and a scheduler with two
+workers started by hand (``--scheduler tcp://...``) byte-identical;
 a local worker killed mid-clip; Ctrl-C and kill -9 of the whole batch, then --resume, equal to
 an uninterrupted run.
 """
@@ -328,6 +329,30 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
     assert killed, "the batch ended before a worker could be killed"
     assert tree(out) == expected and not temporaries(out)
     assert all(r["status"] == "done" for r in json.loads((tmp_path / "dask.json").read_text()))
+
+    # A scheduler and two workers started by hand, as the README shows: --scheduler tcp://...
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    address = f"tcp://127.0.0.1:{port}"
+    started = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        started.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                         "--no-dashboard"], env={**os.environ, "NUMBA_NUM_THREADS": "1"},
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        out = tmp_path / "tcp"
+        result = subprocess.run(_ply_batch(out, "--scheduler", address), cwd=ROOT, capture_output=True, text=True,
+                                timeout=600)
+        assert result.returncode == 0, result.stderr
+        assert tree(out) == expected
+    finally:
+        for process in reversed(started):
+            process.terminate()
+            process.wait(timeout=60)
 
 
 @pytest.mark.slow
