@@ -180,6 +180,23 @@ def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):
     plan_clips(clips, recipe, False, True)
 
 
+def test_a_done_record_holds_while_its_outputs_and_inputs_are_unchanged(tmp_path):
+    from skinning.batch.plan import is_complete, record_path, write_record
+
+    clip = _clips(tmp_path, "07_02.amc")[0]
+    recipe = _recipe(("npz", str(tmp_path / "{stem}.npz")))
+    output = tmp_path / "07_02.npz"
+    output.write_bytes(b"complete")
+    record = record_path(str(tmp_path / "cache"), clip, recipe)
+    assert not is_complete(record)
+    write_record(record, [str(output)])
+    assert is_complete(record) and record == record_path(str(tmp_path / "cache"), clip, recipe)
+    output.write_bytes(b"cut")                                   # another size: not the file recorded
+    assert not is_complete(record)
+    os.utime(clip.motion, ns=(1, 1))                             # an edited clip: another record
+    assert record_path(str(tmp_path / "cache"), clip, recipe) != record
+
+
 def test_the_summary_reads_back_as_csv_and_json(tmp_path):
     results = [ClipResult(index=1, clip="b.amc", status="failed", error="b.amc:3: bad, \"quoted\""),
                ClipResult(index=0, clip="a.amc", skeleton="a.asf", status="done", frames=8, bytes=123,

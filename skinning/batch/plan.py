@@ -9,7 +9,8 @@ clip's name) and ``{subject}`` (its skeleton's) are filled in per clip here; ``{
 :func:`plan_clips` plans every clip's sinks (with probe frame numbers: the frames are read only
 by the worker) and refuses, before anything runs, two clips writing one file and outputs that
 exist without ``--force``/``--resume``. Completed clips leave a *done record* (their outputs and
-sizes) in the cache directory: ``--resume`` skips a clip whose record matches the files on disk.
+sizes) in the cache directory: ``--resume`` skips a clip whose record matches the files on disk
+(and whose inputs have not changed since).
 """
 
 from __future__ import annotations
@@ -160,9 +161,23 @@ def default_cache(recipe: Recipe) -> str:
 # ------------------------------------------------------------------------------- done records
 
 
+def _stamp(path) -> str:
+    """A file's size and modification time (an edited input makes another record)."""
+    try:
+        stat = os.stat(path)
+    except (OSError, TypeError):
+        return "-"
+    return f"{os.path.abspath(path)}:{stat.st_size}:{stat.st_mtime_ns}"
+
+
 def record_path(cache: str, clip, recipe: Recipe) -> str:
-    """Where the done record of ``clip`` under ``recipe`` lives."""
-    key = hashlib.sha256(f"{os.path.abspath(clip.motion)}\n{recipe.fingerprint()}".encode()).hexdigest()[:32]
+    """Where the done record of ``clip`` under ``recipe`` lives: keyed by the line and by the
+    clip's, skeleton's, mesh's (and weight file's) size and time, so that a changed input runs
+    the clip again under ``--resume``."""
+    bind = recipe.bind or {}
+    inputs = [clip.motion, clip.skeleton, bind.get("mesh"), bind.get("weights")]
+    text = "\n".join([recipe.fingerprint(), *(_stamp(p) for p in inputs)])
+    key = hashlib.sha256(text.encode()).hexdigest()[:32]
     return os.path.join(cache, "done", f"{clip.stem}.{key}.json")
 
 
