@@ -1,13 +1,14 @@
-"""One clip in: an ASF skeleton with its AMC motion, or a BVH file -> (Skeleton, Motion).
+"""One clip in: an AMC motion with its ASF skeleton, or a BVH file -> (Skeleton, Motion).
 
-The parse stage, ``info`` and ``batch`` all read clips through :func:`read_clip`, so options
-mean the same everywhere: ``units``, ``fps``, ``frames`` (an AMC/BVH frame-number slice),
-``rest`` (joints held at their rest rotation, by name, role or group such as ``hands``) and
-``joint_map`` (a ``--joint-map`` file naming joint roles).
+The parse stage, ``info`` and ``batch`` (every worker) all read clips through
+:func:`load_clip`, so options mean the same everywhere: ``units``, ``fps``, ``frames`` (an
+AMC/BVH frame-number slice), ``rest`` (joints held at their rest rotation, by name, role or group
+such as ``hands``) and ``joint_map`` (a ``--joint-map`` file naming joint roles).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -16,6 +17,9 @@ from skinning import asfamc, bvh
 from skinning.errors import MocapskinError
 from skinning.roles import expand, read_joint_map
 from skinning.types import Motion, Skeleton
+
+#: Motion file extensions :func:`load_clip` knows (a batch's discovery looks for these).
+MOTION_EXTENSIONS = (".amc", ".bvh")
 
 
 @dataclass(frozen=True)
@@ -41,12 +45,18 @@ class ClipOptions:
     joint_map: str | None = None
 
 
-def read_clip(path: str, motion_path: str | None = None, options: ClipOptions = ClipOptions()) -> tuple:
-    """(Skeleton, Motion) of a BVH file (``motion_path`` None) or an ASF + AMC pair."""
-    if motion_path is None:
-        if not bvh.is_bvh(path):
-            raise MocapskinError(f"{path}: one file given: expected a BVH file (or an ASF file and its AMC motion)")
-        skeleton, motion = bvh.load_bvh(path, units=options.units)
+def load_clip(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike | None = None,
+              options: ClipOptions = ClipOptions()) -> tuple:
+    """(Skeleton, Motion) of one clip: a BVH file (``skeleton_path`` None), or an AMC motion read
+    with the ASF ``skeleton_path``; frames selected, joints held and roles mapped as ``options`` say.
+
+    Raises MocapskinError (ParseError with file and line for a damaged file).
+    """
+    motion_path = os.fspath(motion_path)
+    if skeleton_path is None:
+        if not bvh.is_bvh(motion_path):
+            raise MocapskinError(f"{motion_path}: an AMC motion needs its ASF skeleton (or give a BVH file)")
+        skeleton, motion = bvh.load_bvh(motion_path, units=options.units)
         if options.fps is not None:
             motion = replace(motion, fps=float(options.fps))
     else:
@@ -54,12 +64,12 @@ def read_clip(path: str, motion_path: str | None = None, options: ClipOptions = 
         if units not in ("m", "asf"):
             raise MocapskinError(f"--units {units}: an ASF skeleton converts to metres (m) or keeps its own "
                                  "units (asf); the other units are for BVH files")
-        skeleton = asfamc.load_asf(path, length_unit=units)
+        skeleton = asfamc.load_asf(skeleton_path, length_unit=units)
         motion = asfamc.load_amc(motion_path, skeleton, fps=120.0 if options.fps is None else options.fps)
     if options.joint_map:
         skeleton = replace(skeleton, joint_map=tuple(read_joint_map(options.joint_map, skeleton.names).items()))
     if options.frames is not None:
-        motion = motion.frames_between(*options.frames, source=motion_path or path)
+        motion = motion.frames_between(*options.frames, source=motion_path)
     if options.rest:
         motion = hold_at_rest(motion, expand(options.rest, skeleton.names, skeleton.roles))
     return skeleton, motion
@@ -75,8 +85,24 @@ def hold_at_rest(motion: Motion, joints) -> Motion:
 def skeleton_only(path: str, options: ClipOptions = ClipOptions()) -> Skeleton:
     """The skeleton of an ASF or BVH file (``info`` with one file)."""
     if bvh.is_bvh(path):
-        return read_clip(path, None, options)[0]
+        return load_clip(path, None, options)[0]
     skeleton = asfamc.load_asf(path, length_unit=options.units or "m")
     if options.joint_map:
         skeleton = replace(skeleton, joint_map=tuple(read_joint_map(options.joint_map, skeleton.names).items()))
     return skeleton
+
+
+def clip_stem(motion_path: str | os.PathLike) -> str:
+    """``{stem}`` of a clip: the motion file's name without its extension."""
+    return os.path.splitext(os.path.basename(os.fspath(motion_path)))[0]
+
+
+def clip_subject(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike | None = None) -> str:
+    """``{subject}`` of a clip: its skeleton file's name without extension (CMU ``07.asf``: ``07``);
+    for a file that carries its own skeleton (BVH), the part of the stem before the trial number
+    in CMU naming (``131_01.bvh``: ``131``), else the whole stem."""
+    if skeleton_path is not None:
+        return clip_stem(skeleton_path)
+    stem = clip_stem(motion_path)
+    head, _, tail = stem.rpartition("_")
+    return head if head and tail.isdigit() else stem

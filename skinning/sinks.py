@@ -64,6 +64,11 @@ def check_cancelled() -> None:
                           "rerun with --resume to finish")
 
 
+def cancelled() -> bool:
+    """True once :func:`cancel` was called (a batch polls it between clips)."""
+    return _CANCEL.is_set()
+
+
 def reset_cancel() -> None:
     """Forget an earlier :func:`cancel` (a new command in the same process)."""
     _CANCEL.clear()
@@ -85,6 +90,8 @@ class Job:
         Frames per second of the capture.
     normals : bool
         ``skin --normals``: every sink that can write normals does.
+    subject : str
+        The clip's skeleton (the ASF file's name, without extension): ``{subject}`` in patterns.
     """
 
     stem: str
@@ -92,6 +99,7 @@ class Job:
     frame_numbers: np.ndarray
     fps: float
     normals: bool = False
+    subject: str = ""
 
 
 @dataclass(frozen=True)

@@ -316,10 +316,10 @@ def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
 
 def test_rest_holds_joints_at_their_rest_rotation():
     path = bvh_path("131_01.bvh")
-    from skinning.clips import ClipOptions, read_clip
+    from skinning.clips import ClipOptions, load_clip
 
-    sk, held = read_clip(str(path), None, ClipOptions(rest=("hands",)))
-    _, free = read_clip(str(path), None, ClipOptions())
+    sk, held = load_clip(str(path), None, ClipOptions(rest=("hands",)))
+    _, free = load_clip(str(path), None, ClipOptions())
     hands = [sk.index(n) for n in ("lhand", "LFingers", "LThumb", "rhand", "RFingers", "RThumb")]
     assert np.all(held.angles[:, hands] == 0) and np.any(free.angles[:, hands] != 0)
     others = [j for j in range(sk.n_joints) if j not in hands]
@@ -327,10 +327,10 @@ def test_rest_holds_joints_at_their_rest_rotation():
     asf, amc = cmu_path("09.asf"), cmu_path("09_06.amc")
     result = run("parse", asf, amc, "--rest", "lwrist,right_thumb", "export", "npz", "/dev/null")
     assert result.exit_code in (0, 1)          # /dev/null is not a regular file; the option itself parses
-    sk, motion = read_clip(str(asf), str(amc), ClipOptions(rest=("lwrist", "right_thumb")))
+    sk, motion = load_clip(str(amc), str(asf), ClipOptions(rest=("lwrist", "right_thumb")))
     assert np.all(motion.angles[:, [sk.index("lwrist"), sk.index("rthumb")]] == 0)
     with pytest.raises(MocapskinError, match="unknown joint 'lwirst'"):
-        read_clip(str(asf), str(amc), ClipOptions(rest=("lwirst",)))
+        load_clip(str(amc), str(asf), ClipOptions(rest=("lwirst",)))
 
 
 # ------------------------------------------------------------------------------------ binding

@@ -108,3 +108,9 @@ def markdown_table() -> str:
     for fmt in formats().values():
         rows.append(f"| `{fmt.name}` | {fmt.target} | {fmt.summary} | {fmt.opens_in} |")
     return "\n".join(rows)
+
+
+def export_sink(fmt: str, path: str, **options):
+    """The sink of ``export FMT PATH`` with the :class:`ExportOptions` keywords ``options`` (a
+    batch makes one per clip from them)."""
+    return formats()[fmt].writer(fmt, ExportOptions(path=path, **options))
