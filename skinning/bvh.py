@@ -319,7 +319,8 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
     lines = text.split("\n")
     motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
     if motion_at is None:
-        raise ParseError(source, len(lines), "expected a MOTION section after the HIERARCHY")
+        last = max(1, len(lines) - (lines[-1] == ""))
+        raise ParseError(source, last, "expected a MOTION section after the HIERARCHY")
     nodes = _hierarchy(lines, motion_at, source)
     n_frames, frame_time, first = _motion_header(lines, motion_at, source)
     n_channels = sum(len(n.channels) for n in nodes)

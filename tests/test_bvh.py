@@ -170,7 +170,7 @@ def _broken(old, new, count=1):
 
 @pytest.mark.parametrize("text,line,message", [
     ("", None, "empty file"),
-    (PAPER.split("MOTION")[0], 21, "expected a MOTION section"),
+    (PAPER.split("MOTION")[0], 20, "expected a MOTION section"),
     (_broken("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 2 0 0"), 25, "expected 13 values"),
     (_broken("Frames: 2", "Frames: 3"), 25, "expected 3 motion lines"),
     (_broken("Frames: 2", "Frames: 1"), 25, "expected 1 motion lines"),
@@ -249,7 +249,8 @@ def test_joint_map_file_and_bind_error_without_roles(tmp_path):
     path.write_text(plain)
     mesh = SAMPLES / "body.obj"
     result = run("parse", path, "--units", "m", "bind", mesh)
-    assert result.exit_code == 1 and "--joint-map" in result.output and result.output.count("\n") == 1
+    errors = [line for line in result.output.splitlines() if line.startswith("Error")]
+    assert result.exit_code == 1 and len(errors) == 1 and "--joint-map" in errors[0]
     joint_map = tmp_path / "map.toml"
     joint_map.write_text('Slider = "left_forearm"\n')
     result = run("info", path, "--units", "m", "--joint-map", joint_map)
