@@ -41,7 +41,7 @@ Examples (from the repository root, on the bundled samples):
 \b
 Commands run on their own: info, compare. The others chain in the order
 parse -> bind -> skin -> export / render / metrics; everything after skin is fed
-from one pass over the frames.
+from one pass over the frames. 'batch CLIPS...' in place of parse runs the line per clip.
 """
 
 
@@ -215,17 +215,67 @@ def parse_cmd(files, frames, fps, units, rest, joint_map, extreme_deg):
     options = _clip_options(units, fps, frames, rest, joint_map)
 
     def stage(state: State) -> State:
-        from skinning.clips import read_clip
+        from skinning.clips import clip_subject, load_clip
 
-        state.skeleton, state.motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
-        state.amc_path = files[-1]
+        asf, motion_file = (files[0], files[1]) if len(files) == 2 else (None, files[0])
+        state.skeleton, state.motion = load_clip(motion_file, asf, options)
+        state.amc_path, state.subject = motion_file, clip_subject(motion_file, asf)
+        sk, motion = state.skeleton, state.motion
+        if sk.unit_note and not state.quiet:        # BVH: say which unit its lengths were read in
+            click.echo(f"parsed {files[0]}: {sk.n_joints} joints, {motion.n_frames} frames at {motion.fps:g} fps, "
+                       f"length unit {sk.unit_note}", err=True)
         if not state.quiet:
             from skinning.extremes import find_extremes
 
-            state.extremes = find_extremes(state.skeleton, state.motion, extreme_deg)
+            state.extremes = find_extremes(sk, motion, extreme_deg)
         return state
 
     return Stage("parse", "parse", stage)
+
+
+@cli.command("batch", epilog="""\b
+Examples:
+  mocapskin batch ../shared/data/cmu/ --workers 2 bind body.obj skin export npz 'out/{stem}.npz'
+  mocapskin batch clips/ --scheduler local --summary out/batch.csv bind body.obj skin \\
+      export pc2 'out/{subject}/{stem}.pc2' render 'out/{stem}.mp4' --diff
+  mocapskin batch clips/ --scheduler tcp://head:8786 bind body.obj skin export npz 'out/{stem}.npz'
+\b
+Exit status: 0 every clip done (or complete already), 1 a clip failed (see its line and the
+summary) or the plan was refused, 2 usage, 130 interrupted (--resume finishes).""")
+@click.argument("clips", nargs=-1, required=True, type=click.Path())
+@click.option("--asf", type=click.Path(dir_okay=False), default=None,
+              help="The skeleton of every AMC (default: SS.asf beside SS_TT.amc, CMU naming).")
+@click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
+              help="Frame numbers to keep in every clip, as for parse. Default: all.")
+@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+              help="Frame rate of the captures. Default: 120 for AMC (CMU), each BVH file's Frame Time.")
+@click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
+@click.option("--rest", metavar="JOINT[,JOINT...]", default=None,
+              help="Hold these joints (names, roles, groups such as hands) at their rest rotation, as for parse.")
+@click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes (local pool or --scheduler local) [default: the number of cores].")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Compiled kernel threads per worker [default: cores / workers, at least 1].")
+@click.option("--scheduler", metavar="ADDRESS|local", default=None,
+              help="Run on Dask distributed: a scheduler's address (tcp://host:8786; workers need the same "
+                   "paths) or 'local' (a LocalCluster of --workers processes). Default: a local process pool.")
+@click.option("--summary", type=click.Path(dir_okay=False), default=None,
+              help="Write one row per clip (skeleton, frames, seconds, outputs, bytes, status, error) to a .csv "
+                   "or .json file.")
+@click.option("--cache", type=click.Path(file_okay=False), default=None,
+              help="Binding cache and done records [default: .mocapskin-cache in the outputs' folder].")
+@click.option("--resume", is_flag=True, help="Skip clips that are complete; finish the partial ones.")
+@click.option("--force", is_flag=True, help="Overwrite every output.")
+def batch_cmd(clips, asf, frames, fps, units, rest, joint_map, workers, threads, scheduler, summary, cache, resume,
+              force):
+    """Run the stages after it (bind, skin, export, render, metrics) on every clip: AMC files, BVH
+    files, or directories searched for them. Output paths take {stem} (the clip's name) and
+    {subject} (its skeleton's); clips run on long-lived workers that share one binding per subject."""
+    options = dict(clips=clips, asf=asf, clip_options=_clip_options(units, fps, frames, rest, joint_map),
+                   workers=workers, threads=threads, scheduler=scheduler, summary=summary, cache=cache,
+                   resume=resume, force=force)
+    return Stage("batch", "batch", options=options)
 
 
 @cli.command("info", epilog="\b\nExamples:\n  mocapskin info 09.asf 09_12.amc\n  mocapskin info 131_01.bvh")
@@ -246,10 +296,10 @@ def info_cmd(files, fps, units, joint_map, extreme_deg):
     def stage(state: State) -> State:
         from cli.summary import describe
         from skinning.bvh import is_bvh
-        from skinning.clips import read_clip, skeleton_only
+        from skinning.clips import load_clip, skeleton_only
 
         if len(files) == 2 or is_bvh(files[0]):
-            skeleton, motion = read_clip(files[0], files[1] if len(files) == 2 else None, options)
+            skeleton, motion = load_clip(files[-1], files[0] if len(files) == 2 else None, options)
         else:
             skeleton, motion = skeleton_only(files[0], options), None
         click.echo(describe(skeleton, files[0], motion, files[-1] if motion is not None else None, extreme_deg))
@@ -333,7 +383,10 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         state.binding = binding
         return state
 
-    return Stage("bind", "bind", stage)
+    options = dict(mesh=mesh, align=align, up=up, scale=scale, offset=offset, arm_angle=arm_angle,
+                   leg_angle=leg_angle, limbs=limbs, weights=weights, smooth=smooth, influences=influences,
+                   save_weights=save_weights)
+    return Stage("bind", "bind", stage, options=options)
 
 
 @cli.command("skin", epilog="""\b
@@ -396,12 +449,14 @@ Examples:
   ... skin export ply out/frames/ --pattern "{method}/{frame:04d}.{ext}"
   ... skin export pc2 out/walk.pc2           out/walk_lbs.pc2, out/walk_dqbs.pc2
   ... skin export npz out/walk.npz export ply out/ply/     (one pass, two outputs)
+  ... skin export usd out/walk.usdc --skel   baked LBS and DQBS meshes + a UsdSkel rig
+  ... bind body.obj export gltf out/walk.glb  skinned glTF: LBS, played by the viewer
   mocapskin parse samples/sample.asf samples/walk.amc export npz out/skeleton.npz
   mocapskin parse samples/sample.asf samples/walk.amc export bvh out/walk.bvh   (ASF/AMC -> BVH)""")
 @click.argument("fmt", metavar="FORMAT", type=FormatChoice())
 @click.argument("path", type=click.Path())
 @click.option("--pattern", default=None,
-              help="File names of per-frame formats; fields {stem} {method} {frame} {ext} with plain format "
+              help="File names of per-frame formats; fields {stem} {subject} {method} {frame} {ext} with plain format "
                    "specs. Default: {stem}_{method}_{frame:05d}.{ext}")
 @click.option("--resume", is_flag=True, help="Keep files that are already complete; write the rest.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
@@ -411,24 +466,32 @@ Examples:
 @click.option("--units", default=None, metavar="UNIT",
               help="bvh: the length unit written, m (default), cm, mm, in, asf (CMU's 0.0254/0.45 m) or metres "
                    "per unit.")
-def export_cmd(fmt, path, pattern, resume, force, normals, units):
+@click.option("--skel", is_flag=True,
+              help="usd only: also write a UsdSkel rig (skeleton, per-frame joint rotations and translations, "
+                   "joint weights) beside the baked meshes, so a DCC can re-skin the mesh itself (LBS).")
+def export_cmd(fmt, path, pattern, resume, force, normals, units, skel):
     """Write the chain's frames in FORMAT to PATH (a DIRECTORY or a FILE, see below). Output is
     written atomically; existing output needs --force or --resume. Formats that need skinned
-    frames (all but npz and bvh) need 'bind MESH skin' before them; npz without skin writes the
-    skeleton's frames (and the binding after bind); bvh writes the parsed motion."""
-    from skinning.exchange.formats import ExportOptions, formats
+    frames (all but npz, bvh and gltf) need 'bind MESH skin' before them; npz without skin writes
+    the skeleton's frames (and the binding after bind); bvh writes the parsed motion; gltf needs
+    'bind MESH' and is LBS only (the only skinning glTF has: the viewer skins the mesh with the
+    file's joints and weights)."""
+    from skinning.exchange.formats import export_sink, formats
 
     if fmt not in formats():       # a FORMAT given as an option default in a test
         raise click.BadParameter(f"unknown format {fmt!r}")
     if units is not None and fmt != "bvh":
         raise click.BadParameter(f"--units sets the lengths of bvh output; {fmt} writes the mesh's or metres",
                                  param_hint="'--units'")
-    sink = formats()[fmt].writer(fmt, ExportOptions(path=path, pattern=pattern, resume=resume, force=force,
-                                                    normals=normals, units=units))
+    if skel and fmt != "usd":
+        raise click.BadParameter(f"--skel writes a UsdSkel rig: it applies to usd, not {fmt}", param_hint="'--skel'")
+    recipe = dict(fmt=fmt, path=path, pattern=pattern, resume=resume, force=force, normals=normals, units=units,
+                  skel=skel)
+    sink = export_sink(**recipe)
     if pattern is not None and not formats()[fmt].per_frame:
         raise click.BadParameter(f"--pattern names the files of per-frame formats; {fmt} writes one file per "
                                  "method", param_hint="'--pattern'")
-    return Stage("sink", f"export {fmt}", sink=sink)
+    return Stage("sink", f"export {fmt}", sink=sink, options={"recipe": (export_sink, recipe, "path")})
 
 
 #: Largest panel side: software OpenGL (OSMesa) renders up to 16384, and three panels of 8192
@@ -486,9 +549,9 @@ def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay
 
     from skinning.render.sink import RenderSink
 
-    sink = RenderSink(path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
-                      every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
-    return Stage("sink", "render", sink=sink)
+    recipe = dict(path=path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
+                  every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
+    return Stage("sink", "render", sink=RenderSink(**recipe), options={"recipe": (RenderSink, recipe, "path")})
 
 
 @cli.command("metrics", epilog="""\b
@@ -512,7 +575,8 @@ def metrics_cmd(directory, joints, thumbnails):
 
     from skinning.report import MetricsSink
 
-    return Stage("sink", "metrics", sink=MetricsSink(directory, joints or None, thumbnails=thumbnails))
+    recipe = dict(directory=directory, joints=joints or None, thumbnails=thumbnails)
+    return Stage("sink", "metrics", sink=MetricsSink(**recipe), options={"recipe": (MetricsSink, recipe, "directory")})
 
 
 @cli.command("compare", epilog="""\b

@@ -64,6 +64,11 @@ def check_cancelled() -> None:
                           "rerun with --resume to finish")
 
 
+def cancelled() -> bool:
+    """True once :func:`cancel` was called (a batch polls it between clips)."""
+    return _CANCEL.is_set()
+
+
 def reset_cancel() -> None:
     """Forget an earlier :func:`cancel` (a new command in the same process)."""
     _CANCEL.clear()
@@ -85,6 +90,8 @@ class Job:
         Frames per second of the capture.
     normals : bool
         ``skin --normals``: every sink that can write normals does.
+    subject : str
+        The clip's skeleton (the ASF file's name, without extension): ``{subject}`` in patterns.
     """
 
     stem: str
@@ -92,6 +99,7 @@ class Job:
     frame_numbers: np.ndarray
     fps: float
     normals: bool = False
+    subject: str = ""
 
 
 @dataclass(frozen=True)
@@ -140,6 +148,8 @@ class Sink:
         How messages name the sink, e.g. ``"export ply out/"``.
     needs_skin : bool
         True when the sink needs skinned positions.
+    needs_binding : bool
+        True when the sink needs a bound mesh but not skinned positions (glTF: the player skins).
     needs_prepass : bool
         True when the sink wants :meth:`prepass` before the pass.
     concurrent : bool
@@ -153,6 +163,7 @@ class Sink:
 
     label = "sink"
     needs_skin = True
+    needs_binding = False
     needs_prepass = False
     #: True when ``write`` may run on a worker thread, beside the other sinks' (file writers:
     #: their system calls and checksums release the GIL); False keeps it on the calling thread
@@ -189,8 +200,11 @@ class Sink:
 
 
 def check_order(sinks, has_binding: bool, methods: tuple) -> None:
-    """Raise MocapskinError when a sink needs skinned frames the chain does not make."""
+    """Raise MocapskinError when a sink needs a binding or skinned frames the chain does not make."""
     for sink in sinks:
+        if sink.needs_binding and not has_binding:
+            raise MocapskinError(f"'{sink.label}' needs a bound mesh: put 'bind MESH' before it "
+                                 f"(stages run in the order {ORDER})")
         if sink.needs_skin and not methods:
             missing = "'skin'" if has_binding else "'bind MESH skin'"
             raise MocapskinError(f"'{sink.label}' needs skinned frames: put {missing} before it "

@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+import reference_bvh
 from click.testing import CliRunner
 
 from cli.main import cli
@@ -19,7 +20,6 @@ from skinning.errors import MocapskinError, ParseError
 from skinning.kinematics import bind_pose, bone_ends, motion_world
 from skinning.roles import find_roles
 
-import reference_bvh
 from conftest import CMU_CLIPS, MESHES, ROOT, SAMPLES, SHARED, cmu_path, needs_gl
 
 BVH = SHARED / "data" / "bvh"
@@ -170,7 +170,7 @@ def _broken(old, new, count=1):
 
 @pytest.mark.parametrize("text,line,message", [
     ("", None, "empty file"),
-    (PAPER.split("MOTION")[0], 21, "expected a MOTION section"),
+    (PAPER.split("MOTION")[0], 20, "expected a MOTION section"),
     (_broken("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 2 0 0"), 25, "expected 13 values"),
     (_broken("Frames: 2", "Frames: 3"), 25, "expected 3 motion lines"),
     (_broken("Frames: 2", "Frames: 1"), 25, "expected 1 motion lines"),
@@ -249,7 +249,8 @@ def test_joint_map_file_and_bind_error_without_roles(tmp_path):
     path.write_text(plain)
     mesh = SAMPLES / "body.obj"
     result = run("parse", path, "--units", "m", "bind", mesh)
-    assert result.exit_code == 1 and "--joint-map" in result.output and result.output.count("\n") == 1
+    errors = [line for line in result.output.splitlines() if line.startswith("Error")]
+    assert result.exit_code == 1 and len(errors) == 1 and "--joint-map" in errors[0]
     joint_map = tmp_path / "map.toml"
     joint_map.write_text('Slider = "left_forearm"\n')
     result = run("info", path, "--units", "m", "--joint-map", joint_map)
@@ -266,7 +267,8 @@ def _export(skeleton, motion, unit=1.0):
     from skinning.bvh import format_frames, format_header
 
     world = motion_world(skeleton, motion)[0]
-    return format_header(skeleton, motion.n_frames, 1 / motion.fps, unit) + format_frames(skeleton, world, unit).decode()
+    header = format_header(skeleton, motion.n_frames, 1 / motion.fps, unit)
+    return header + format_frames(skeleton, world, unit).decode()
 
 
 @pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS)
@@ -303,7 +305,6 @@ def test_the_plain_reader_reads_what_export_writes(tmp_path):
 def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
     """A skeleton with branches off a bone's side (attach offsets) writes them where they were."""
     sk, motion = load_bvh(bvh_path("131_01.bvh"))
-    moved = PAPER  # noqa: F841  (the paper file has a position channel: refused below)
     back, again = parse_bvh(_export(sk, motion.frames_between(1, 300, 10)))
     a = motion_world(sk, motion.frames_between(1, 300, 10))[0]
     np.testing.assert_allclose(motion_world(back, again)[0][..., :3, 3], a[..., :3, 3], atol=1e-5)
@@ -316,10 +317,10 @@ def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
 
 def test_rest_holds_joints_at_their_rest_rotation():
     path = bvh_path("131_01.bvh")
-    from skinning.clips import ClipOptions, read_clip
+    from skinning.clips import ClipOptions, load_clip
 
-    sk, held = read_clip(str(path), None, ClipOptions(rest=("hands",)))
-    _, free = read_clip(str(path), None, ClipOptions())
+    sk, held = load_clip(str(path), None, ClipOptions(rest=("hands",)))
+    _, free = load_clip(str(path), None, ClipOptions())
     hands = [sk.index(n) for n in ("lhand", "LFingers", "LThumb", "rhand", "RFingers", "RThumb")]
     assert np.all(held.angles[:, hands] == 0) and np.any(free.angles[:, hands] != 0)
     others = [j for j in range(sk.n_joints) if j not in hands]
@@ -327,10 +328,10 @@ def test_rest_holds_joints_at_their_rest_rotation():
     asf, amc = cmu_path("09.asf"), cmu_path("09_06.amc")
     result = run("parse", asf, amc, "--rest", "lwrist,right_thumb", "export", "npz", "/dev/null")
     assert result.exit_code in (0, 1)          # /dev/null is not a regular file; the option itself parses
-    sk, motion = read_clip(str(asf), str(amc), ClipOptions(rest=("lwrist", "right_thumb")))
+    sk, motion = load_clip(str(amc), str(asf), ClipOptions(rest=("lwrist", "right_thumb")))
     assert np.all(motion.angles[:, [sk.index("lwrist"), sk.index("rthumb")]] == 0)
     with pytest.raises(MocapskinError, match="unknown joint 'lwirst'"):
-        read_clip(str(asf), str(amc), ClipOptions(rest=("lwirst",)))
+        load_clip(str(amc), str(asf), ClipOptions(rest=("lwirst",)))
 
 
 # ------------------------------------------------------------------------------------ binding
