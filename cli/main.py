@@ -280,14 +280,15 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         with progress_bar(rounds, "bind: smoothing", state.progress if rounds >= 50 else False) as bar:
             binding = bind(state.skeleton, loaded, align=align, up=up, scale=scale, offset=offset,
                            arm_angle=arm_angle, leg_angle=leg_angle, weights=method, smooth=smooth,
-                           max_influences=influences, weights_file=weights_file, limbs=limbs, progress=bar.update)
+                           max_influences=influences, weights_file=weights_file, limbs=limbs, progress=bar.update,
+                           centres="cor" in state.methods)
         if not state.quiet:
             click.echo(f"bound {mesh}: {loaded.n_vertices} vertices, {loaded.n_faces} faces; {binding.summary}",
                        err=True)
         for warning in binding.warnings:
             click.echo(f"warning: {warning}", err=True)
         if save_weights:
-            write_weights(save_weights, binding.weights)
+            write_weights(save_weights, binding.weights, centres=binding.centres)
         state.binding = binding
         return state
 
@@ -297,20 +298,31 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
 @cli.command("skin", epilog="""\b
 Examples:
   ... bind body.obj skin export npz out.npz                 (LBS and DQBS)
-  ... bind body.obj skin --method dqbs --normals export npz out.npz""")
-@click.option("--method", "methods", type=click.Choice(["lbs", "dqbs"]), multiple=True,
-              help="Skinning method; repeat for several (default: lbs and dqbs).")
+  ... bind body.obj skin --method dqbs --normals export npz out.npz
+  ... bind body.obj skin --method lbs --method dqbs --method cor render out/cmp.mp4 --diff
+  ... bind body.obj skin --method dqbs --dq-signs blender export pc2 out/b.pc2   (as Blender)""")
+@click.option("--method", "methods", type=click.Choice(["lbs", "dqbs", "cor"]), multiple=True,
+              help="Skinning method; repeat for several (default: lbs and dqbs). cor: centre-of-rotation "
+                   "skinning (Le & Hodgins 2016): no LBS collapse, no DQBS bulge; its centres are computed "
+                   "once per binding (about 1 s per 20,000 vertices) and kept by 'bind --save-weights'.")
+@click.option("--dq-signs", type=click.Choice(["hierarchy", "blender"]), default="hierarchy", show_default=True,
+              help="Sign of each influence's (dual) quaternion in dqbs and cor: hierarchy: each bone in the "
+                   "hemisphere of its parent's, once per frame (neighbouring vertices agree: no tears past "
+                   "180 degrees); blender: per vertex against the running sum (Blender's Preserve Volume, "
+                   "byte for byte the earlier output).")
 @click.option("--normals/--no-normals", default=False, show_default=True, help="Also skin vertex normals.")
 @click.option("--chunk-frames", type=click.IntRange(min=1), default=None,
               help="Frames per chunk of the stream (default: about 64 MB of vertices per method).")
-def skin_cmd(methods, normals, chunk_frames):
-    """Deform the bound mesh for every frame: linear blend (lbs) and dual quaternion (dqbs) skinning."""
+def skin_cmd(methods, dq_signs, normals, chunk_frames):
+    """Deform the bound mesh for every frame: linear blend (lbs), dual quaternion (dqbs) and
+    centre-of-rotation (cor) skinning."""
 
     options = {"methods": tuple(dict.fromkeys(methods or ("lbs", "dqbs"))), "normals": normals,
-               "chunk_frames": chunk_frames}
+               "chunk_frames": chunk_frames, "dq_signs": dq_signs}
 
     def stage(state: State) -> State:
         state.methods, state.normals, state.chunk_frames = options["methods"], normals, chunk_frames
+        state.dq_signs = dq_signs
         return state
 
     return Stage("skin", "skin", stage, options=options)
@@ -403,7 +415,8 @@ def _size_option(ctx, param, text):
 Examples:
   mocapskin parse samples/sample.asf samples/stress.amc bind samples/body.obj skin render out/stress.mp4 --diff
   ... skin render out/elbow/ --focus lradius --view side --diff     (PNG frames)
-  ... skin render out/walk.gif --size 320x240 --every 4""")
+  ... skin render out/walk.gif --size 320x240 --every 4
+  ... skin --method lbs --method dqbs --method cor render out/three/ --diff --diff-ref cor""")
 @click.argument("path", type=click.Path())
 @click.option("--size", default="640x480", show_default=True, callback=_size_option, metavar="WxH",
               help="Size of one panel (made even), 16x16 to 8192x8192.")
@@ -415,7 +428,10 @@ Examples:
                    "--view's); fixed: one framing, the box of every rendered frame (with --focus: of the joint's "
                    "track).")
 @click.option("--focus", metavar="JOINT", default=None, help="Close-up of one joint, e.g. lradius (elbow), lwrist.")
-@click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by the LBS-DQBS distance (mm).")
+@click.option("--diff", is_flag=True, help="Add a panel colouring each vertex by its distance (mm) from the reference "
+                                         "method (--diff-ref), one per other method (default: the LBS-DQBS one).")
+@click.option("--diff-ref", type=click.Choice(["lbs", "dqbs", "cor"]), default=None,
+              help="The method the diff panels measure from [default: the first of 'skin'].")
 @click.option("--diff-max", type=Finite(min=0, min_open=True), default=None, metavar="MM",
               help="Top of the diff panel's colour bar in mm [default: the largest distance of the clip, "
                    "rounded up to 1, 2, 2.5 or 5 x 10^k; one scale for the whole video].")
@@ -429,14 +445,15 @@ Examples:
 @click.option("--resume", is_flag=True, help="Keep complete output: PNG frames render only the missing ones, "
                                            "identical to an uninterrupted run; a complete .mp4/.gif is kept.")
 @click.option("--force", is_flag=True, help="Overwrite existing output.")
-def render_cmd(path, size, view, camera, focus, diff, diff_max, skeleton_overlay, every, fps, gl, resume, force):
-    """Render the skinned frames, one panel per method side by side (LBS | DQBS [| difference]),
+def render_cmd(path, size, view, camera, focus, diff, diff_ref, diff_max, skeleton_overlay, every, fps, gl, resume,
+               force):
+    """Render the skinned frames, one panel per method side by side (LBS | DQBS [| CoR] [| differences]),
     offscreen, to PATH: .mp4 (H.264) or .gif, or a directory of lossless PNG frames."""
 
     from skinning.render.sink import RenderSink
 
     sink = RenderSink(path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
-                      every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max)
+                      every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max, diff_ref=diff_ref)
     return Stage("sink", "render", sink=sink)
 
 

@@ -58,6 +58,7 @@ class State:
     methods: tuple = ()
     normals: bool = False
     chunk_frames: int | None = None
+    dq_signs: str = "hierarchy"
 
 
 def check_order(stages) -> None:
@@ -141,7 +142,7 @@ def _job(state: State, stages):
     stem = os.path.splitext(os.path.basename(state.amc_path or "motion"))[0]
     methods = state.methods if has_skin else ()
     return Job(stem=stem, methods=methods, frame_numbers=state.motion.frame_numbers, fps=state.motion.fps,
-               normals=state.normals if has_skin else False)
+               normals=state.normals if has_skin else False, dq_signs=state.dq_signs)
 
 
 def _plan(sinks, state: State, stages) -> None:
@@ -151,4 +152,5 @@ def _plan(sinks, state: State, stages) -> None:
     if skin is not None:        # the methods are known from the command line before skin runs
         state.methods, state.normals = skin.options["methods"], skin.options["normals"]
         state.chunk_frames = skin.options["chunk_frames"]
+        state.dq_signs = skin.options["dq_signs"]
     sinkmod.plan([s.sink for s in sinks], _job(state, stages))

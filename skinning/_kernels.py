@@ -45,9 +45,10 @@ def _blend_matrices(table, joints, weights, v, acc):
 
 
 @njit(inline="always", fastmath=True, error_model="numpy")
-def _blend_dual_quats(table, joints, weights, v, acc):
+def _blend_dual_quats(table, joints, weights, v, acc, running_sum):
     """acc[c, f] = sum_k s_k w_vk table[j_vk, c, f], s_k = +-1 flipping each dual quaternion
-    into the hemisphere of the running sum (Blender's rule); then divided by the real norm."""
+    into the hemisphere of the running sum (Blender's rule; with ``running_sum`` False s_k = 1:
+    the table's signs were chosen per bone already); then divided by the real norm."""
     K = joints.shape[1]
     F = table.shape[2]
     t = table[joints[v, 0]]
@@ -58,6 +59,11 @@ def _blend_dual_quats(table, joints, weights, v, acc):
     for k in range(1, K):
         t = table[joints[v, k]]
         w = weights[v, k]
+        if not running_sum:
+            for c in range(8):
+                for f in range(F):
+                    acc[c, f] += w * t[c, f]
+            continue
         for f in range(F):
             dot = acc[0, f] * t[0, f] + acc[1, f] * t[1, f] + acc[2, f] * t[2, f] + acc[3, f] * t[3, f]
             s = w if dot >= 0.0 else -w
@@ -156,8 +162,9 @@ def lbs_points_normals(rest, rest_normals, joints, weights, table, out, out_norm
 
 
 @njit(**_OPTS)
-def dqbs_points(rest, joints, weights, table, out):
-    """Dual quaternion blend skinning of points; table (J, 8, F) = (real wxyz, dual wxyz)."""
+def dqbs_points(rest, joints, weights, table, out, running_sum):
+    """Dual quaternion blend skinning of points; table (J, 8, F) = (real wxyz, dual wxyz);
+    ``running_sum``: Blender's per-vertex sign rule (else the table's signs are used as they are)."""
     V = joints.shape[0]
     F = table.shape[2]
     for b in prange((V + BLOCK - 1) // BLOCK):
@@ -165,7 +172,7 @@ def dqbs_points(rest, joints, weights, table, out):
         acc = np.empty((8, F), dtype=np.float32)
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):
-            _blend_dual_quats(table, joints, weights, v, acc)
+            _blend_dual_quats(table, joints, weights, v, acc, running_sum)
             x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
             i = v - v0
             for f in range(F):
@@ -174,7 +181,7 @@ def dqbs_points(rest, joints, weights, table, out):
 
 
 @njit(**_OPTS)
-def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_normals):
+def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_normals, running_sum):
     """DQBS of points, and of normals by the blended rotation only."""
     V = joints.shape[0]
     F = table.shape[2]
@@ -184,13 +191,106 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         nbuf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):
-            _blend_dual_quats(table, joints, weights, v, acc)
+            _blend_dual_quats(table, joints, weights, v, acc, running_sum)
             x, y, z = rest[v, 0], rest[v, 1], rest[v, 2]
             nx, ny, nz = rest_normals[v, 0], rest_normals[v, 1], rest_normals[v, 2]
             i = v - v0
             for f in range(F):
                 buf[f, i, 0], buf[f, i, 1], buf[f, i, 2] = _dq_point(acc, f, x, y, z)
                 nbuf[f, i, 0], nbuf[f, i, 1], nbuf[f, i, 2] = _dq_normal(acc, f, nx, ny, nz)
+        _store(out, buf, v0, v1)
+        _store(out_normals, nbuf, v0, v1)
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
+def _blend_cor(table, joints, weights, v, acc, running_sum):
+    """acc[0:12, f]: the LBS blend of the 3x4 matrices; acc[12:16, f]: the weighted sum of the
+    rotation quaternions, each flipped into the running sum's hemisphere when ``running_sum``
+    (not normalised: :func:`_cor_rotation` scales by the norm)."""
+    K = joints.shape[1]
+    F = table.shape[2]
+    t = table[joints[v, 0]]
+    w = weights[v, 0]
+    for c in range(16):
+        for f in range(F):
+            acc[c, f] = w * t[c, f]
+    for k in range(1, K):
+        t = table[joints[v, k]]
+        w = weights[v, k]
+        for c in range(12):
+            for f in range(F):
+                acc[c, f] += w * t[c, f]
+        if not running_sum:
+            for c in range(12, 16):
+                for f in range(F):
+                    acc[c, f] += w * t[c, f]
+            continue
+        for f in range(F):
+            dot = acc[12, f] * t[12, f] + acc[13, f] * t[13, f] + acc[14, f] * t[14, f] + acc[15, f] * t[15, f]
+            s = w if dot >= 0.0 else -w
+            for c in range(12, 16):
+                acc[c, f] += s * t[c, f]
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
+def _cor_rotation(acc, f):
+    """The rotation matrix (row-major, 9 values) of the blended quaternion acc[12:16, f]."""
+    w, x, y, z = acc[12, f], acc[13, f], acc[14, f], acc[15, f]
+    s = np.float32(2.0) / (w * w + x * x + y * y + z * z)
+    return (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
+            s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
+            s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y))
+
+
+@njit(**_OPTS)
+def cor_points(rest, centres, joints, weights, table, out, running_sum):
+    """Centre-of-rotation skinning of points: v' = R (v - p*) + M~ [p*, 1], R from the blended
+    quaternion, M~ the LBS blend; table (J, 16, F) = (row-major 3x4, quaternion wxyz)."""
+    V = joints.shape[0]
+    F = table.shape[2]
+    for b in prange((V + BLOCK - 1) // BLOCK):
+        v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
+        acc = np.empty((16, F), dtype=np.float32)
+        buf = np.empty((F, BLOCK, 3), dtype=np.float32)
+        for v in range(v0, v1):
+            _blend_cor(table, joints, weights, v, acc, running_sum)
+            cx, cy, cz = centres[v, 0], centres[v, 1], centres[v, 2]
+            dx, dy, dz = rest[v, 0] - cx, rest[v, 1] - cy, rest[v, 2] - cz
+            i = v - v0
+            for f in range(F):
+                r0, r1, r2, r3, r4, r5, r6, r7, r8 = _cor_rotation(acc, f)
+                buf[f, i, 0] = r0 * dx + r1 * dy + r2 * dz + acc[0, f] * cx + acc[1, f] * cy + acc[2, f] * cz + acc[3, f]
+                buf[f, i, 1] = r3 * dx + r4 * dy + r5 * dz + acc[4, f] * cx + acc[5, f] * cy + acc[6, f] * cz + acc[7, f]
+                buf[f, i, 2] = (r6 * dx + r7 * dy + r8 * dz + acc[8, f] * cx + acc[9, f] * cy + acc[10, f] * cz
+                                + acc[11, f])
+        _store(out, buf, v0, v1)
+
+
+@njit(**_OPTS)
+def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out, out_normals, running_sum):
+    """CoR skinning of points, and of normals by the blended rotation R."""
+    V = joints.shape[0]
+    F = table.shape[2]
+    for b in prange((V + BLOCK - 1) // BLOCK):
+        v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
+        acc = np.empty((16, F), dtype=np.float32)
+        buf = np.empty((F, BLOCK, 3), dtype=np.float32)
+        nbuf = np.empty((F, BLOCK, 3), dtype=np.float32)
+        for v in range(v0, v1):
+            _blend_cor(table, joints, weights, v, acc, running_sum)
+            cx, cy, cz = centres[v, 0], centres[v, 1], centres[v, 2]
+            dx, dy, dz = rest[v, 0] - cx, rest[v, 1] - cy, rest[v, 2] - cz
+            nx, ny, nz = rest_normals[v, 0], rest_normals[v, 1], rest_normals[v, 2]
+            i = v - v0
+            for f in range(F):
+                r0, r1, r2, r3, r4, r5, r6, r7, r8 = _cor_rotation(acc, f)
+                buf[f, i, 0] = r0 * dx + r1 * dy + r2 * dz + acc[0, f] * cx + acc[1, f] * cy + acc[2, f] * cz + acc[3, f]
+                buf[f, i, 1] = r3 * dx + r4 * dy + r5 * dz + acc[4, f] * cx + acc[5, f] * cy + acc[6, f] * cz + acc[7, f]
+                buf[f, i, 2] = (r6 * dx + r7 * dy + r8 * dz + acc[8, f] * cx + acc[9, f] * cy + acc[10, f] * cz
+                                + acc[11, f])
+                nbuf[f, i, 0] = r0 * nx + r1 * ny + r2 * nz
+                nbuf[f, i, 1] = r3 * nx + r4 * ny + r5 * nz
+                nbuf[f, i, 2] = r6 * nx + r7 * ny + r8 * nz
         _store(out, buf, v0, v1)
         _store(out_normals, nbuf, v0, v1)
 

@@ -10,7 +10,7 @@ from skinning import weights as skin_weights
 from skinning.align import Alignment, aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import check_mesh
-from skinning.exchange.weights import load_weights
+from skinning.exchange.weights import load_centres, load_weights
 from skinning.geometry import triangulate
 from skinning.kinematics import bone_ends
 from skinning.types import Binding, Mesh, Skeleton
@@ -24,7 +24,7 @@ MAX_SCALE = 1e12
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
-         weights_file: str | None = None, limbs: str | None = None, progress=None) -> Binding:
+         weights_file: str | None = None, limbs: str | None = None, progress=None, centres: bool = False) -> Binding:
     """Align ``mesh`` to ``skeleton`` and weight it.
 
     Parameters
@@ -46,6 +46,9 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         on the shared meshes with four CMU subjects) where a bone's box ends.
     progress : callable, optional
         Called with 1 after each smoothing round.
+    centres : bool
+        Also give the binding its centres of rotation for CoR skinning: a weight file's own
+        (``cor_centres``, when its weights are used as they are), else computed.
 
     Errors about the mesh name ``mesh.source``. A mesh that carries its own skin (a rigged
     glTF) is weighted all the same, with a warning in ``Binding.warnings``.
@@ -93,8 +96,11 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                      if weights_file is None else
                      f"{source}: its own skin ({mesh.skin_joints} joints) is not used; weights are from "
                      f"{weights_file}",)
+    cor = None
     if weights_file is not None:
         w = load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted)
+        if centres and w.n_influences <= max_influences:      # made with these weights: kept
+            cor = load_centres(weights_file, mesh.n_vertices, len(skeleton.names))
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
         if w.bone_metres is None and refitted:
             warnings += (f"{weights_file} does not say which bone lengths its weights were made for, and this "
@@ -113,6 +119,11 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
         if smooth:
             w = skin_weights.smooth_weights(w, triangulate(mesh.face_offsets, mesh.face_vertices), smooth,
                                             progress=progress, vertices=mesh.vertices)
+    if centres and cor is None:
+        from skinning.cor import centres_of_rotation
+
+        cor = centres_of_rotation(mesh.vertices, triangulate(mesh.face_offsets, mesh.face_vertices), w.joints,
+                                  w.weights)
     return Binding(mesh=mesh, bind_world=bind_world, mesh_from_skeleton=alignment.mesh_from_skeleton, weights=w,
                    summary=alignment.describe(), up=alignment.up, facing=alignment.facing, scale=alignment.scale,
-                   skeleton=rig, warnings=warnings)
+                   skeleton=rig, warnings=warnings, centres=cor)

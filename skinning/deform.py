@@ -12,6 +12,18 @@ Shapes: F frames, J joints, V vertices, K influences per vertex.
   rotation only. Transforms that carry scale or shear get the two-phase treatment: the
   symmetric factor S of ``A = R S`` (polar decomposition) is blended by LBS in the bind frame,
   then the rigid part ``[R | t]`` by DQBS.
+* **Signs** (``dq_signs``): ``"blender"`` flips per vertex, as above; ``"hierarchy"`` flips
+  each bone's dual quaternion into the hemisphere of its parent's, once per frame
+  (:func:`skinning.rotations.hemisphere_along_hierarchy`), and every vertex blends those signs
+  as they are, so neighbouring vertices never choose differently (no tear where influences
+  differ by more than 180 degrees). The chain's default is :data:`DEFAULT_DQ_SIGNS`.
+* **CoR** (centre-of-rotation skinning, Le & Hodgins 2016): per vertex, ``q`` = the normalised
+  weighted sum of the influences' rotation quaternions (signs as DQBS's), ``R = R(q)``;
+  ``(R~, t~)`` = the LBS blend of ``[R_j | t_j]``; ``t = R~ p* + t~ - R p*``; ``v' = R v + t``;
+  normals by ``R``. ``p*`` are the centres of :func:`skinning.cor.centres_of_rotation`; a
+  vertex without one (NaN: one influence) is skinned by the LBS blend, its bone's rigid
+  transform. Scaled transforms get DQBS's two-phase treatment: the scale factors blended by LBS
+  move the vertex and its centre, then CoR of the rigid parts.
 
 Two implementations: the compiled kernels in :mod:`skinning._kernels` (numba; float32; the
 default) and plain numpy (float64; ``backend="numpy"``), which is the reference the kernels are
@@ -33,7 +45,10 @@ from skinning.rotations import (
     dual_quat_apply_normals,
     dual_quat_apply_points,
     dual_quats_from_transforms,
+    hemisphere_along_hierarchy,
+    matrices_from_quats,
     polar_decompositions,
+    quats_from_matrices,
 )
 
 #: Output bytes per chunk of frames (positions of one method); the default chunk holds
@@ -44,7 +59,13 @@ CHUNK_BYTES = 64 * 2**20
 #: Relative deviation of a transform's 3x3 from a rotation above which it counts as scaled.
 SCALE_TOLERANCE = 1e-6
 
-METHODS = ("lbs", "dqbs")
+METHODS = ("lbs", "dqbs", "cor")
+#: How DQBS (and CoR's quaternion blend) choose the sign of each influence: per bone along the
+#: hierarchy, or per vertex against the running sum (Blender's "Preserve Volume").
+DQ_SIGNS = ("hierarchy", "blender")
+#: The chain's default (``skin --dq-signs``): fewer torn edges on the stress clip, and never
+#: more than LBS on the shared clips (see the README's measurements).
+DEFAULT_DQ_SIGNS = "hierarchy"
 
 
 def frames_per_chunk(n_vertices: int, chunk_bytes: int = CHUNK_BYTES) -> int:
@@ -77,7 +98,7 @@ def has_scale(transforms: np.ndarray, tolerance: float = SCALE_TOLERANCE) -> boo
 # ------------------------------------------------------------------------- numpy reference
 
 
-def _lbs_numpy(rest, normals, joints, weights, transforms):
+def _lbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
     # Blend the 3x4 matrices: F x V x 3 x 4.
     M = np.einsum("vk,fvkij->fvij", weights, transforms[:, joints, :3, :])
     points = np.einsum("fvij,vj->fvi", M[..., :3], rest) + M[..., 3]
@@ -91,31 +112,74 @@ def _lbs_numpy(rest, normals, joints, weights, transforms):
     return points, out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def _blend_dual_quats(dqs, joints, weights):
-    """F x V x 8 blend with the running-sum hemisphere rule."""
-    gathered = dqs[:, joints]                                    # F x V x K x 8
+def _blend_dual_quats(dqs, joints, weights, running_sum=True):
+    """F x V x C blend of (F, J, C) (dual) quaternions: with the running-sum hemisphere rule on
+    the first four components, or (``running_sum`` False) with the signs as they are."""
+    gathered = dqs[:, joints]                                    # F x V x K x C
     acc = weights[None, :, 0, None] * gathered[:, :, 0]
     for k in range(1, joints.shape[1]):
         q = gathered[:, :, k]
-        sign = np.where(np.einsum("fvi,fvi->fv", acc[..., :4], q[..., :4]) < 0, -1.0, 1.0)
+        sign = np.where(np.einsum("fvi,fvi->fv", acc[..., :4], q[..., :4]) < 0, -1.0, 1.0) if running_sum else 1.0
         acc = acc + (sign * weights[None, :, k])[..., None] * q
     return acc
 
 
-def _dqbs_numpy(rest, normals, joints, weights, transforms):
+def _signed(table, parents):
+    """(F, J, C) per-joint (dual) quaternions with the signs of the rule: ``parents`` None keeps
+    them (Blender's rule flips per vertex later), else along the hierarchy."""
+    return table if parents is None else hemisphere_along_hierarchy(table, parents)
+
+
+def _dqbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
     if has_scale(transforms):
         rigid, scale = _split_scale(transforms)
         rest, normals = _lbs_numpy(rest, normals, joints, weights, scale)
-        return _dqbs_numpy_rigid(rest, normals, joints, weights, rigid, per_frame=True)
-    return _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, per_frame=False)
+        return _dqbs_numpy_rigid(rest, normals, joints, weights, rigid, True, parents)
+    return _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, False, parents)
 
 
-def _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, per_frame):
-    blended = _blend_dual_quats(dual_quats_from_transforms(transforms), joints, weights)
+def _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, per_frame, parents):
+    blended = _blend_dual_quats(_signed(dual_quats_from_transforms(transforms), parents), joints, weights,
+                                running_sum=parents is None)
     points = dual_quat_apply_points(blended, rest if per_frame else rest[None])
     if normals is None:
         return points, None
     return points, dual_quat_apply_normals(blended, normals if per_frame else normals[None])
+
+
+def _cor_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
+    centres = _centres_or_rest(centres, rest)
+    if has_scale(transforms):
+        rigid, scale = _split_scale(transforms)
+        rest, normals = _lbs_numpy(rest, normals, joints, weights, scale)
+        centres, _ = _lbs_numpy(centres, None, joints, weights, scale)
+        return _cor_numpy_rigid(rest, normals, centres, joints, weights, rigid, parents)
+    return _cor_numpy_rigid(rest[None], None if normals is None else normals[None], centres[None], joints, weights,
+                            transforms, parents)
+
+
+def _cor_numpy_rigid(rest, normals, centres, joints, weights, transforms, parents):
+    """rest, normals, centres: (F or 1, V, 3)."""
+    M = np.einsum("vk,fvkij->fvij", weights, transforms[:, joints, :3, :])        # F x V x 3 x 4
+    q = _blend_dual_quats(_signed(quats_from_matrices(transforms[..., :3, :3]), parents), joints, weights,
+                          running_sum=parents is None)                           # F x V x 4
+    R = matrices_from_quats(q)                                                   # F x V x 3 x 3
+    points = (np.einsum("fvij,fvj->fvi", R, rest - centres) + np.einsum("fvij,fvj->fvi", M[..., :3], centres)
+              + M[..., 3])
+    if normals is None:
+        return points, None
+    return points, np.einsum("fvij,fvj->fvi", R, np.broadcast_to(normals, points.shape))
+
+
+def _centres_or_rest(centres, rest):
+    """(V, 3) centres with a vertex's own rest position where it has none (NaN): the blend of
+    its bones then moves it, i.e. its bone's rigid transform for one influence."""
+    if centres is None:
+        raise MocapskinError("cor skinning needs the centres of rotation (skinning.cor.centres_of_rotation)")
+    centres = np.asarray(centres, dtype=np.float64)
+    if centres.shape != rest.shape:
+        raise MocapskinError(f"centres of rotation {centres.shape} do not match the {rest.shape} rest positions")
+    return np.where(np.isnan(centres).any(axis=1, keepdims=True), rest, centres)
 
 
 def _split_scale(transforms):
@@ -132,20 +196,22 @@ def _split_scale(transforms):
 # ------------------------------------------------------------------------- compiled kernels
 
 
-def _run_kernel(points_kernel, normals_kernel, table, rest, normals, joints, weights, out, out_n):
+def _run_kernel(points_kernel, normals_kernel, table, rest, normals, joints, weights, out, out_n, **flags):
     """Call a compiled kernel pair on prepared inputs: (points, normals or None)."""
     F, V = table.shape[2], rest.shape[0]
     args = _kernel_inputs(rest, joints, weights)
+    extra = tuple(flags.values())
     out = _buffer(out, F, V)
     if normals is None:
-        points_kernel(*args, table, out)
+        points_kernel(*args, table, out, *extra)
         return out, None
     out_n = _buffer(out_n, F, V)
-    normals_kernel(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2], table, out, out_n)
+    normals_kernel(args[0], np.ascontiguousarray(normals, dtype=np.float32), args[1], args[2], table, out, out_n,
+                   *extra)
     return out, out_n
 
 
-def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
+def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
     from skinning import _kernels
 
     mats = _frames_last(transforms[..., :3, :].reshape(transforms.shape[0], -1, 12))
@@ -153,7 +219,7 @@ def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None)
                        out, out_n)
 
 
-def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None):
+def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
     from skinning import _kernels
 
     if has_scale(transforms):
@@ -164,13 +230,45 @@ def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None
         for f in range(transforms.shape[0]):
             p, n = _lbs_numba(rest, normals, joints, weights, scale[f:f + 1])
             p, n = _dqbs_numba(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
-                               rigid[f:f + 1])
+                               rigid[f:f + 1], parents=parents)
             points.append(p)
             out_n.append(n)
         return np.concatenate(points), None if normals is None else np.concatenate(out_n)
-    dqs = _frames_last(dual_quats_from_transforms(transforms))
+    dqs = _frames_last(_signed(dual_quats_from_transforms(transforms), parents))
     return _run_kernel(_kernels.dqbs_points, _kernels.dqbs_points_normals, dqs, rest, normals, joints, weights,
-                       out, out_n)
+                       out, out_n, running_sum=parents is None)
+
+
+def _cor_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+    from skinning import _kernels
+
+    centres = _centres_or_rest(centres, rest)
+    if has_scale(transforms):
+        # Two-phase, frame by frame as DQBS's: the scale factors move the vertex and its centre.
+        rigid, scale = _split_scale(transforms)
+        points, out_n = [], []
+        for f in range(transforms.shape[0]):
+            p, n = _lbs_numba(rest, normals, joints, weights, scale[f:f + 1])
+            c, _ = _lbs_numba(centres, None, joints, weights, scale[f:f + 1])
+            p, n = _cor_numba(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
+                              rigid[f:f + 1], parents=parents, centres=c[0].astype(np.float64))
+            points.append(p)
+            out_n.append(n)
+        return np.concatenate(points), None if normals is None else np.concatenate(out_n)
+    table = np.concatenate([transforms[..., :3, :].reshape(transforms.shape[0], -1, 12),
+                            _signed(quats_from_matrices(transforms[..., :3, :3]), parents)], axis=-1)
+    F, V = transforms.shape[0], rest.shape[0]
+    table, centres = _frames_last(table), np.ascontiguousarray(centres, dtype=np.float32)
+    rest32, joints32, weights32 = _kernel_inputs(rest, joints, weights)
+    running_sum = parents is None
+    out = _buffer(out, F, V)
+    if normals is None:
+        _kernels.cor_points(rest32, centres, joints32, weights32, table, out, running_sum)
+        return out, None
+    out_n = _buffer(out_n, F, V)
+    _kernels.cor_points_normals(rest32, centres, np.ascontiguousarray(normals, dtype=np.float32), joints32, weights32,
+                                table, out, out_n, running_sum)
+    return out, out_n
 
 
 def _buffer(out, F, V):
@@ -197,6 +295,8 @@ _IMPLEMENTATIONS = {
     ("dqbs", "numpy"): _dqbs_numpy,
     ("lbs", "numba"): _lbs_numba,
     ("dqbs", "numba"): _dqbs_numba,
+    ("cor", "numpy"): _cor_numpy,
+    ("cor", "numba"): _cor_numba,
 }
 
 
@@ -210,13 +310,14 @@ def available_backend() -> str:
 
 
 def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray, transforms: np.ndarray,
-         normals: np.ndarray | None = None, backend: str = "auto", out: tuple | None = None) -> tuple:
+         normals: np.ndarray | None = None, backend: str = "auto", out: tuple | None = None, *,
+         dq_signs: str = "blender", parents: np.ndarray | None = None, centres: np.ndarray | None = None) -> tuple:
     """Skin a mesh for a batch of frames.
 
     Parameters
     ----------
     method : str
-        ``"lbs"`` or ``"dqbs"``.
+        ``"lbs"``, ``"dqbs"`` or ``"cor"``.
     rest : (V, 3) float
         Rest (bind-pose) positions.
     joints : (V, K) int
@@ -232,6 +333,15 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     out : (points, normals) of (F, V, 3) float32 buffers, optional
         Written in place by the compiled backend (``normals`` may be None); saves the page
         faults of a fresh allocation per chunk, which cost as much as the skinning itself.
+    dq_signs : str
+        Sign rule of dqbs and cor (:data:`DQ_SIGNS`): ``"blender"`` (per vertex, the running
+        sum; the default here, as it needs no skeleton) or ``"hierarchy"`` (per bone, needs
+        ``parents``; the chain's default, :data:`DEFAULT_DQ_SIGNS`).
+    parents : (J,) int, optional
+        Parent of each joint (-1 for the root), parents before children.
+    centres : (V, 3) float, optional
+        Centres of rotation for ``"cor"`` (:func:`skinning.cor.centres_of_rotation`; NaN rows:
+        none).
 
     Returns
     -------
@@ -240,24 +350,30 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     """
     if method not in METHODS:
         raise MocapskinError(f"unknown skinning method {method!r} (expected one of {', '.join(METHODS)})")
+    if dq_signs not in DQ_SIGNS:
+        raise MocapskinError(f"unknown sign rule {dq_signs!r} (expected one of {', '.join(DQ_SIGNS)})")
+    if dq_signs == "hierarchy" and parents is None:
+        raise MocapskinError("dq_signs 'hierarchy' needs the skeleton's parents")
     backend = available_backend() if backend == "auto" else backend
     transforms = np.asarray(transforms, dtype=np.float64)
     rest = np.asarray(rest, dtype=np.float64)
     args = (rest, None if normals is None else np.asarray(normals, dtype=np.float64),
             np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
+    options = {"parents": None if dq_signs == "blender" else np.asarray(parents), "centres": centres}
     if backend == "numba" and out is not None and not has_scale(transforms):
-        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, out=out[0], out_n=out[1])
+        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, out=out[0], out_n=out[1], **options)
     else:
-        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args)
+        points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, **options)
     return (points.astype(np.float32, copy=False),
             None if out_normals is None else out_normals.astype(np.float32, copy=False))
 
 
 def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
                 transform_chunks: Iterable[np.ndarray], normals: np.ndarray | None = None,
-                backend: str = "auto") -> Iterator[dict]:
+                backend: str = "auto", **options) -> Iterator[dict]:
     """Skin chunk after chunk: for each (F_c, J, 4, 4) chunk of skinning transforms, yield
-    ``{method: (points (F_c, V, 3) float32, normals or None)}``.
+    ``{method: (points (F_c, V, 3) float32, normals or None)}``. ``options``: :func:`skin`'s
+    ``dq_signs``, ``parents``, ``centres``.
 
     Memory holds two chunks per method: the arrays yielded are views of two buffers used in
     turn, so a chunk stays valid while the next one is computed (see :func:`skinning.threads.prefetch`) and is
@@ -275,5 +391,5 @@ def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, we
                 held = (np.empty((F, V, 3), np.float32), None if normals is None else np.empty((F, V, 3), np.float32))
                 buffers[(m, n % 2)] = held
             views = (held[0][:F], None if held[1] is None else held[1][:F])
-            result[m] = skin(m, rest, joints, weights, chunk, normals=normals, backend=backend, out=views)
+            result[m] = skin(m, rest, joints, weights, chunk, normals=normals, backend=backend, out=views, **options)
         yield result

@@ -236,6 +236,38 @@ def dual_quat_apply_normals(dq: np.ndarray, n: np.ndarray) -> np.ndarray:
     return quat_rotate(dq[..., :4], n)
 
 
+def hemisphere_along_hierarchy(q: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """Flip each joint's quaternion (or dual quaternion) into the hemisphere of its parent's,
+    from the root down, so that every bone's sign is chosen once per frame and all vertices
+    blend the same signs.
+
+    Parameters
+    ----------
+    q : (..., J, C) float
+        Per joint, C >= 4 components whose first four are the (real) quaternion (w, x, y, z):
+        quaternions (C = 4) or dual quaternions (C = 8).
+    parents : (J,) int
+        Parent index per joint, -1 for a root; a parent must come before its children.
+
+    Returns
+    -------
+    (..., J, C) float64: q with some joints negated (the same transforms).
+    """
+    out = np.array(q, dtype=np.float64, copy=True)
+    parents = np.asarray(parents, dtype=np.int64)
+    if parents.shape != (out.shape[-2],):
+        raise MocapskinError(f"{len(parents)} parents for {out.shape[-2]} joints")
+    for j, p in enumerate(parents):
+        if p < 0:
+            continue
+        if p >= j:
+            raise MocapskinError(f"joint {j}'s parent {p} does not come before it (parents must be in "
+                                 "topological order)")
+        dot = np.einsum("...i,...i->...", out[..., j, :4], out[..., p, :4])
+        out[..., j, :] *= np.where(dot < 0, -1.0, 1.0)[..., None]
+    return out
+
+
 # ------------------------------------------------------------------------ general matrices
 
 

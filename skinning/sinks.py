@@ -85,6 +85,8 @@ class Job:
         Frames per second of the capture.
     normals : bool
         ``skin --normals``: every sink that can write normals does.
+    dq_signs : str
+        ``skin --dq-signs``: the sign rule of dqbs and cor (:data:`skinning.deform.DQ_SIGNS`).
     """
 
     stem: str
@@ -92,6 +94,7 @@ class Job:
     frame_numbers: np.ndarray
     fps: float
     normals: bool = False
+    dq_signs: str = "hierarchy"
 
 
 @dataclass(frozen=True)
@@ -238,7 +241,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         normal_sets = _normal_sets(sinks, binding)
         if any(s.needs_prepass for s in sinks):
             for chunk in prefetch(stream.frames(context.skeleton, context.motion, binding, methods,
-                                                chunk_frames=chunk_frames)):
+                                                chunk_frames=chunk_frames, dq_signs=job.dq_signs)):
                 check_cancelled()
                 for sink in sinks:
                     if sink.needs_prepass:
@@ -254,7 +257,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
             with ThreadPoolExecutor(max_workers=max(1, sum(s.concurrent for s in sinks)),
                                     thread_name_prefix="sink") as pool:
                 for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
-                                                    chunk_frames)):
+                                                    chunk_frames, dq_signs=job.dq_signs)):
                     check_cancelled()
                     _write_all(sinks, chunk, pool, timed)
                     progress(len(chunk.frame_numbers))

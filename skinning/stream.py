@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from skinning import geometry
-from skinning.deform import frames_per_chunk, skin_stream, skinning_transforms
+from skinning.deform import DEFAULT_DQ_SIGNS, frames_per_chunk, skin_stream, skinning_transforms
 from skinning.kinematics import forward_kinematics
 from skinning.types import Binding, Motion, Skeleton
 
@@ -41,14 +41,17 @@ class Chunk:
 
 
 def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, methods: tuple = (),
-           normals: dict | None = None, chunk_frames: int | None = None, backend: str = "auto") -> Iterator[Chunk]:
+           normals: dict | None = None, chunk_frames: int | None = None, backend: str = "auto",
+           dq_signs: str = DEFAULT_DQ_SIGNS) -> Iterator[Chunk]:
     """Yield :class:`Chunk` after chunk over the whole motion.
 
     ``normals``: a dict naming the normal sets to skin, each either True (per-vertex normals,
     :func:`vertex_normals`) or a pair ``(vertex_index (N,) int, rest_normals (N, 3))`` of
     normals each skinned with the influences of its vertex (an OBJ's ``vn`` list; index -1 for
     a normal no corner uses). With a binding, the frames are played on its skeleton
-    (:meth:`Binding.rig`: lengths fitted to the mesh).
+    (:meth:`Binding.rig`: lengths fitted to the mesh). ``dq_signs``: the sign rule of dqbs and
+    cor (:data:`skinning.deform.DQ_SIGNS`). ``cor`` uses the binding's centres of rotation
+    (:func:`centres`).
     """
     if binding is not None:
         skeleton = binding.rig(skeleton)
@@ -70,6 +73,8 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
             yield Chunk(motion.frame_numbers[sl], world)
         return
     mesh, w = binding.mesh, binding.weights
+    cor = centres(binding) if "cor" in methods else None
+    options = {"dq_signs": dq_signs, "parents": np.asarray(skeleton.parents)}
     pending, queues = [], {name: [] for name in (normals or {})}
 
     def transform_chunks():
@@ -91,16 +96,29 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
             queues.pop(name)
             continue
         index, rest = np.maximum(np.asarray(spec[0], dtype=np.int64), 0), spec[1]
+        # a file normal turns with its vertex: a centre's R is the rotation of its vertex's blend
         streams[name] = skin_stream(methods, mesh.vertices[index], w.joints[index], w.weights[index], queued(name),
-                                    normals=np.asarray(rest, dtype=np.float64), backend=backend)
+                                    normals=np.asarray(rest, dtype=np.float64), backend=backend, **options,
+                                    centres=None if cor is None else cor[index])
     rest_normals = None if main_normals is None else vertex_normals(mesh)
     for skinned in skin_stream(methods, mesh.vertices, w.joints, w.weights, transform_chunks(), normals=rest_normals,
-                               backend=backend):
+                               backend=backend, centres=cor, **options):
         sl, world = pending.pop(0)
         turned = {name: {m: arr[1] for m, arr in next(s).items()} for name, s in streams.items()}
         if main_normals is not None:
             turned[main_normals] = {m: skinned[m][1] for m in methods}
         yield Chunk(motion.frame_numbers[sl], world, {m: skinned[m][0] for m in methods}, turned)
+
+
+def centres(binding: Binding) -> np.ndarray:
+    """(V, 3) centres of rotation of a binding (NaN: none): its own (computed by ``bind`` or read
+    from a weight file), else computed here from its mesh and weights."""
+    if binding.centres is not None:
+        return binding.centres
+    from skinning.cor import centres_of_rotation
+
+    triangles = geometry.triangulate(binding.mesh.face_offsets, binding.mesh.face_vertices)
+    return centres_of_rotation(binding.mesh.vertices, triangles, binding.weights.joints, binding.weights.weights)
 
 
 def vertex_normals(mesh) -> np.ndarray:

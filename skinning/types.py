@@ -282,6 +282,10 @@ class Binding:
         to the mesh (the joint angles of the motion are played on it); None: the parsed one.
     warnings : tuple of str
         What a user should know about this binding (the CLI prints them).
+    centres : (V, 3) float64 or None
+        Centres of rotation for CoR skinning (:func:`skinning.cor.centres_of_rotation`, NaN rows
+        for vertices without one), made with these weights; None: not computed (the stream
+        computes them when ``cor`` is asked for).
     """
 
     mesh: Mesh
@@ -294,6 +298,7 @@ class Binding:
     scale: float = 1.0
     skeleton: Skeleton | None = None
     warnings: tuple = ()
+    centres: np.ndarray | None = None
 
     def rig(self, parsed: Skeleton) -> Skeleton:
         """The skeleton whose bones drive this binding: its own, else ``parsed``."""

@@ -9,6 +9,9 @@ key                    shape, dtype      meaning
 ``influence_joints``   (V, K) int        joint index per vertex and influence
 ``influence_weights``  (V, K) float      weight per vertex and influence
 ``bone_metres``        (J,) float        optional: bone lengths (metres) the weights were made for
+``cor_centres``        (V, 3) float      optional: centres of rotation for CoR skinning made
+                                         with these weights (NaN rows: none); other readers
+                                         ignore the extra array
 =====================  ================  ====================================================
 
 Reading checks each array's shape and dtype in its ``.npy`` header against the mesh and the
@@ -32,7 +35,7 @@ from skinning.weights import dense_weights, truncate
 
 #: The arrays a weight file must hold, and the optional one.
 REQUIRED = ("joint_names", "influence_joints", "influence_weights")
-OPTIONAL = ("bone_metres",)
+OPTIONAL = ("bone_metres", "cor_centres")
 #: Most influences per vertex a file may hold (other tools write 4 or 8; the binding keeps at most
 #: :data:`skinning.weights.INFLUENCE_LIMIT`).
 MAX_FILE_INFLUENCES = 64
@@ -43,14 +46,17 @@ _READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, Not
                 zlib.error, struct.error, SyntaxError, RecursionError)
 
 
-def save_weights(path: str | os.PathLike, weights: SkinWeights) -> None:
+def save_weights(path: str | os.PathLike, weights: SkinWeights, centres: np.ndarray | None = None) -> None:
     """npz with ``joint_names`` (J,) str, ``influence_joints`` (V, K) int64, ``influence_weights``
     (V, K) float64 and, when known, ``bone_metres`` (J,) float64 (the bone lengths in metres of
-    the skeleton the weights were made for, see :func:`load_weights`); written atomically."""
+    the skeleton the weights were made for, see :func:`load_weights`) and ``cor_centres`` (V, 3)
+    float64 (``centres``, see :func:`load_centres`); written atomically."""
     arrays = dict(joint_names=np.asarray(weights.joint_names, dtype=str),
                   influence_joints=weights.joints.astype(np.int64), influence_weights=weights.weights)
     if weights.bone_metres is not None:
         arrays["bone_metres"] = np.asarray(weights.bone_metres, dtype=np.float64)
+    if centres is not None:
+        arrays["cor_centres"] = np.asarray(centres, dtype=np.float64)
     with atomic_open(path, "wb") as handle:
         np.savez(handle, **arrays)
 
@@ -101,6 +107,11 @@ def _check_headers(path: str, headers: dict, n_vertices: int, n_joints: int) -> 
         raise MocapskinError(f"{path}: weights for {joints[0][0]} vertices, the mesh has {n_vertices}")
     if not 1 <= joints[0][1] <= MAX_FILE_INFLUENCES:
         raise MocapskinError(f"{path}: {joints[0][1]} influences per vertex, expected 1..{MAX_FILE_INFLUENCES}")
+    if "cor_centres" in headers:
+        shape, dtype = headers["cor_centres"]
+        if shape != (n_vertices, 3) or dtype.kind != "f":
+            raise MocapskinError(f"{path}: cor_centres must be ({n_vertices}, 3) numbers, one centre per vertex, "
+                                 f"got shape {shape} dtype {dtype.str}")
     if "bone_metres" in headers:
         shape, dtype = headers["bone_metres"]
         if shape != (count,) or dtype.kind not in "iuf":
@@ -188,6 +199,20 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
     if not well_formed:          # another tool's file: sort, renormalise (rows scaled to 1 first: no overflow)
         joints, w = truncate(dense_weights(SkinWeights(joints, w / largest, tuple(joint_names))), joints.shape[1])
     return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names), bone_metres=saved)
+
+
+def load_centres(path: str | os.PathLike, n_vertices: int, n_joints: int) -> np.ndarray | None:
+    """The ``cor_centres`` (V, 3) float64 of a weight file (NaN rows: no centre), or None when it
+    has none; the file is checked as :func:`read_weight_arrays` does, and infinite centres are
+    refused (MocapskinError naming the file)."""
+    path = os.fspath(path)
+    centres = read_weight_arrays(path, n_vertices, n_joints).get("cor_centres")
+    if centres is None:
+        return None
+    centres = np.asarray(centres, dtype=np.float64)
+    if np.isinf(centres).any():
+        raise MocapskinError(f"{path}: cor_centres must be finite (NaN for a vertex without a centre)")
+    return centres
 
 
 def _check_lengths(path: str, names: tuple, saved: np.ndarray, current: np.ndarray, refitted: tuple) -> None:

@@ -82,8 +82,9 @@ class Renderer:
     gl : str
         ``"osmesa"`` (software, no GPU) or ``"egl"``: PYOPENGL_PLATFORM.
     diff : bool
-        Add a panel colouring each vertex by its distance between the first two panels'
-        positions (drawn at the first's), with a colour bar in millimetres.
+        Add a panel per other panel colouring each vertex by its distance from the reference
+        panel's positions (``diff_reference``; drawn at the reference's), with a colour bar in
+        millimetres; two panels give one diff panel, the second's distance from the first.
     skeleton_overlay : bool
         Draw the joints given to :meth:`render_frame` over every panel.
     up, facing : str, int
@@ -103,6 +104,8 @@ class Renderer:
     update : str
         ``"in-place"`` (overwrite vertex buffers), ``"mesh"`` (new mesh nodes each frame) or
         ``"scene"`` (a new scene each frame): the same pixels, for comparing speed.
+    diff_reference : int
+        The panel the diff panels measure from (default the first).
     """
 
     def __init__(self, faces, n_vertices: int, panels, size=(640, 480), view: str = "front",
@@ -110,7 +113,7 @@ class Renderer:
                  skeleton_overlay: bool = False, *, up: str = "y", facing: int = 1, unit_to_mm: float = 1000.0,
                  diff_max_mm: float | None = None, colormap: str = "viridis", ground: bool = True,
                  ground_height: float | None = None, follow_seconds: float = 0.3, zoom_seconds: float = 1.0,
-                 close_up: float = 0.3, update: str = "in-place"):
+                 close_up: float = 0.3, update: str = "in-place", diff_reference: int = 0):
         faces = np.asarray(faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0 or not np.issubdtype(faces.dtype, np.integer):
             raise MocapskinError(f"faces must be a non-empty (T, 3) integer array, got {faces.shape} {faces.dtype}")
@@ -123,6 +126,11 @@ class Renderer:
             raise MocapskinError("nothing to render: no panels")
         if diff and len(self.panels) < 2:
             raise MocapskinError("the diff panel needs two panels to compare")
+        if not 0 <= int(diff_reference) < len(self.panels):
+            raise MocapskinError(f"diff reference {diff_reference} is not one of the {len(self.panels)} panels")
+        self.diff_reference = int(diff_reference)
+        #: The panels compared with the reference, one diff panel each (in panel order).
+        self._compared = [k for k in range(len(self.panels)) if k != self.diff_reference] if diff else []
         if camera not in CAMERAS:
             raise MocapskinError(f"unknown camera {camera!r} (expected {' or '.join(CAMERAS)})")
         if update not in UPDATES:
@@ -169,7 +177,7 @@ class Renderer:
         self._material = self._pr.MetallicRoughnessMaterial(baseColorFactor=(1.0, 1.0, 1.0, 1.0))
         # One mesh per panel (and the diff panel), then the ground once its size is known; each
         # as [x y z | r g b a] per vertex, the layout pyrender gives positions with colours.
-        self._n_panels = len(self.panels) + self.diff
+        self._n_panels = len(self.panels) + len(self._compared)
         self._data = [np.ones((self.n_vertices, 7), dtype=np.float32) for _ in range(self._n_panels)]
         self._triangles = [self.faces] * self._n_panels
         self._ground = None             # (positions (G, 3), checker colours (G, 3)) about the origin
@@ -391,12 +399,15 @@ class Renderer:
             self._data[k][:, 3:6] = shade(normals[k], SKIN_COLOR, self.rotation)
         top_mm = None
         if self.diff:
-            distances_mm = np.linalg.norm(positions[1] - positions[0], axis=1) * self.unit_to_mm
-            top_mm = self._diff_top(distances_mm)
-            index = np.clip(distances_mm * ((len(self._lut) - 1) / top_mm), 0, len(self._lut) - 1).astype(np.int64)
-            data = self._data[len(self.panels)]
-            data[:, :3] = positions[0]
-            data[:, 3:6] = shade(normals[0], self._lut[index], self.rotation)
+            ref = self.diff_reference
+            distances_mm = [np.linalg.norm(positions[k] - positions[ref], axis=1) * self.unit_to_mm
+                            for k in self._compared]
+            top_mm = self._diff_top(np.concatenate(distances_mm))
+            for d, distance in enumerate(distances_mm):
+                index = np.clip(distance * ((len(self._lut) - 1) / top_mm), 0, len(self._lut) - 1).astype(np.int64)
+                data = self._data[len(self.panels) + d]
+                data[:, :3] = positions[ref]
+                data[:, 3:6] = shade(normals[ref], self._lut[index], self.rotation)
         if self._ground is not None:
             self._place_ground(self._camera.centre)
         if self.update == "scene":
@@ -432,8 +443,7 @@ class Renderer:
             self._font = _font(max(10, round(self.height / 34)))
         font, W, H = self._font, self.width, self.height
         labels = list(self.panels)
-        if self.diff:
-            labels.append(f"|{self.panels[1]} - {self.panels[0]}|")
+        labels += [f"|{self.panels[k]} - {self.panels[self.diff_reference]}|" for k in self._compared]
         pad = max(3, H // 120)
         corner = f"frame {int(frame_number)}   {float(time_s):.3f} s"
         for k, label in enumerate(labels):
@@ -443,7 +453,7 @@ class Renderer:
                 self._draw_skeleton(draw, camera_pose, joints, parents)
             _label(draw, (pad, pad), label, font, pad)
             _label(draw, (pad, H - 3 * pad - _text_bottom(draw, corner, font)), corner, font, pad)
-            if k == len(self.panels):
+            if k >= len(self.panels):
                 self._colour_bar(picture, draw, top_mm, font, pad)
             image[:, k * W:(k + 1) * W] = np.asarray(picture)
         return image

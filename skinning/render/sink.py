@@ -40,6 +40,8 @@ VIDEO_EXTENSIONS = (".mp4", ".gif")
 OTHER_EXTENSIONS = (".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".apng", ".png",
                     ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff")
 PNG_PATTERN = "frame_{frame:05d}.png"
+#: A panel's label per method where it is not the method's name in capitals.
+PANEL_LABELS = {"cor": "CoR"}
 
 
 class RenderSink(Sink):
@@ -61,7 +63,8 @@ class RenderSink(Sink):
     focus : str, optional
         A joint to centre on, close up (``lradius`` for the elbow, ``lwrist`` for the forearm).
     diff : bool
-        Add a panel colouring each vertex by the distance between the first two methods.
+        Add a panel per method other than ``diff_ref``, colouring each vertex by its distance
+        from ``diff_ref``'s positions (two methods: one panel, the second against the first).
     skeleton : bool
         Draw the bones over every panel.
     every : int
@@ -75,19 +78,23 @@ class RenderSink(Sink):
         output is an error.
     diff_max : float, optional
         The colour bar's top in mm; None: from the prepass (one scale for the whole render).
+    diff_ref : str, optional
+        The method the diff panels measure from; None: the first method of ``skin``.
     """
 
     needs_skin = True
 
     def __init__(self, path, size=(640, 480), view: str = "front", camera: str = "follow", focus: str | None = None,
                  diff: bool = False, skeleton: bool = False, every: int = 1, fps: float | None = None,
-                 gl: str = "osmesa", resume: bool = False, force: bool = False, diff_max: float | None = None):
+                 gl: str = "osmesa", resume: bool = False, force: bool = False, diff_max: float | None = None,
+                 diff_ref: str | None = None):
         super().__init__()
         self.path = os.fspath(path)
         self.size = tuple(size)
         self.view, self.camera, self.focus = view, camera, focus
         self.diff, self.skeleton, self.every, self.fps = bool(diff), bool(skeleton), every, fps
         self.gl, self.resume, self.force, self.diff_max = gl, bool(resume), bool(force), diff_max
+        self.diff_ref = diff_ref
         self.label = f"render {self.path}"
         self.video = os.path.splitext(self.path)[1].lower() in VIDEO_EXTENSIONS
         self.needs_prepass = camera == "fixed" or (self.diff and diff_max is None)
@@ -133,9 +140,7 @@ class RenderSink(Sink):
     def plan(self, job) -> list:
         from skinning.exchange.sequence import FrameFiles, check_existing
 
-        if self.diff and len(job.methods) < 2:
-            raise MocapskinError("render --diff compares two methods: use 'skin' (lbs and dqbs) or "
-                                 "'skin --method lbs --method dqbs'")
+        self._check_diff(job.methods)
         numbers = np.asarray(job.frame_numbers)
         rendered = numbers[::self.every]
         if not len(rendered):
@@ -147,6 +152,18 @@ class RenderSink(Sink):
         self.files = FrameFiles(self.path, "png", "frame", ("render",), rendered, PNG_PATTERN,
                                 resume=self.resume, force=self.force)
         return list(self.files.names.values())
+
+    def _check_diff(self, methods) -> int:
+        """The index of the diff panels' reference method among ``methods``."""
+        if self.diff_ref is not None and self.diff_ref not in methods:
+            raise MocapskinError(f"render --diff-ref {self.diff_ref}: not a method of 'skin' ({', '.join(methods)}); "
+                                 f"add 'skin --method {self.diff_ref}'")
+        if self.diff_ref is not None and not self.diff:
+            raise MocapskinError("render --diff-ref names the reference of the diff panels: add --diff")
+        if self.diff and len(methods) < 2:
+            raise MocapskinError("render --diff compares two methods: use 'skin' (lbs and dqbs) or "
+                                 "'skin --method lbs --method dqbs'")
+        return 0 if self.diff_ref is None else list(methods).index(self.diff_ref)
 
     def _playback_fps(self, job, rendered) -> float:
         if self.fps is not None:
@@ -181,9 +198,7 @@ class RenderSink(Sink):
         methods = tuple(context.methods)
         if binding is None or not methods:
             raise MocapskinError(f"'{self.label}' needs skinned frames: put 'bind MESH skin' before it")
-        if self.diff and len(methods) < 2:
-            raise MocapskinError("render --diff compares two methods: use 'skin' (lbs and dqbs) or "
-                                 "'skin --method lbs --method dqbs'")
+        self._reference = self._check_diff(methods)
         self._focus = None
         if self.focus is not None:
             if self.focus not in skeleton.names:
@@ -237,10 +252,10 @@ class RenderSink(Sink):
         self._stack = stack
         try:
             self.renderer = stack.enter_context(Renderer(
-                triangulate(mesh.face_offsets, mesh.face_vertices), mesh.n_vertices, [m.upper() for m in methods],
+                triangulate(mesh.face_offsets, mesh.face_vertices), mesh.n_vertices, [PANEL_LABELS.get(m, m.upper()) for m in methods],
                 size=self.size, view=self.view, camera=self.camera, gl=self.gl, diff=self.diff,
                 skeleton_overlay=self.skeleton, up=binding.up, facing=binding.facing, unit_to_mm=self._unit_to_mm,
-                diff_max_mm=self.diff_max))
+                diff_max_mm=self.diff_max, diff_reference=self._reference))
             self.writer = None
             if self.video:
                 fps = self._playback_fps(job, numbers[rendered])
@@ -276,9 +291,11 @@ class RenderSink(Sink):
                 self._low = np.minimum(self._low, track.min(axis=0))
                 self._high = np.maximum(self._high, track.max(axis=0))
             if self.diff and self.diff_max is None:
-                for r in rows:
-                    d = np.linalg.norm(points[1][r] - points[0][r], axis=1).max(initial=0.0)
-                    self._largest_mm = max(self._largest_mm, float(d) * self._unit_to_mm)
+                ref = points[self._reference]
+                for other in (p for k, p in enumerate(points) if k != self._reference):
+                    for r in rows:
+                        d = np.linalg.norm(other[r] - ref[r], axis=1).max(initial=0.0)
+                        self._largest_mm = max(self._largest_mm, float(d) * self._unit_to_mm)
         if self._seen >= len(self._numbers):
             self._settle()
 
