@@ -2,10 +2,13 @@
 
     python bench/bench_skin.py
 
-Reports vertex-frames per second for LBS and DQBS through the compiled kernels, streamed in
-chunks with reused output buffers (the steady state of a long clip), and a cold call that also
-allocates its output; and the plain numpy gather-and-einsum baseline in the same run.
-Targets: DQBS >= 80 M/s, LBS >= 100 M/s, DQBS cost <= 1.5x LBS.
+Reports vertex-frames per second for LBS, DQBS (Blender's per-vertex signs, and per-bone
+signs along a chain) and CoR through the compiled kernels, streamed in chunks with reused
+output buffers (the steady state of a long clip), and a cold call that also allocates its
+output; the plain numpy gather-and-einsum baseline in the same run; and the time of CoR's
+centres of rotation for the sample body subdivided to 50,000 vertices (issue 16).
+Targets: DQBS >= 80 M/s, LBS >= 100 M/s, DQBS cost <= 1.5x LBS; CoR >= 0.7x LBS's rate,
+centres of a 50,000-vertex mesh <= 10 s.
 """
 
 from __future__ import annotations
@@ -22,6 +25,11 @@ from skinning.deform import frames_per_chunk, skin, skin_stream  # noqa: E402
 from skinning.rotations import matrices_from_quats  # noqa: E402
 
 V, J, K, F = 50_000, 31, 4, 200
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: (label, method, options of skin)
+VARIANTS = (("lbs", "lbs", {}), ("dqbs", "dqbs", {}),
+            ("dqbs-h", "dqbs", {"dq_signs": "hierarchy", "parents": np.arange(-1, J - 1)}),
+            ("cor", "cor", {}))
 
 
 def problem(seed=0):
@@ -39,6 +47,30 @@ def problem(seed=0):
     return rest, joints, w, T
 
 
+def centres_problem():
+    """The sample body subdivided to 50,000 vertices, its triangles and default weights (as
+    bench_bind.py makes them)."""
+    import trimesh
+
+    from skinning.align import aligned_bind_pose, estimate_alignment, fitted_skeleton
+    from skinning.asfamc import load_asf
+    from skinning.exchange.meshes import load_mesh
+    from skinning.geometry import triangulate
+    from skinning.kinematics import bone_ends
+    from skinning.weights import projection_weights, smooth_weights
+
+    skeleton = load_asf(os.path.join(ROOT, "samples", "sample.asf"))
+    body = load_mesh(os.path.join(ROOT, "samples", "body.obj"))
+    vertices, faces = trimesh.remesh.subdivide(body.vertices, triangulate(body.face_offsets, body.face_vertices))
+    vertices = vertices[:50_000] if len(vertices) > 50_000 else vertices
+    faces = faces[(faces < len(vertices)).all(axis=1)]
+    alignment = estimate_alignment(skeleton, vertices)
+    world = aligned_bind_pose(skeleton, alignment)
+    starts, ends = world[:, :3, 3], bone_ends(fitted_skeleton(skeleton, alignment), world)
+    weights = smooth_weights(projection_weights(vertices, starts, ends, skeleton.names), faces, 2)
+    return vertices, faces, weights
+
+
 def best(fn, repeats=3):
     times = []
     for _ in range(repeats):
@@ -51,34 +83,38 @@ def best(fn, repeats=3):
 def main(argv=None):
     from skinning._kernels import thread_count
 
+    from skinning.cor import centres_of_rotation
+
     rest, joints, w, T = problem()
+    centres = rest + np.random.default_rng(1).normal(scale=0.1, size=rest.shape)
     chunk = frames_per_chunk(V)
     print(f"skinning  {V} vertices, {J} joints, K={K}, {F} frames, chunks of {chunk} frames, "
           f"{thread_count()} threads")
     rates = {}
-    for method in ("lbs", "dqbs"):
-        skin(method, rest[:10], joints[:10], w[:10], T[:2])         # compile / load the cache
+    for label, method, options in VARIANTS:
+        options = dict(options, centres=centres) if method == "cor" else options
+        skin(method, rest[:10], joints[:10], w[:10], T[:2], **dict(options, centres=centres[:10]))  # compile
         chunks = [T[i:i + chunk] for i in range(0, F, chunk)]
-        stream = list(skin_stream([method], rest, joints, w, chunks))  # warm the buffers' pages
+        stream = list(skin_stream([method], rest, joints, w, chunks, **options))  # warm the buffers' pages
         del stream
 
-        def streamed(method=method, chunks=chunks):
-            for _ in skin_stream([method], rest, joints, w, chunks):
+        def streamed(method=method, chunks=chunks, options=options):
+            for _ in skin_stream([method], rest, joints, w, chunks, **options):
                 pass
 
         # Steady state: one buffer per method, reused chunk after chunk (pages already mapped).
         held = (np.empty((chunk, V, 3), np.float32), None)
         held[0].fill(0)
 
-        def steady(method=method, chunks=chunks, held=held):
+        def steady(method=method, chunks=chunks, held=held, options=options):
             for c in chunks:
-                skin(method, rest, joints, w, c, out=(held[0][: len(c)], None))
+                skin(method, rest, joints, w, c, out=(held[0][: len(c)], None), **options)
 
         t_steady = best(steady)
         t_stream = best(streamed)
-        t_cold = best(lambda method=method: skin(method, rest, joints, w, T), 2)
-        rates[method] = V * F / t_steady
-        print(f"  {method:5s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s   "
+        t_cold = best(lambda method=method, options=options: skin(method, rest, joints, w, T, **options), 2)
+        rates[label] = V * F / t_steady
+        print(f"  {label:6s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s   "
               f"stream (allocating per stream) {V * F / t_stream / 1e6:6.1f} M/s   "
               f"one cold call {V * F / t_cold / 1e6:6.1f} M/s")
     n_base = 10
@@ -92,6 +128,17 @@ def main(argv=None):
     print(f"  targets: LBS >= 100 M/s {'PASS' if rates['lbs'] >= 100e6 else 'FAIL'}; "
           f"DQBS >= 80 M/s {'PASS' if rates['dqbs'] >= 80e6 else 'FAIL'}; "
           f"DQBS <= 1.5x LBS {'PASS' if ratio <= 1.5 else 'FAIL'}")
+    cor = rates["cor"] / rates["lbs"]
+    print(f"  CoR rate / LBS rate: {cor:.2f}   target >= 0.7: {'PASS' if cor >= 0.7 else 'FAIL'}")
+    vertices, faces, weights = centres_problem()
+    centres_of_rotation(vertices[:100], faces[(faces < 100).all(axis=1)], weights.joints[:100],
+                        weights.weights[:100])                      # compile / load the cache
+    t = time.perf_counter()
+    found = centres_of_rotation(vertices, faces, weights.joints, weights.weights)
+    t_centres = time.perf_counter() - t
+    print(f"  CoR centres, {len(vertices)} vertices, {len(faces)} triangles: {t_centres:.2f} s "
+          f"({int(np.isfinite(found[:, 0]).sum())} centres)   target <= 10 s: {'PASS' if t_centres <= 10 else 'FAIL'}")
+    rates["centres_s"] = t_centres
     return rates
 
 

@@ -206,7 +206,8 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
 def _blend_cor(table, joints, weights, v, acc, running_sum):
     """acc[0:12, f]: the LBS blend of the 3x4 matrices; acc[12:16, f]: the weighted sum of the
     rotation quaternions, each flipped into the running sum's hemisphere when ``running_sum``
-    (not normalised: :func:`_cor_rotation` scales by the norm)."""
+    (not normalised: :func:`_cor_rotate` divides by the norm). Unused slots (weight 0) after the
+    first are skipped: real bindings use about 2 of 4."""
     K = joints.shape[1]
     F = table.shape[2]
     t = table[joints[v, 0]]
@@ -215,8 +216,10 @@ def _blend_cor(table, joints, weights, v, acc, running_sum):
         for f in range(F):
             acc[c, f] = w * t[c, f]
     for k in range(1, K):
-        t = table[joints[v, k]]
         w = weights[v, k]
+        if w == 0.0:                   # an unused slot
+            continue
+        t = table[joints[v, k]]
         for c in range(12):
             for f in range(F):
                 acc[c, f] += w * t[c, f]
@@ -233,13 +236,22 @@ def _blend_cor(table, joints, weights, v, acc, running_sum):
 
 
 @njit(inline="always", fastmath=True, error_model="numpy")
-def _cor_rotation(acc, f):
-    """The rotation matrix (row-major, 9 values) of the blended quaternion acc[12:16, f]."""
-    w, x, y, z = acc[12, f], acc[13, f], acc[14, f], acc[15, f]
-    s = np.float32(2.0) / (w * w + x * x + y * y + z * z)
-    return (1.0 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y),
-            s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x),
-            s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y))
+def _cor_rotate(acc, f, x, y, z):
+    """Rotate (x, y, z) by the blended quaternion acc[12:16, f], not normalised:
+    v + 2 / |q|^2 (w t + u x t), t = u x v, u = (qx, qy, qz) (one division, no matrix)."""
+    qw, qx, qy, qz = acc[12, f], acc[13, f], acc[14, f], acc[15, f]
+    s = np.float32(2.0) / (qw * qw + qx * qx + qy * qy + qz * qz)
+    tx = qy * z - qz * y
+    ty = qz * x - qx * z
+    tz = qx * y - qy * x
+    return (x + s * (qw * tx + qy * tz - qz * ty), y + s * (qw * ty + qz * tx - qx * tz),
+            z + s * (qw * tz + qx * ty - qy * tx))
+
+
+@njit(inline="always", fastmath=True, error_model="numpy")
+def _lbs_row(acc, r, f, x, y, z):
+    """Row r // 4 of the f-th blended 3x4 matrix applied to the point (x, y, z)."""
+    return acc[r, f] * x + acc[r + 1, f] * y + acc[r + 2, f] * z + acc[r + 3, f]
 
 
 @njit(**_OPTS)
@@ -258,11 +270,10 @@ def cor_points(rest, centres, joints, weights, table, out, running_sum):
             dx, dy, dz = rest[v, 0] - cx, rest[v, 1] - cy, rest[v, 2] - cz
             i = v - v0
             for f in range(F):
-                r0, r1, r2, r3, r4, r5, r6, r7, r8 = _cor_rotation(acc, f)
-                buf[f, i, 0] = r0 * dx + r1 * dy + r2 * dz + acc[0, f] * cx + acc[1, f] * cy + acc[2, f] * cz + acc[3, f]
-                buf[f, i, 1] = r3 * dx + r4 * dy + r5 * dz + acc[4, f] * cx + acc[5, f] * cy + acc[6, f] * cz + acc[7, f]
-                buf[f, i, 2] = (r6 * dx + r7 * dy + r8 * dz + acc[8, f] * cx + acc[9, f] * cy + acc[10, f] * cz
-                                + acc[11, f])
+                rx, ry, rz = _cor_rotate(acc, f, dx, dy, dz)
+                buf[f, i, 0] = rx + _lbs_row(acc, 0, f, cx, cy, cz)
+                buf[f, i, 1] = ry + _lbs_row(acc, 4, f, cx, cy, cz)
+                buf[f, i, 2] = rz + _lbs_row(acc, 8, f, cx, cy, cz)
         _store(out, buf, v0, v1)
 
 
@@ -283,14 +294,11 @@ def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out,
             nx, ny, nz = rest_normals[v, 0], rest_normals[v, 1], rest_normals[v, 2]
             i = v - v0
             for f in range(F):
-                r0, r1, r2, r3, r4, r5, r6, r7, r8 = _cor_rotation(acc, f)
-                buf[f, i, 0] = r0 * dx + r1 * dy + r2 * dz + acc[0, f] * cx + acc[1, f] * cy + acc[2, f] * cz + acc[3, f]
-                buf[f, i, 1] = r3 * dx + r4 * dy + r5 * dz + acc[4, f] * cx + acc[5, f] * cy + acc[6, f] * cz + acc[7, f]
-                buf[f, i, 2] = (r6 * dx + r7 * dy + r8 * dz + acc[8, f] * cx + acc[9, f] * cy + acc[10, f] * cz
-                                + acc[11, f])
-                nbuf[f, i, 0] = r0 * nx + r1 * ny + r2 * nz
-                nbuf[f, i, 1] = r3 * nx + r4 * ny + r5 * nz
-                nbuf[f, i, 2] = r6 * nx + r7 * ny + r8 * nz
+                rx, ry, rz = _cor_rotate(acc, f, dx, dy, dz)
+                buf[f, i, 0] = rx + _lbs_row(acc, 0, f, cx, cy, cz)
+                buf[f, i, 1] = ry + _lbs_row(acc, 4, f, cx, cy, cz)
+                buf[f, i, 2] = rz + _lbs_row(acc, 8, f, cx, cy, cz)
+                nbuf[f, i, 0], nbuf[f, i, 1], nbuf[f, i, 2] = _cor_rotate(acc, f, nx, ny, nz)
         _store(out, buf, v0, v1)
         _store(out_normals, nbuf, v0, v1)
 

@@ -252,7 +252,8 @@ class RenderSink(Sink):
         self._stack = stack
         try:
             self.renderer = stack.enter_context(Renderer(
-                triangulate(mesh.face_offsets, mesh.face_vertices), mesh.n_vertices, [PANEL_LABELS.get(m, m.upper()) for m in methods],
+                triangulate(mesh.face_offsets, mesh.face_vertices), mesh.n_vertices,
+                [PANEL_LABELS.get(m, m.upper()) for m in methods],
                 size=self.size, view=self.view, camera=self.camera, gl=self.gl, diff=self.diff,
                 skeleton_overlay=self.skeleton, up=binding.up, facing=binding.facing, unit_to_mm=self._unit_to_mm,
                 diff_max_mm=self.diff_max, diff_reference=self._reference))
