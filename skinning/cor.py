@@ -24,6 +24,9 @@ from skinning.errors import MocapskinError
 
 #: The similarity's width (Le & Hodgins' sigma).
 SIGMA = 0.1
+#: Largest argument of the exponential's polynomial, after scaling by 1/256; the exponent is at
+#: most max(w)^4 / sigma^2 (100 for sigma 0.1), a larger one takes libm's exp.
+EXP_REACH = 0.4
 
 
 def centres_of_rotation(vertices: np.ndarray, triangles: np.ndarray, joints: np.ndarray, weights: np.ndarray,
@@ -72,12 +75,17 @@ def centres_of_rotation(vertices: np.ndarray, triangles: np.ndarray, joints: np.
     pair_weights = np.empty((offsets[-1], 2), dtype=np.float64)
     _fill_pairs(triangles, joints, weights, n_joints, offsets, keys, entries, pair_weights)
     order = np.argsort(keys, kind="stable")                              # group by pair: P entries
-    keys, entries, pair_weights = keys[order], entries[order], np.ascontiguousarray(pair_weights[order])
+    keys, entries, pair_weights = keys[order], entries[order], pair_weights[order]
     groups, starts = np.unique(keys, return_index=True)
     starts = np.append(starts, len(keys)).astype(np.int64)
+    # Per entry, contiguous in group order: w_tj, w_tk, w_tj w_tk a_t, and that times c_t.
+    mass = pair_weights[:, 0] * pair_weights[:, 1] * areas[entries]
+    table = np.ascontiguousarray(np.column_stack([pair_weights, mass, mass[:, None] * centroids[entries]]).T)
+    kappa = 1.0 / (sigma * sigma)
+    largest = max(1.0, float(weights.max(initial=0.0))) ** 4      # (w_pj w_vk - w_pk w_vj)^2 at most
     centres = np.empty((V, 3), dtype=np.float64)
-    _vertex_centres(joints, weights, n_joints, groups, starts, entries, pair_weights, areas, centroids,
-                    1.0 / (sigma * sigma), centres)
+    _vertex_centres(joints, weights, n_joints, groups, starts, table, kappa, kappa * largest <= 256 * EXP_REACH,
+                    centres)
     return centres
 
 
@@ -139,10 +147,31 @@ def _fill_pairs(triangles, joints, weights, n_joints, offsets, keys, entries, pa
                 p += 1
 
 
-@njit(parallel=True, cache=True)
-def _vertex_centres(joints, weights, n_joints, groups, starts, entries, pair_weights, areas, centroids,
-                    inv_sigma2, centres):
+@njit(inline="always", fastmath=True)
+def _exp_fast(x):
+    """exp(-x) for 0 <= x <= 256 EXP_REACH, straight-line (vectorises, where libm's exp does not):
+    a degree-14 Taylor polynomial of exp(-x / 256), squared 8 times; relative error ~1e-14."""
+    y = x * (1.0 / 256.0)
+    e = 1.0 - y * (1.0 - y * (1.0 / 2) * (1.0 - y * (1.0 / 3) * (1.0 - y * (1.0 / 4) * (1.0 - y * (1.0 / 5) * (
+        1.0 - y * (1.0 / 6) * (1.0 - y * (1.0 / 7) * (1.0 - y * (1.0 / 8) * (1.0 - y * (1.0 / 9) * (
+            1.0 - y * (1.0 / 10) * (1.0 - y * (1.0 / 11) * (1.0 - y * (1.0 / 12) * (1.0 - y * (1.0 / 13) * (
+                1.0 - y * (1.0 / 14))))))))))))))
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    e = e * e
+    return e * e
+
+
+@njit(parallel=True, cache=True, fastmath=True)
+def _vertex_centres(joints, weights, n_joints, groups, starts, table, kappa, fast, centres):
+    """centres[v] = sum s a_t c_t / sum s a_t over the groups of v's influence pairs; ``kappa``
+    = 1 / sigma^2; ``fast``: every exponent is in :func:`_exp_fast`'s range."""
     V, K = joints.shape
+    tj, tk, mass, mx, my, mz = table[0], table[1], table[2], table[3], table[4], table[5]
     for v in prange(V):
         num0 = 0.0
         num1 = 0.0
@@ -157,18 +186,35 @@ def _vertex_centres(joints, weights, n_joints, groups, starts, entries, pair_wei
                 ja, jb = joints[v, a], joints[v, b]
                 if wb <= 0.0 or ja >= jb:            # each pair once, as j < k
                     continue
-                g = np.searchsorted(groups, ja * n_joints + jb)
-                if g >= groups.shape[0] or groups[g] != ja * n_joints + jb:
+                key = ja * n_joints + jb
+                g = np.searchsorted(groups, key)
+                if g >= groups.shape[0] or groups[g] != key:
                     continue
-                for p in range(starts[g], starts[g + 1]):
-                    tj, tk = pair_weights[p, 0], pair_weights[p, 1]
-                    d = wa * tk - wb * tj
-                    s = wa * wb * tj * tk * np.exp(-d * d * inv_sigma2) * areas[entries[p]]
-                    t = entries[p]
-                    num0 += s * centroids[t, 0]
-                    num1 += s * centroids[t, 1]
-                    num2 += s * centroids[t, 2]
-                    den += s
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                s3 = 0.0
+                if fast:
+                    for p in range(starts[g], starts[g + 1]):
+                        d = wa * tk[p] - wb * tj[p]
+                        e = _exp_fast(d * d * kappa)
+                        s0 += mass[p] * e
+                        s1 += mx[p] * e
+                        s2 += my[p] * e
+                        s3 += mz[p] * e
+                else:
+                    for p in range(starts[g], starts[g + 1]):
+                        d = wa * tk[p] - wb * tj[p]
+                        e = np.exp(-d * d * kappa)
+                        s0 += mass[p] * e
+                        s1 += mx[p] * e
+                        s2 += my[p] * e
+                        s3 += mz[p] * e
+                ab = wa * wb
+                den += ab * s0
+                num0 += ab * s1
+                num1 += ab * s2
+                num2 += ab * s3
         if den > 0.0:
             centres[v, 0] = num0 / den
             centres[v, 1] = num1 / den
