@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinning.deform import DEFAULT_DQ_SIGNS
 from skinning.errors import MocapskinError
 
 ORDER = "parse -> bind -> skin -> export/render/metrics"
@@ -94,7 +95,7 @@ class Job:
     frame_numbers: np.ndarray
     fps: float
     normals: bool = False
-    dq_signs: str = "hierarchy"
+    dq_signs: str = DEFAULT_DQ_SIGNS
 
 
 @dataclass(frozen=True)

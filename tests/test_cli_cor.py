@@ -1,0 +1,128 @@
+"""``skin --method cor`` and ``skin --dq-signs`` on the command line: the npz against the library,
+centres kept in weight files, the three-method render with diff panels against a reference,
+and one-line errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import cli
+from skinning.deform import DQ_SIGNS, METHODS
+
+from conftest import SAMPLES, needs_gl
+
+ASF, STRESS, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "stress.amc"), str(SAMPLES / "body.obj")
+PARSE = ["parse", ASF, STRESS, "--frames", "100:400:60"]
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def arrays(path):
+    with np.load(path, allow_pickle=False) as data:
+        return {key: data[key] for key in data.files}
+
+
+@pytest.fixture(scope="module")
+def three(tmp_path_factory):
+    """The stress clip skinned by all three methods (default signs), and its weight file."""
+    folder = tmp_path_factory.mktemp("three")
+    result = run(*PARSE, "bind", BODY, "--save-weights", folder / "w.npz", "skin", "--method", "lbs", "--method",
+                 "dqbs", "--method", "cor", "export", "npz", folder / "out.npz")
+    assert result.exit_code == 0, result.output
+    return arrays(folder / "out.npz"), folder / "w.npz"
+
+
+def test_the_cli_offers_the_library_s_methods_and_sign_rules():
+    """The CLI names them without importing numpy; they must agree with skinning.deform."""
+    from skinning.deform import DEFAULT_DQ_SIGNS
+
+    params = {p.name: p for p in cli.commands["skin"].params}
+    assert tuple(params["methods"].type.choices) == METHODS
+    assert tuple(params["dq_signs"].type.choices) == DQ_SIGNS
+    assert params["dq_signs"].default == DEFAULT_DQ_SIGNS
+    assert tuple(p.type.choices for p in cli.commands["render"].params if p.name == "diff_ref")[0] == METHODS
+    help_text = run("skin", "--help").output
+    assert "cor" in help_text and "blender" in help_text
+
+
+def test_cor_export_equals_the_library(three):
+    """The npz's CoR frames are skin('cor') of the npz's own transforms with centres from the
+    saved weight file (which bind wrote because cor was asked for)."""
+    from skinning.cor import centres_of_rotation
+    from skinning.deform import skin, skinning_transforms
+    from skinning.exchange.meshes import load_mesh
+    from skinning.geometry import triangulate
+
+    data, weight_file = three
+    with np.load(weight_file) as saved:
+        centres = saved["cor_centres"]
+    mesh = load_mesh(BODY)
+    joints, weights = data["influence_joints"], data["influence_weights"]
+    recomputed = centres_of_rotation(mesh.vertices, triangulate(mesh.face_offsets, mesh.face_vertices), joints,
+                                     weights)
+    np.testing.assert_array_equal(centres, recomputed)
+    T = skinning_transforms(data["joint_world"], data["bind_world"])
+    expected = skin("cor", data["rest_vertices"], joints, weights, T, centres=centres, dq_signs="hierarchy",
+                    parents=data["parents"])[0]
+    np.testing.assert_allclose(data["vertices_cor"], expected, atol=1e-6)
+    lbs, dqbs, cor = (data[f"vertices_{m}"] for m in ("lbs", "dqbs", "cor"))
+    assert not np.allclose(cor, lbs) and not np.allclose(cor, dqbs)
+
+
+def test_centres_from_a_weight_file_are_used(three, tmp_path):
+    """Loading the weight file gives the same CoR frames as computing the centres afresh."""
+    data, weight_file = three
+    result = run(*PARSE, "bind", BODY, "--weights", weight_file, "skin", "--method", "cor", "export", "npz",
+                 tmp_path / "again.npz")
+    assert result.exit_code == 0, result.output
+    np.testing.assert_array_equal(arrays(tmp_path / "again.npz")["vertices_cor"], data["vertices_cor"])
+
+
+def test_dq_signs_blender_is_the_library_s_running_sum(three, tmp_path):
+    from skinning.deform import skin, skinning_transforms
+
+    data, _ = three
+    result = run(*PARSE, "bind", BODY, "skin", "--method", "dqbs", "--dq-signs", "blender", "export", "npz",
+                 tmp_path / "b.npz")
+    assert result.exit_code == 0, result.output
+    got = arrays(tmp_path / "b.npz")
+    T = skinning_transforms(got["joint_world"], got["bind_world"])
+    expected = skin("dqbs", got["rest_vertices"], got["influence_joints"], got["influence_weights"], T)[0]
+    np.testing.assert_array_equal(got["vertices_dqbs"], expected)
+
+
+def test_a_weight_file_with_misshapen_centres_is_one_line(three, tmp_path):
+    _, weight_file = three
+    with np.load(weight_file) as saved:
+        broken = {key: saved[key] for key in saved.files}
+    broken["cor_centres"] = broken["cor_centres"][:10]
+    np.savez(tmp_path / "bad.npz", **broken)
+    result = run(*PARSE, "bind", BODY, "--weights", tmp_path / "bad.npz", "skin", "--method", "cor", "export", "npz",
+                 tmp_path / "x.npz")
+    assert result.exit_code == 1
+    assert "cor_centres" in result.output and "Traceback" not in result.output
+
+
+def test_diff_ref_must_be_a_method_of_skin(tmp_path):
+    result = run(*PARSE, "bind", BODY, "skin", "render", tmp_path / "r", "--diff", "--diff-ref", "cor")
+    assert result.exit_code == 1
+    assert "--diff-ref cor" in result.output and "skin --method cor" in result.output
+    result = run(*PARSE, "bind", BODY, "skin", "render", tmp_path / "r", "--diff-ref", "lbs")
+    assert result.exit_code == 1 and "add --diff" in result.output
+
+
+@needs_gl()
+def test_three_panels_and_a_diff_panel_per_other_method(tmp_path):
+    import imageio.v3 as iio
+
+    result = run(*PARSE[:3], "--frames", "121", "bind", BODY, "skin", "--method", "lbs", "--method", "dqbs",
+                 "--method", "cor", "render", tmp_path / "r", "--size", "96x80", "--diff", "--diff-ref", "cor")
+    assert result.exit_code == 0, result.output
+    image = iio.imread(tmp_path / "r" / "frame_00121.png")
+    assert image.shape[:2] == (80, 5 * 96)                 # LBS | DQBS | CoR | |LBS-CoR| | |DQBS-CoR|
+    # the two diff panels differ (LBS and DQBS differ from CoR differently), the skin panels differ
+    assert np.abs(image[:, 3 * 96:4 * 96].astype(int) - image[:, 4 * 96:].astype(int)).sum() > 0
