@@ -38,6 +38,9 @@ TEAR_STRETCH = 2.0
 #: The bend above which a joint counts as strongly bent (the issue's +-3 % target).
 STRONG_BEND_DEG = 120.0
 BENDS = ("lradius", "rradius", "ltibia", "rtibia")
+#: Bones of the hands: CMU captures' hand, finger and thumb channels flip by about 180 degrees
+#: between frames (SOURCES.md), so torn edges are also counted without the edges they dominate.
+HANDS = ("lhand", "lfingers", "lthumb", "rhand", "rfingers", "rthumb")
 TWISTS = ("lwrist", "rwrist")
 #: (label, skinning method, sign rule) measured.
 VARIANTS = (("lbs", "lbs", "hierarchy"), ("dqbs", "dqbs", "hierarchy"), ("dqbs-blender", "dqbs", "blender"),
@@ -81,16 +84,19 @@ def measure_case(mesh_path: str, asf: str, amc: str) -> dict:
     # (a pole's sliver edge stretches tenfold in any pose)
     reference = metrics.mesh_reference(binding.mesh.vertices, metrics.welded_triangles(binding.mesh))
     edges, rest_lengths = reference.edges, reference.rest_lengths
+    hand = np.isin(np.asarray(skeleton.names)[binding.weights.joints[:, 0]], HANDS)
+    body = ~(hand[edges[:, 0]] | hand[edges[:, 1]])
     joints = [j for j in BENDS + TWISTS if j in skeleton.names]
     out = {}
     for label, method, signs in VARIANTS:
         measurement = metrics.prepare(skeleton, binding, (method,), joints)
-        blocks, torn = [], []
+        blocks, torn, torn_body = [], [], []
         for chunk in stream.frames(skeleton, motion, binding, (method,), chunk_frames=100, dq_signs=signs):
             blocks.append(metrics.rows_of_chunk(measurement, chunk))
             torn.append(torn_edges(chunk.points[method], edges, rest_lengths))
-        rows, torn = np.concatenate(blocks), np.concatenate(torn)
-        out[label] = {"rows": rows, "torn": torn}
+            torn_body.append(torn_edges(chunk.points[method], edges[body], rest_lengths[body]))
+        out[label] = {"rows": np.concatenate(blocks), "torn": np.concatenate(torn),
+                      "torn_body": np.concatenate(torn_body)}
     return {"mesh": os.path.basename(mesh_path), "clip": os.path.splitext(os.path.basename(amc))[0],
             "frames": int(motion.n_frames), "frame_numbers": motion.frame_numbers, "edges": int(len(edges)),
             "variants": out}
@@ -114,9 +120,9 @@ def summarise(case: dict) -> dict:
     """The figures of one case (JSON-ready)."""
     summary = {"mesh": case["mesh"], "clip": case["clip"], "frames": case["frames"], "edges": case["edges"],
                "methods": {}}
-    lbs_torn = case["variants"]["lbs"]["torn"]
+    lbs_torn, lbs_body = case["variants"]["lbs"]["torn"], case["variants"]["lbs"]["torn_body"]
     for label, data in case["variants"].items():
-        rows, torn = data["rows"], data["torn"]
+        rows, torn, body = data["rows"], data["torn"], data["torn_body"]
         worst = int(np.argmax(torn))
         entry = {
             "bend_loss": _extreme(rows, BENDS, "local_volume_ratio", True, STRONG_BEND_DEG),
@@ -126,10 +132,12 @@ def summarise(case: dict) -> dict:
             "twist_collapse": _extreme(rows, TWISTS, "collapse_ratio", True),
             "torn_max": int(torn[worst]), "torn_max_frame": int(case["frame_numbers"][worst]),
             "torn_frames": int((torn > 0).sum()), "torn_total": int(torn.sum()),
+            "torn_body_max": int(body.max(initial=0)), "torn_body_frames": int((body > 0).sum()),
         }
         if label.startswith("dqbs"):
             more = torn > lbs_torn
             entry["frames_more_torn_than_lbs"] = int(more.sum())
+            entry["frames_more_torn_than_lbs_body"] = int((body > lbs_body).sum())
             entry["first_frame_more_torn_than_lbs"] = (int(case["frame_numbers"][np.argmax(more)]) if more.any()
                                                        else None)
         summary["methods"][label] = entry
@@ -160,6 +168,49 @@ def markdown(summaries) -> str:
     return "\n".join(lines)
 
 
+def _worst(entries, key, lowest):
+    found = [(e[key], clip) for e, clip in entries if e[key] is not None]
+    if not found:
+        return None
+    entry, clip = (min if lowest else max)(found, key=lambda pair: pair[0]["value"])
+    return dict(entry, clip=clip)
+
+
+def overview(summaries) -> str:
+    """One row per mesh x method over every clip: the README's table."""
+    lines = ["| mesh | method | elbow/knee at ≥ 120°: largest loss | largest gain | twist collapse, lowest | "
+             "torn edges, worst frame | DQBS frames with more torn edges than LBS (of all frames) | "
+             "the same without the hands' edges |",
+             "|---|---|---|---|---|---|---|---|"]
+    meshes = list(dict.fromkeys(s["mesh"] for s in summaries))
+
+    def cell(entry, percent=True):
+        if entry is None:
+            return "-"
+        value = f"{100 * (entry['value'] - 1):+.1f} %" if percent else f"{entry['value']:.3f}"
+        angle = entry["bend_deg"] if percent else entry["twist_deg"]
+        return f"{value} ({entry['clip']} f{entry['frame']}, {entry['joint']} {angle:.0f}°)"
+
+    for mesh in meshes:
+        cases = [s for s in summaries if s["mesh"] == mesh]
+        frames = sum(s["frames"] for s in cases)
+        for label in cases[0]["methods"]:
+            entries = [(s["methods"][label], s["clip"]) for s in cases]
+            torn = max(entries, key=lambda pair: pair[0]["torn_max"])
+            more = sum(e.get("frames_more_torn_than_lbs", 0) for e, _ in entries)
+            more = f"{more} of {frames}" if label.startswith("dqbs") else "-"
+            worst_body = max(e["torn_body_max"] for e, _ in entries)
+            body = sum(e.get("frames_more_torn_than_lbs_body", 0) for e, _ in entries)
+            body = (f"{body} (worst frame {worst_body} edges)" if label.startswith("dqbs")
+                    else f"- (worst frame {worst_body} edges)")
+            lines.append(f"| {mesh} | {label} | {cell(_worst(entries, 'bend_loss', True))} | "
+                         f"{cell(_worst(entries, 'bend_gain', False))} | "
+                         f"{cell(_worst(entries, 'twist_collapse', True), percent=False)} | "
+                         f"{torn[0]['torn_max']} ({torn[1]} f{torn[0]['torn_max_frame']}) | "
+                         f"{more} | {body} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> list:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the stress clip, 09_06 and 131_04 only")
@@ -178,6 +229,8 @@ def main(argv=None) -> list:
         with open(args.json + ".part", "w") as handle:
             json.dump(summaries, handle, indent=1)
         os.replace(args.json + ".part", args.json)
+    print(overview(summaries))
+    print()
     print(markdown(summaries))
     return summaries
 
