@@ -5,9 +5,16 @@
 * ``docs/paper/fig5_walk.png``: four walking key frames, LBS | DQBS (the paper's Fig. 5);
 * ``docs/paper/fig6_rotations.png``: large joint rotations, the elbow bent to 150 deg and the
   forearm twisted to 170 deg, LBS | DQBS | difference (its Fig. 6);
-* ``docs/paper/report/``: the metrics report of the stress clip (``mocapskin ... metrics``);
-* the README's block between ``<!-- paper:start -->`` and ``<!-- paper:end -->``: the figures
-  and the measured table, generated from ``report/summary.json`` (not typed).
+* ``docs/paper/fig7_cor.png``: the same two poses, LBS | DQBS | CoR with the distances of LBS
+  and DQBS from CoR;
+* ``docs/paper/report/``: the metrics report of the stress clip, all three methods
+  (``mocapskin ... metrics``);
+* ``docs/paper/skin_methods.json`` and ``.md``: LBS, DQBS with either sign rule and CoR on the
+  stress clip and the shared CMU clips, on the bundled and the shared meshes
+  (:mod:`docs.skin_methods`);
+* the README's blocks between ``<!-- paper:start -->`` and ``<!-- paper:end -->`` (the figures
+  and the measured table, generated from ``report/summary.json``) and between
+  ``<!-- skin:start -->`` and ``<!-- skin:end -->`` (the methods' table), not typed.
 Everything is made by the ``mocapskin`` command itself.
 """
 
@@ -26,6 +33,8 @@ sys.path.insert(0, ROOT)
 OUT = os.path.join(ROOT, "docs", "paper")
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
 SAMPLE = ["parse", "samples/sample.asf"]
+THREE = ["--method", "lbs", "--method", "dqbs", "--method", "cor"]
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def mocapskin(*args):
@@ -54,12 +63,57 @@ def main():
                       "render", target, "--size", "320x240", "--focus", focus, "--view", view, "--diff")
             rows += frames_of(target)
         write_png(os.path.join(OUT, "fig6_rotations.png"), np.concatenate(rows, axis=0))
+        rows = []
+        for frame, focus, view in (("121", "lradius", "side"), ("361", "lwrist", "front")):
+            target = os.path.join(tmp, f"cor_{focus}")
+            mocapskin(*SAMPLE, "samples/stress.amc", "--frames", frame, "bind", "samples/body.obj", "skin",
+                      *THREE, "render", target, "--size", "240x200", "--focus", focus, "--view", view, "--diff",
+                      "--diff-ref", "cor")
+            rows += frames_of(target)
+        write_png(os.path.join(OUT, "fig7_cor.png"), np.concatenate(rows, axis=0))
     report = os.path.join(OUT, "report")
-    mocapskin(*SAMPLE, "samples/stress.amc", "bind", "samples/body.obj", "skin", "metrics", report)
+    mocapskin(*SAMPLE, "samples/stress.amc", "bind", "samples/body.obj", "skin", *THREE, "metrics", report)
     with open(os.path.join(report, "summary.json")) as handle:
         summary = json.load(handle)
     update_readme(table(summary))
-    print(f"wrote {OUT}/fig5_walk.png, fig6_rotations.png, report/; README table updated")
+    update_methods()
+    print(f"wrote {OUT}/fig5_walk.png, fig6_rotations.png, fig7_cor.png, report/, skin_methods.*; README tables "
+          "updated")
+
+
+def update_methods() -> None:
+    """Measure the methods (docs/skin_methods.py) and write its tables."""
+    import skin_methods
+
+    summaries = skin_methods.main(["--json", os.path.join(OUT, "skin_methods.json")])
+    with open(os.path.join(OUT, "skin_methods.md.part"), "w") as handle:
+        handle.write(skin_methods.overview(summaries) + "\n\n" + skin_methods.markdown(summaries) + "\n")
+    os.replace(os.path.join(OUT, "skin_methods.md.part"), os.path.join(OUT, "skin_methods.md"))
+    replace_block("<!-- skin:start -->", "<!-- skin:end -->", methods_block(summaries))
+
+
+def methods_block(summaries) -> str:
+    import skin_methods
+
+    return ("![LBS | DQBS | CoR | distances from CoR: the elbow at 150 deg, the forearm twisted 170 deg]"
+            "(docs/paper/fig7_cor.png)\n\n"
+            f"Measured by `make paper` ({len(summaries)} mesh x clip cases; every frame; "
+            "`dqbs` with the per-bone signs, `dqbs-blender` with the running sum; volumes are the local "
+            "volume of the joint's region over its rest value, torn edges those stretched beyond 2x their rest "
+            "length; per case in `docs/paper/skin_methods.md`):\n\n" + skin_methods.overview(summaries))
+
+
+def replace_block(start: str, end: str, block: str) -> None:
+    """Replace the README's text between the markers ``start`` and ``end`` with ``block``."""
+    path = os.path.join(ROOT, "README.md")
+    with open(path) as handle:
+        text = handle.read()
+    if start not in text or end not in text:
+        raise SystemExit(f"README.md has no {start} ... {end} block")
+    text = text[:text.index(start) + len(start)] + "\n" + block + "\n" + text[text.index(end):]
+    with open(path + ".part", "w") as handle:
+        handle.write(text)
+    os.replace(path + ".part", path)
 
 
 def _cell(entry):
