@@ -82,7 +82,6 @@ def best(fn, repeats=3):
 
 def main(argv=None):
     from skinning._kernels import thread_count
-
     from skinning.cor import centres_of_rotation
 
     rest, joints, w, T = problem()

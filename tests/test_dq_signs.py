@@ -101,14 +101,14 @@ def test_hierarchy_needs_parents_in_order():
 def test_the_chain_uses_per_bone_signs_by_default_and_blender_on_request():
     """stream.frames on the bundled clip: the default is the per-bone rule, 'blender' is
     skin()'s running sum, frame for frame."""
-    from conftest import SAMPLES
-
     from skinning import stream
     from skinning.asfamc import load_amc, load_asf
     from skinning.bind import bind
     from skinning.deform import skinning_transforms
     from skinning.exchange.meshes import load_mesh
     from skinning.kinematics import forward_kinematics
+
+    from conftest import SAMPLES
 
     skeleton = load_asf(SAMPLES / "sample.asf")
     motion = load_amc(SAMPLES / "stress.amc", skeleton).select(np.array([120, 360]))
