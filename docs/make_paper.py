@@ -1,6 +1,6 @@
 """Reproduce the paper's comparison with this tool on the bundled samples (`make paper`).
 
-    python docs/make_paper.py
+    python docs/make_paper.py [--methods-from docs/paper/skin_methods.json]
 
 * ``docs/paper/fig5_walk.png``: four walking key frames, LBS | DQBS (the paper's Fig. 5);
 * ``docs/paper/fig6_rotations.png``: large joint rotations, the elbow bent to 150 deg and the
@@ -15,7 +15,9 @@
 * the README's blocks between ``<!-- paper:start -->`` and ``<!-- paper:end -->`` (the figures
   and the measured table, generated from ``report/summary.json``) and between
   ``<!-- skin:start -->`` and ``<!-- skin:end -->`` (the methods' table), not typed.
-Everything is made by the ``mocapskin`` command itself.
+Everything is made by the ``mocapskin`` command itself (the methods' table by the library).
+``--methods-from JSON`` takes the methods' figures from an earlier run's ``skin_methods.json``
+instead of measuring them again (about half an hour on 2 cores with the shared data).
 """
 
 from __future__ import annotations
@@ -47,9 +49,14 @@ def frames_of(directory):
     return [iio.imread(os.path.join(directory, n)) for n in sorted(os.listdir(directory)) if n.endswith(".png")]
 
 
-def main():
+def main(argv=None):
+    import argparse
+
     from skinning.exchange.video import write_png
 
+    parser = argparse.ArgumentParser(description="make paper")
+    parser.add_argument("--methods-from", default=None, help="skin_methods.json of an earlier run")
+    args = parser.parse_args(argv)
     os.makedirs(OUT, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         walk = os.path.join(tmp, "walk")
@@ -76,16 +83,26 @@ def main():
     with open(os.path.join(report, "summary.json")) as handle:
         summary = json.load(handle)
     update_readme(table(summary))
-    update_methods()
+    update_methods(args.methods_from)
     print(f"wrote {OUT}/fig5_walk.png, fig6_rotations.png, fig7_cor.png, report/, skin_methods.*; README tables "
           "updated")
 
 
-def update_methods() -> None:
-    """Measure the methods (docs/skin_methods.py) and write its tables."""
+def update_methods(methods_from=None) -> None:
+    """Measure the methods (docs/skin_methods.py), or read an earlier run's figures, and write
+    its tables."""
     import skin_methods
 
-    summaries = skin_methods.main(["--json", os.path.join(OUT, "skin_methods.json")])
+    target = os.path.join(OUT, "skin_methods.json")
+    if methods_from is None:
+        summaries = skin_methods.main(["--json", target])
+    else:
+        with open(methods_from) as handle:
+            summaries = json.load(handle)
+        if os.path.abspath(methods_from) != os.path.abspath(target):
+            with open(target + ".part", "w") as handle:
+                json.dump(summaries, handle, indent=1)
+            os.replace(target + ".part", target)
     with open(os.path.join(OUT, "skin_methods.md.part"), "w") as handle:
         handle.write(skin_methods.overview(summaries) + "\n\n" + skin_methods.markdown(summaries) + "\n")
     os.replace(os.path.join(OUT, "skin_methods.md.part"), os.path.join(OUT, "skin_methods.md"))

@@ -63,8 +63,9 @@ METHODS = ("lbs", "dqbs", "cor")
 #: How DQBS (and CoR's quaternion blend) choose the sign of each influence: per bone along the
 #: hierarchy, or per vertex against the running sum (Blender's "Preserve Volume").
 DQ_SIGNS = ("hierarchy", "blender")
-#: The chain's default (``skin --dq-signs``): fewer torn edges on the stress clip, and never
-#: more than LBS on the shared clips (see the README's measurements).
+#: The chain's default (``skin --dq-signs``): it cannot tear where a vertex's influences are more
+#: than 180 degrees apart (tests/test_dq_signs.py), gave the running sum's skin on every shared
+#: clip (the README's measurements), and its kernel skips the per-vertex sign test.
 DEFAULT_DQ_SIGNS = "hierarchy"
 
 
