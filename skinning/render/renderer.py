@@ -388,7 +388,7 @@ class Renderer:
 
         Returns
         -------
-        image : (H, W * (P + diff), 3) uint8
+        image : (H, W * (P + D), 3) uint8, D the diff panels (P - 1 with ``diff``, else 0)
         """
         positions = self._positions(panels_vertices, frame_number)
         camera_pose = self._advance(positions, time_s, focus)

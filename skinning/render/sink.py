@@ -12,8 +12,8 @@ uninterrupted run would have made them, in every camera mode:
 * the first frame's measurements (ground height, tile size, triangle winding) are taken on the
   job's first frame, drawn or not;
 * clip-wide figures come from the prepass over the frames to render (complete or not): the
-  fixed camera's box and the diff panel's colour-bar top (one per video: the largest
-  LBS-DQBS distance rounded up with :func:`camera.nice_ceiling`, or ``diff_max`` mm).
+  fixed camera's box and the diff panels' colour-bar top (one per video: the largest distance
+  from the reference method rounded up with :func:`camera.nice_ceiling`, or ``diff_max`` mm).
 
 A frame's label shows its time in the clip, ``(frame_number - 1) / fps`` (frame 1 at 0 s).
 Nothing is kept per frame (images go to ffmpeg or a PNG file as they are drawn, one worker
