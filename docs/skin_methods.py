@@ -37,6 +37,8 @@ SHARED = os.environ.get("MOCAPSKIN_SHARED", os.path.join(os.path.dirname(ROOT), 
 TEAR_STRETCH = 2.0
 #: The bend above which a joint counts as strongly bent (the issue's +-3 % target).
 STRONG_BEND_DEG = 120.0
+#: The twist above which a forearm counts as strongly twisted (the candy wrapper's range).
+STRONG_TWIST_DEG = 90.0
 BENDS = ("lradius", "rradius", "ltibia", "rtibia")
 #: Bones of the hands: CMU captures' hand, finger and thumb channels flip by about 180 degrees
 #: between frames (SOURCES.md), so torn edges are also counted without the edges they dominate.
@@ -102,11 +104,14 @@ def measure_case(mesh_path: str, asf: str, amc: str) -> dict:
             "variants": out}
 
 
-def _extreme(rows, joints, column, lowest, min_bend=None):
-    """(value, joint, frame, bend) of the lowest (or highest) ``column`` among joint rows."""
+def _extreme(rows, joints, column, lowest, min_bend=None, min_twist=None):
+    """(value, joint, frame, bend) of the lowest (or highest) ``column`` among joint rows (with
+    a bend of at least ``min_bend``, a twist of at least ``min_twist`` either way)."""
     pick = np.isin(rows["joint"], joints) & np.isfinite(rows[column])
     if min_bend is not None:
         pick &= rows["bend_deg"] >= min_bend
+    if min_twist is not None:
+        pick &= np.abs(rows["twist_deg"]) >= min_twist
     if not pick.any():
         return None
     chosen = rows[pick]
@@ -130,6 +135,7 @@ def summarise(case: dict) -> dict:
             "loss_any_bend": _extreme(rows, BENDS, "local_volume_ratio", True),
             "gain_any_bend": _extreme(rows, BENDS, "local_volume_ratio", False),
             "twist_collapse": _extreme(rows, TWISTS, "collapse_ratio", True),
+            "strong_twist_collapse": _extreme(rows, TWISTS, "collapse_ratio", True, min_twist=STRONG_TWIST_DEG),
             "torn_max": int(torn[worst]), "torn_max_frame": int(case["frame_numbers"][worst]),
             "torn_frames": int((torn > 0).sum()), "torn_total": int(torn.sum()),
             "torn_body_max": int(body.max(initial=0)), "torn_body_frames": int((body > 0).sum()),
@@ -178,10 +184,11 @@ def _worst(entries, key, lowest):
 
 def overview(summaries) -> str:
     """One row per mesh x method over every clip: the README's table."""
-    lines = ["| mesh | method | elbow/knee at ≥ 120°: largest loss | largest gain | twist collapse, lowest | "
+    lines = ["| mesh | method | elbow/knee at ≥ 120°: largest loss | largest gain | forearm collapse at twists "
+             "≥ 90°, lowest | forearm collapse, any frame | "
              "torn edges, worst frame | DQBS frames with more torn edges than LBS (of all frames) | "
              "the same without the hands' edges |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|"]
     meshes = list(dict.fromkeys(s["mesh"] for s in summaries))
 
     def cell(entry, percent=True):
@@ -205,6 +212,7 @@ def overview(summaries) -> str:
                     else f"- (worst frame {worst_body} edges)")
             lines.append(f"| {mesh} | {label} | {cell(_worst(entries, 'bend_loss', True))} | "
                          f"{cell(_worst(entries, 'bend_gain', False))} | "
+                         f"{cell(_worst(entries, 'strong_twist_collapse', True), percent=False)} | "
                          f"{cell(_worst(entries, 'twist_collapse', True), percent=False)} | "
                          f"{torn[0]['torn_max']} ({torn[1]} f{torn[0]['torn_max_frame']}) | "
                          f"{more} | {body} |")
