@@ -220,14 +220,14 @@ def _blend_cor(table, joints, weights, v, acc, running_sum):
         if w == 0.0:                   # an unused slot
             continue
         t = table[joints[v, k]]
-        for c in range(12):
-            for f in range(F):
-                acc[c, f] += w * t[c, f]
         if not running_sum:
-            for c in range(12, 16):
+            for c in range(16):
                 for f in range(F):
                     acc[c, f] += w * t[c, f]
             continue
+        for c in range(12):
+            for f in range(F):
+                acc[c, f] += w * t[c, f]
         for f in range(F):
             dot = acc[12, f] * t[12, f] + acc[13, f] * t[13, f] + acc[14, f] * t[14, f] + acc[15, f] * t[15, f]
             s = w if dot >= 0.0 else -w
