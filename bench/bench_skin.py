@@ -2,8 +2,8 @@
 
     python bench/bench_skin.py
 
-Reports vertex-frames per second for LBS, DQBS (Blender's per-vertex signs, and per-bone
-signs along a chain) and CoR through the compiled kernels, streamed in chunks with reused
+Reports vertex-frames per second for LBS, DQBS and CoR (each with Blender's per-vertex signs,
+and ``-h`` with per-bone signs along a chain, the chain's default) through the compiled kernels, streamed in chunks with reused
 output buffers (the steady state of a long clip), and a cold call that also allocates its
 output; the plain numpy gather-and-einsum baseline in the same run; and the time of CoR's
 centres of rotation for the sample body subdivided to 50,000 vertices (issue 16).
@@ -29,7 +29,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: (label, method, options of skin)
 VARIANTS = (("lbs", "lbs", {}), ("dqbs", "dqbs", {}),
             ("dqbs-h", "dqbs", {"dq_signs": "hierarchy", "parents": np.arange(-1, J - 1)}),
-            ("cor", "cor", {}))
+            ("cor", "cor", {}), ("cor-h", "cor", {"dq_signs": "hierarchy", "parents": np.arange(-1, J - 1)}))
 
 
 def problem(seed=0):
@@ -127,8 +127,9 @@ def main(argv=None):
     print(f"  targets: LBS >= 100 M/s {'PASS' if rates['lbs'] >= 100e6 else 'FAIL'}; "
           f"DQBS >= 80 M/s {'PASS' if rates['dqbs'] >= 80e6 else 'FAIL'}; "
           f"DQBS <= 1.5x LBS {'PASS' if ratio <= 1.5 else 'FAIL'}")
-    cor = rates["cor"] / rates["lbs"]
-    print(f"  CoR rate / LBS rate: {cor:.2f}   target >= 0.7: {'PASS' if cor >= 0.7 else 'FAIL'}")
+    cor, cor_h = rates["cor"] / rates["lbs"], rates["cor-h"] / rates["lbs"]
+    print(f"  CoR rate / LBS rate: {cor_h:.2f} with per-bone signs (the chain's default), {cor:.2f} with the "
+          f"running sum;   target >= 0.7: {'PASS' if cor_h >= 0.7 else 'FAIL'}")
     vertices, faces, weights = centres_problem()
     centres_of_rotation(vertices[:100], faces[(faces < 100).all(axis=1)], weights.joints[:100],
                         weights.weights[:100])                      # compile / load the cache
