@@ -5,8 +5,8 @@
 Reports vertex-frames per second for LBS, DQBS and CoR (each with Blender's per-vertex signs,
 and ``-h`` with per-bone signs along a chain, the chain's default) through the compiled
 kernels, streamed in chunks with reused output buffers (the steady state of a long clip), and
-a cold call that also allocates its output; the plain numpy gather-and-einsum baseline in the same run; and the time of CoR's
-centres of rotation for the sample body subdivided to 50,000 vertices (issue 16).
+a cold call that also allocates its output; the plain numpy gather-and-einsum baseline in the
+same run; and the time of CoR's centres of rotation for the sample body subdivided to 50,000 vertices (issue 16).
 Targets: DQBS >= 80 M/s, LBS >= 100 M/s, DQBS cost <= 1.5x LBS; CoR >= 0.7x LBS's rate,
 centres of a 50,000-vertex mesh <= 10 s.
 """
