@@ -304,7 +304,7 @@ Examples:
 @click.option("--method", "methods", type=click.Choice(["lbs", "dqbs", "cor"]), multiple=True,
               help="Skinning method; repeat for several (default: lbs and dqbs). cor: centre-of-rotation "
                    "skinning (Le & Hodgins 2016): no LBS collapse, no DQBS bulge; its centres are computed "
-                   "once per binding (about 1 s per 20,000 vertices) and kept by 'bind --save-weights'.")
+                   "once per binding (a few seconds for 50,000 vertices) and kept by 'bind --save-weights'.")
 @click.option("--dq-signs", type=click.Choice(["hierarchy", "blender"]), default="hierarchy", show_default=True,
               help="Sign of each influence's (dual) quaternion in dqbs and cor: hierarchy: each bone in the "
                    "hemisphere of its parent's, once per frame (neighbouring vertices agree: no tears past "
