@@ -134,6 +134,9 @@ def replace_block(start: str, end: str, block: str) -> None:
 
 
 def _cell(entry):
+    if entry and "lowest" in entry:        # volumes: the lowest and the highest ratio; the worst of them
+        entry = max((e for e in (entry.get("lowest"), entry.get("highest")) if e), default=None,
+                    key=lambda e: abs(e["ratio"] - 1))
     if not entry:
         return "-"
     where = f"{entry['joint']}, frame {entry['frame']}" if entry.get("joint") else f"frame {entry['frame']}"
