@@ -89,7 +89,7 @@ def main(argv=None):
     chunk = frames_per_chunk(V)
     print(f"skinning  {V} vertices, {J} joints, K={K}, {F} frames, chunks of {chunk} frames, "
           f"{thread_count()} threads")
-    rates = {}
+    rates, steadies = {}, {}
     for label, method, options in VARIANTS:
         options = dict(options, centres=centres) if method == "cor" else options
         skin(method, rest[:10], joints[:10], w[:10], T[:2], **dict(options, centres=centres[:10]))  # compile
@@ -109,13 +109,20 @@ def main(argv=None):
             for c in chunks:
                 skin(method, rest, joints, w, c, out=(held[0][: len(c)], None), **options)
 
-        t_steady = best(steady)
+        steadies[label] = steady
         t_stream = best(streamed)
         t_cold = best(lambda method=method, options=options: skin(method, rest, joints, w, T, **options), 2)
-        rates[label] = V * F / t_steady
-        print(f"  {label:6s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s   "
-              f"stream (allocating per stream) {V * F / t_stream / 1e6:6.1f} M/s   "
+        print(f"  {label:6s} stream (allocating per stream) {V * F / t_stream / 1e6:6.1f} M vertex-frames/s   "
               f"one cold call {V * F / t_cold / 1e6:6.1f} M/s")
+    # The steady rates, the methods taking turns (best of 5 rounds): on a shared machine a burst
+    # of other work then slows every method alike, so their ratios hold.
+    times = {label: np.inf for label in steadies}
+    for _ in range(5):
+        for label, steady in steadies.items():
+            times[label] = min(times[label], best(steady, 1))
+    for label, t_steady in times.items():
+        rates[label] = V * F / t_steady
+        print(f"  {label:6s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s (methods in turn, best of 5)")
     n_base = 10
     t_base = best(lambda: skin("dqbs", rest, joints, w, T[:n_base], backend="numpy"), 1)
     t_base_lbs = best(lambda: skin("lbs", rest, joints, w, T[:n_base], backend="numpy"), 1)
