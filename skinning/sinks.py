@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skinning.deform import DEFAULT_DQ_SIGNS
 from skinning.errors import MocapskinError
 
 ORDER = "parse -> bind -> skin -> export/render/metrics"
@@ -92,6 +93,8 @@ class Job:
         ``skin --normals``: every sink that can write normals does.
     subject : str
         The clip's skeleton (the ASF file's name, without extension): ``{subject}`` in patterns.
+    dq_signs : str
+        ``skin --dq-signs``: the sign rule of dqbs and cor (:data:`skinning.deform.DQ_SIGNS`).
     """
 
     stem: str
@@ -100,6 +103,7 @@ class Job:
     fps: float
     normals: bool = False
     subject: str = ""
+    dq_signs: str = DEFAULT_DQ_SIGNS
 
 
 @dataclass(frozen=True)
@@ -252,7 +256,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         normal_sets = _normal_sets(sinks, binding)
         if any(s.needs_prepass for s in sinks):
             for chunk in prefetch(stream.frames(context.skeleton, context.motion, binding, methods,
-                                                chunk_frames=chunk_frames)):
+                                                chunk_frames=chunk_frames, dq_signs=job.dq_signs)):
                 check_cancelled()
                 for sink in sinks:
                     if sink.needs_prepass:
@@ -268,7 +272,7 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
             with ThreadPoolExecutor(max_workers=max(1, sum(s.concurrent for s in sinks)),
                                     thread_name_prefix="sink") as pool:
                 for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
-                                                    chunk_frames)):
+                                                    chunk_frames, dq_signs=job.dq_signs)):
                     check_cancelled()
                     _write_all(sinks, chunk, pool, timed)
                     progress(len(chunk.frame_numbers))
