@@ -516,8 +516,11 @@ def _fit_arm(P, skeleton: Skeleton, role: str, start, angle: float, s: float, he
     joints = {b: skeleton.role(f"{arm}_{b}") for b in ARM_BONES if skeleton.role(f"{arm}_{b}") is not None}
     bones = {b: skeleton.names[j] for b, j in joints.items()}
     length = {b: float(skeleton.lengths[j]) for b, j in joints.items()}
-    hand_bones = subtree(skeleton, joints["hand"])                  # the hand and everything below it
     fingers = skeleton.role(f"{arm}_fingers")
+    # the hand, everything below it, and its fingers and thumb wherever they hang (CMU's thumb
+    # is a child of the wrist bone, beside the hand)
+    hand_bones = np.unique(np.concatenate([subtree(skeleton, j) for j in
+                                           (joints["hand"], fingers, skeleton.role(f"{arm}_thumb")) if j is not None]))
     lateral = 1.0 if arm == "left" else -1.0
     a = np.radians(angle)
     centres, spreads = _trace_limb(P, start, np.array([lateral * np.cos(a), -np.sin(a), 0.0]), height, lateral)

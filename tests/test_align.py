@@ -382,3 +382,14 @@ def test_alignment_errors_name_the_mesh(vertices, message):
     with np.errstate(all="ignore"), pytest.raises(MocapskinError) as info:
         estimate_alignment(skeleton, vertices, source="odd.ply")
     assert str(info.value).startswith("odd.ply: ") and message in str(info.value)
+
+
+def test_the_hand_fit_scales_fingers_and_thumb_with_the_hand():
+    """CMU's thumb hangs from the wrist bone, beside the hand: found by its role, it is scaled with
+    the hand all the same (and the fingers below the hand)."""
+    sk = load_asf(cmu_path("09.asf"))
+    a = estimate_alignment(sk, load_mesh(mesh_path("makehuman_body.obj")).vertices)
+    factors = {name: factor for name, _, factor, _ in a.lengths}
+    for side in "lr":
+        assert sk.parents[sk.index(f"{side}thumb")] == sk.index(f"{side}wrist")
+        assert factors[f"{side}thumb"] == factors[f"{side}fingers"] == factors[f"{side}hand"] > 1.5
