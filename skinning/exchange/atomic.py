@@ -139,6 +139,15 @@ def remove(tmp: str) -> None:
         os.unlink(tmp)
 
 
+def discard(fd: int | None, tmp: str | None) -> None:
+    """Close ``fd`` (errors ignored: the file is being thrown away) and delete ``tmp``."""
+    if fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    if tmp is not None:
+        remove(tmp)
+
+
 def write_at(fd: int, data, position: int) -> int:
     """Write all of ``data`` (bytes-like) at ``position`` of open file ``fd`` (``pwrite``, which
     may write less than asked); returns the position after it."""

@@ -16,9 +16,9 @@ import numpy as np
 
 from skinning.bvh import UNITS, check_motion, format_frames, format_header
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import create_temporary, remove, removed_on_error, replace, sweep_stale
+from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, ensure_directory
+from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
 from skinning.kinematics import forward_kinematics
 from skinning.sinks import Sink, Summary
 
@@ -53,11 +53,7 @@ class BvhSink(Sink):
         self.skipped = False
 
     def check(self) -> None:
-        path = self.options.path
-        if not path:
-            raise MocapskinError("export bvh needs a file name, got an empty path")
-        if os.path.isdir(path) or path.endswith(("/", os.sep)):
-            raise MocapskinError(f"{path}: is a directory, expected a .bvh file name")
+        check_file_name(self.options.path, "bvh", "a .bvh file name")
         self.unit = unit_metres(getattr(self.options, "units", None))
 
     def plan(self, job) -> list:
@@ -108,12 +104,8 @@ class BvhSink(Sink):
 
     def abort(self) -> None:
         if self.fd is not None:
-            try:
-                os.close(self.fd)
-            except OSError:
-                pass
+            discard(self.fd, self.tmp)
             self.fd = None
-            remove(self.tmp)
 
 
 register(Format("bvh", "FILE", "the parsed motion as BVH (skeleton and joint rotations; no skin needed), in "

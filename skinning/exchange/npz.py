@@ -40,9 +40,9 @@ import zlib
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import create_temporary, remove, replace, sweep_stale, write_at
+from skinning.exchange.atomic import create_temporary, discard, replace, sweep_stale, write_at
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, ensure_directory
+from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
 from skinning.geometry import triangulate
 from skinning.sinks import Sink, Summary
 
@@ -188,13 +188,8 @@ class NpzArchive:
 
     def abort(self) -> None:
         """Close and remove the temporary (idempotent)."""
-        if self.fd is not None:
-            try:
-                os.close(self.fd)
-            except OSError:
-                pass
-            self.fd = None
-        remove(self.tmp)
+        discard(self.fd, self.tmp)
+        self.fd = None
 
 
 class NpzSink(Sink):
@@ -213,10 +208,7 @@ class NpzSink(Sink):
         self.skipped = False
 
     def check(self) -> None:
-        if not self.options.path:
-            raise MocapskinError("export npz needs a file name, got an empty path")
-        if os.path.isdir(self.options.path) or self.options.path.endswith(("/", os.sep)):
-            raise MocapskinError(f"{self.options.path}: is a directory, expected an .npz file name")
+        check_file_name(self.options.path, "npz", "an .npz file name")
 
     def plan(self, job) -> list:
         self.skipped = bool(check_existing([self.options.path], self.options.resume, self.options.force))

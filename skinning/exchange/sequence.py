@@ -65,6 +65,15 @@ def render_name(pattern: str, **fields) -> str:
         raise MocapskinError(f"bad --pattern {pattern!r}: {error!s} (fields: {', '.join(sorted(fields))})") from None
 
 
+def check_file_name(path: str, fmt: str, expected: str) -> None:
+    """Refuse an empty ``path`` or one that names a directory, for ``export FMT`` of a single file
+    (``expected``: what it should name, for the message, e.g. "an .npz file name")."""
+    if not path:
+        raise MocapskinError(f"export {fmt} needs a file name, got an empty path")
+    if os.path.isdir(path) or path.endswith(("/", os.sep)):
+        raise MocapskinError(f"{path}: is a directory, expected {expected}")
+
+
 def check_existing(paths: list, resume: bool, force: bool) -> set:
     """Which of ``paths`` to skip; raises when outputs exist and neither flag allows it."""
     existing = [p for p in paths if os.path.lexists(p)]
