@@ -18,7 +18,7 @@ from skinning.bvh import UNITS, check_motion, format_frames, format_header
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
+from skinning.exchange.sequence import check_file_name, ensure_directory, plan_file
 from skinning.kinematics import forward_kinematics
 from skinning.sinks import Sink, Summary
 
@@ -57,7 +57,7 @@ class BvhSink(Sink):
         self.unit = unit_metres(getattr(self.options, "units", None))
 
     def plan(self, job) -> list:
-        self.skipped = bool(check_existing([self.options.path], self.options.resume, self.options.force))
+        self.skipped = plan_file(self.options.path, "bvh", "a .bvh file name", self.options)
         return [self.options.path]
 
     def open(self, context) -> None:

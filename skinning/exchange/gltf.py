@@ -43,7 +43,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import sweep_stale, write_atomic
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
+from skinning.exchange.sequence import ensure_directory, plan_file
 from skinning.geometry import triangulate
 from skinning.sinks import Sink, Summary
 
@@ -162,8 +162,7 @@ class GltfSink(Sink):
 
     def plan(self, job) -> list:
         self.path = gltf_path(self.options.path, job.stem)
-        check_file_name(self.path, "gltf", "a glTF file name")
-        self.skipped = bool(check_existing([self.path], self.options.resume, self.options.force))
+        self.skipped = plan_file(self.path, "gltf", "a glTF file name", self.options)
         return [self.path]
 
     def open(self, context) -> None:

@@ -42,7 +42,7 @@ import numpy as np
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import create_temporary, discard, replace, sweep_stale, write_at
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
+from skinning.exchange.sequence import check_file_name, ensure_directory, plan_file
 from skinning.geometry import triangulate
 from skinning.sinks import Sink, Summary
 
@@ -211,7 +211,7 @@ class NpzSink(Sink):
         check_file_name(self.options.path, "npz", "an .npz file name")
 
     def plan(self, job) -> list:
-        self.skipped = bool(check_existing([self.options.path], self.options.resume, self.options.force))
+        self.skipped = plan_file(self.options.path, "npz", "an .npz file name", self.options)
         return [self.options.path]
 
     def open(self, context) -> None:

@@ -74,6 +74,13 @@ def check_file_name(path: str, fmt: str, expected: str) -> None:
         raise MocapskinError(f"{path}: is a directory, expected {expected}")
 
 
+def plan_file(path: str, fmt: str, expected: str, options) -> bool:
+    """The plan of a single-file export: :func:`check_file_name`, then :func:`check_existing`
+    under ``options.resume``/``options.force``; True when the file is complete already and kept."""
+    check_file_name(path, fmt, expected)
+    return bool(check_existing([path], options.resume, options.force))
+
+
 def check_existing(paths: list, resume: bool, force: bool) -> set:
     """Which of ``paths`` to skip; raises when outputs exist and neither flag allows it."""
     existing = [p for p in paths if os.path.lexists(p)]

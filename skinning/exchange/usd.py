@@ -49,7 +49,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import PART, create_temporary, remove, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_existing, check_file_name, ensure_directory
+from skinning.exchange.sequence import ensure_directory, plan_file
 from skinning.geometry import frame_bounds
 from skinning.sinks import Sink, Summary
 
@@ -100,8 +100,7 @@ class UsdSink(Sink):
 
     def plan(self, job) -> list:
         self.path = usd_path(self.options.path, job.stem)
-        check_file_name(self.path, "usd", "a USD file name")
-        self.skipped = bool(check_existing([self.path], self.options.resume, self.options.force))
+        self.skipped = plan_file(self.path, "usd", "a USD file name", self.options)
         return [self.path]
 
     def open(self, context) -> None:
