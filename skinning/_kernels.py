@@ -12,6 +12,17 @@ code, since LLVM does not vectorise the per-vertex gathers; this layout about 10
 
 All arrays are float32 / int32 and C-contiguous; :mod:`skinning.deform` prepares them. Its numpy
 functions are the reference these must agree with (tests compare them to 1e-5).
+
+**Exact per frame.** A frame's result must not depend on where it sits in its chunk (a
+``--resume`` or a re-run clip skins only the missing frames, so the same frame lands elsewhere).
+Full ``fastmath`` breaks that: with reassociation and approximate reciprocals the SIMD body and
+the scalar remainder of a frame loop round differently (measured: hundreds of differing frames
+in windows of one clip, on AVX2 and AVX-512 machines alike), and a resumed export differed from
+an uninterrupted one in the last bit. The kernels allow only the flags that keep every lane's
+arithmetic identical: no NaN/Inf/signed-zero care and contraction to FMA (applied alike to
+vector and scalar code on one machine), see :data:`_FM`. Loops whose vectorisation needed
+reassociation were split into plain per-frame loops (the hemisphere signs go to a scratch row),
+which keeps the speed (bench/bench_skin.py).
 """
 
 from __future__ import annotations
@@ -20,13 +31,15 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-_OPTS = {"parallel": True, "fastmath": True, "cache": True, "nogil": True, "error_model": "numpy"}
+#: The fast-math flags of every kernel: not reassoc, arcp or afn (see the module docstring).
+_FM = {"nnan", "ninf", "nsz", "contract"}
+_OPTS = {"parallel": True, "fastmath": _FM, "cache": True, "nogil": True, "error_model": "numpy"}
 
 #: Vertices per block of the parallel loop.
 BLOCK = 128
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _blend_matrices(table, joints, weights, v, acc):
     """acc[c, f] = sum_k w_vk table[j_vk, c, f] (3x4 matrices, frames last)."""
     K = joints.shape[1]
@@ -44,7 +57,7 @@ def _blend_matrices(table, joints, weights, v, acc):
                 acc[c, f] += w * t[c, f]
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _blend_dual_quats(table, joints, weights, v, acc, running_sum):
     """acc[c, f] = sum_k s_k w_vk table[j_vk, c, f], s_k = +-1 flipping each dual quaternion
     into the hemisphere of the running sum (Blender's rule; with ``running_sum`` False s_k = 1:
@@ -66,9 +79,10 @@ def _blend_dual_quats(table, joints, weights, v, acc, running_sum):
             continue
         for f in range(F):
             dot = acc[0, f] * t[0, f] + acc[1, f] * t[1, f] + acc[2, f] * t[2, f] + acc[3, f] * t[3, f]
-            s = w if dot >= 0.0 else -w
-            for c in range(8):
-                acc[c, f] += s * t[c, f]
+            acc[8, f] = w if dot >= 0.0 else -w       # the signed weight (row 8: scratch)
+        for c in range(8):
+            for f in range(F):
+                acc[c, f] += acc[8, f] * t[c, f]
     for f in range(F):
         inv = np.float32(1.0) / np.sqrt(acc[0, f] * acc[0, f] + acc[1, f] * acc[1, f]
                                         + acc[2, f] * acc[2, f] + acc[3, f] * acc[3, f])
@@ -76,7 +90,7 @@ def _blend_dual_quats(table, joints, weights, v, acc, running_sum):
             acc[c, f] *= inv
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _dq_point(acc, f, x, y, z):
     """Apply the f-th blended (unit-real) dual quaternion of ``acc`` to a point:
     p' = p + 2 u x (u x p + w p) + t, u = (rx, ry, rz), t = 2 (w_r v_d - w_d v_r + v_r x v_d)."""
@@ -90,7 +104,7 @@ def _dq_point(acc, f, x, y, z):
             z + 2.0 * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx))
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _dq_normal(acc, f, x, y, z):
     """Turn a normal by the f-th blended rotation only."""
     rw, rx, ry, rz = acc[0, f], acc[1, f], acc[2, f], acc[3, f]
@@ -100,7 +114,7 @@ def _dq_normal(acc, f, x, y, z):
     return x + 2.0 * (ry * cz - rz * cy), y + 2.0 * (rz * cx - rx * cz), z + 2.0 * (rx * cy - ry * cx)
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _store(out, buf, v0, v1):
     for f in range(out.shape[0]):
         out[f, v0:v1] = buf[f, : v1 - v0]
@@ -169,7 +183,7 @@ def dqbs_points(rest, joints, weights, table, out, running_sum):
     F = table.shape[2]
     for b in prange((V + BLOCK - 1) // BLOCK):
         v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
-        acc = np.empty((8, F), dtype=np.float32)
+        acc = np.empty((9, F), dtype=np.float32)
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):
             _blend_dual_quats(table, joints, weights, v, acc, running_sum)
@@ -187,7 +201,7 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
     F = table.shape[2]
     for b in prange((V + BLOCK - 1) // BLOCK):
         v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
-        acc = np.empty((8, F), dtype=np.float32)
+        acc = np.empty((9, F), dtype=np.float32)
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         nbuf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):
@@ -220,7 +234,7 @@ def frame_bounds(points, out):
         out[f, 1, 0], out[f, 1, 1], out[f, 1, 2] = hi0, hi1, hi2
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _blend_cor(table, joints, weights, v, acc, running_sum):
     """acc[0:12, f]: the LBS blend of the 3x4 matrices; acc[12:16, f]: the weighted sum of the
     rotation quaternions, each flipped into the running sum's hemisphere when ``running_sum``
@@ -248,12 +262,13 @@ def _blend_cor(table, joints, weights, v, acc, running_sum):
                 acc[c, f] += w * t[c, f]
         for f in range(F):
             dot = acc[12, f] * t[12, f] + acc[13, f] * t[13, f] + acc[14, f] * t[14, f] + acc[15, f] * t[15, f]
-            s = w if dot >= 0.0 else -w
-            for c in range(12, 16):
-                acc[c, f] += s * t[c, f]
+            acc[16, f] = w if dot >= 0.0 else -w      # the signed weight (row 16: scratch)
+        for c in range(12, 16):
+            for f in range(F):
+                acc[c, f] += acc[16, f] * t[c, f]
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _cor_rotate(acc, f, x, y, z):
     """Rotate (x, y, z) by the blended quaternion acc[12:16, f], not normalised:
     v + 2 / |q|^2 (w t + u x t), t = u x v, u = (qx, qy, qz) (one division, no matrix)."""
@@ -266,7 +281,7 @@ def _cor_rotate(acc, f, x, y, z):
             z + s * (qw * tz + qx * ty - qy * tx))
 
 
-@njit(inline="always", fastmath=True, error_model="numpy")
+@njit(inline="always", fastmath=_FM, error_model="numpy")
 def _lbs_row(acc, r, f, x, y, z):
     """Row r // 4 of the f-th blended 3x4 matrix applied to the point (x, y, z)."""
     return acc[r, f] * x + acc[r + 1, f] * y + acc[r + 2, f] * z + acc[r + 3, f]
@@ -280,7 +295,7 @@ def cor_points(rest, centres, joints, weights, table, out, running_sum):
     F = table.shape[2]
     for b in prange((V + BLOCK - 1) // BLOCK):
         v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
-        acc = np.empty((16, F), dtype=np.float32)
+        acc = np.empty((17, F), dtype=np.float32)
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):
             _blend_cor(table, joints, weights, v, acc, running_sum)
@@ -302,7 +317,7 @@ def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out,
     F = table.shape[2]
     for b in prange((V + BLOCK - 1) // BLOCK):
         v0, v1 = b * BLOCK, min(V, (b + 1) * BLOCK)
-        acc = np.empty((16, F), dtype=np.float32)
+        acc = np.empty((17, F), dtype=np.float32)
         buf = np.empty((F, BLOCK, 3), dtype=np.float32)
         nbuf = np.empty((F, BLOCK, 3), dtype=np.float32)
         for v in range(v0, v1):

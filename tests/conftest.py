@@ -53,3 +53,12 @@ def needs_gl():
     if missing and os.environ.get("MOCAPSKIN_REQUIRE_GL"):
         raise RuntimeError(f"MOCAPSKIN_REQUIRE_GL is set but {missing}")
     return pytest.mark.skipif(missing is not None, reason=str(missing))
+
+
+def differences(actual: dict, expected: dict) -> list:
+    """What two :func:`tree` results disagree on, briefly (a failing dict of file bytes would
+    print megabytes): missing, extra and differing paths, the first few of each."""
+    missing, extra = sorted(expected.keys() - actual.keys()), sorted(actual.keys() - expected.keys())
+    differ = sorted(k for k in actual.keys() & expected.keys() if actual[k] != expected[k])
+    return [f"{what} ({len(names)}): {names[:4]}" for what, names in
+            (("missing", missing), ("extra", extra), ("differ", differ)) if names]

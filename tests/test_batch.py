@@ -34,7 +34,7 @@ from skinning.clips import load_clip
 from skinning.errors import MocapskinError
 from skinning.exchange.formats import export_sink
 
-from conftest import CMU, MESHES, ROOT, SAMPLES, cmu_path
+from conftest import CMU, MESHES, ROOT, SAMPLES, cmu_path, differences
 
 ASF, WALK, BODY = (str(SAMPLES / n) for n in ("sample.asf", "walk.amc", "body.obj"))
 MH_BODY = str(MESHES / "makehuman_body.obj")
@@ -344,7 +344,7 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
     _, stderr = process.communicate(timeout=600)
     assert process.returncode == 0, stderr
     assert killed, "the batch ended before a worker could be killed"
-    assert tree(out) == expected and not temporaries(out)
+    assert differences(tree(out), expected) == [] and not temporaries(out)
     assert all(r["status"] == "done" for r in json.loads((tmp_path / "dask.json").read_text()))
 
     # A scheduler and two workers started by hand, as the README shows: --scheduler tcp://...
@@ -365,7 +365,7 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
         result = subprocess.run(_ply_batch(out, "--scheduler", address), cwd=ROOT, capture_output=True, text=True,
                                 timeout=600)
         assert result.returncode == 0, result.stderr
-        assert tree(out) == expected
+        assert differences(tree(out), expected) == []
     finally:
         for process in reversed(started):
             process.terminate()
@@ -399,7 +399,7 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     result = subprocess.run(_ply_batch(out, "--workers", "1", "--resume", "--summary", str(tmp_path / "r.csv")),
                             cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
-    assert tree(out) == expected and not temporaries(out)
+    assert differences(tree(out), expected) == [] and not temporaries(out)
     statuses = [r["status"] for r in summary_rows(tmp_path / "r.csv").values()]
     assert "skipped" in statuses and "done" in statuses
 
@@ -411,7 +411,7 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     assert all(expected[k] == v for k, v in tree(out).items() if ".part" not in k)
     subprocess.run(_ply_batch(out, "--workers", "1", "--resume"), cwd=ROOT, check=True, capture_output=True,
                    timeout=600)
-    assert tree(out) == expected and not temporaries(out)
+    assert differences(tree(out), expected) == [] and not temporaries(out)
 
 
 @pytest.mark.slow
@@ -427,5 +427,5 @@ def test_a_local_worker_killed_mid_clip_has_its_clip_run_again(tmp_path):
     assert killed, "the batch ended before a worker could be killed"
     rows = summary_rows(tmp_path / "s.csv")
     assert all(r["status"] == "done" for r in rows.values()) and max(int(r["attempts"]) for r in rows.values()) == 2
-    assert tree(out) == tree(ref) and not temporaries(out)
+    assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
 

@@ -262,6 +262,30 @@ def test_stream_in_chunks_equals_one_batch():
     assert frames_per_chunk(50_000) == 111
 
 
+
+@pytest.mark.parametrize("dq_signs", ["blender", "hierarchy"])
+@pytest.mark.parametrize("method", ["lbs", "dqbs", "cor"])
+def test_a_frame_is_skinned_to_the_same_bits_wherever_it_sits_in_a_chunk(method, dq_signs):
+    """A resumed export or a re-run clip skins only the missing frames, so a frame lands at
+    another position of another chunk length: its points and normals must not change by a bit
+    (the kernels' SIMD body and scalar remainder must round alike; with full fast-math they did
+    not, and resumes differed from uninterrupted runs)."""
+    rng = np.random.default_rng(11)
+    V, J, F = 300, 9, 37
+    T = random_rigid(rng, (F, J))
+    rest = rng.normal(size=(V, 3))
+    normals = rng.normal(size=(V, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    joints, weights = random_weights(rng, V, J, 4)
+    options = {"dq_signs": dq_signs, "parents": np.array([-1, *range(J - 1)]), "centres": rest + 0.05,
+               "normals": normals, "backend": "numba"}
+    whole = skin(method, rest, joints, weights, T, **options)
+    windows = [(f, f + 1) for f in range(0, F, 5)] + [(3, 20), (1, 34), (17, 37), (0, 9), (5, 22), (30, 37)]
+    for lo, hi in windows:
+        part = skin(method, rest, joints, weights, T[lo:hi], **options)
+        for a, b in zip(whole, part):
+            assert np.array_equal(a[lo:hi], b), (lo, hi)
+
 # ------------------------------------------------------------------ the paper's artefacts
 
 

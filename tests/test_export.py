@@ -22,7 +22,7 @@ from cli.main import cli
 from skinning.exchange import atomic
 from skinning.exchange.obj import read_obj
 
-from conftest import ROOT, SAMPLES
+from conftest import ROOT, SAMPLES, differences
 
 ASF, WALK, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), str(SAMPLES / "body.obj")
 FRAMES = list(range(1, 30, 3))  # --frames 1:30:3
@@ -243,14 +243,14 @@ def test_pc2_of_one_method_is_the_path_itself(tmp_path, out):
 def test_the_same_command_writes_the_same_bytes(tmp_path, out):
     again = export_all(tmp_path)
     for kind in ("obj", "ply", "plyn", "pc2"):
-        assert contents(again / kind) == contents(out / kind), kind
+        assert differences(contents(again / kind), contents(out / kind)) == [], kind
 
 
 def test_chunked_streaming_writes_the_same_bytes(tmp_path, out):
     ok(*SKIN, "--chunk-frames", "3", "export", "obj", tmp_path / "obj", "export", "ply", tmp_path / "ply",
        "export", "pc2", tmp_path / "pc2" / "walk.pc2")
     for kind in ("obj", "ply", "pc2"):
-        assert contents(tmp_path / kind) == contents(out / kind), kind
+        assert differences(contents(tmp_path / kind), contents(out / kind)) == [], kind
 
 
 # ------------------------------------------------------------------------------------------- file names
@@ -296,7 +296,7 @@ def test_existing_output_is_an_error_that_touches_nothing(written, fmt):
     times = stamps(root / kind)
     one_line_error(run(*SKIN, "export", fmt, root / target), "already exist", "--force", "--resume")
     assert stamps(root / kind) == times
-    assert contents(root / kind) == before[kind]
+    assert differences(contents(root / kind), before[kind]) == []
 
 
 @pytest.mark.parametrize("fmt", sorted(TARGETS))
@@ -309,7 +309,7 @@ def test_force_overwrites(written, fmt):
     for name in before[kind]:
         os.utime(root / kind / name, ns=(old, old))
     ok(*SKIN, "export", fmt, root / target, "--force")
-    assert contents(root / kind) == before[kind]
+    assert differences(contents(root / kind), before[kind]) == []
     assert all(t > old for t in stamps(root / kind).values())
 
 
@@ -323,7 +323,7 @@ def test_resume_keeps_complete_files_and_writes_the_missing_ones(written, fmt):
     times = stamps(root / kind)
     result = ok(*SKIN, "export", fmt, root / target, "--resume", quiet=False)
     assert "already complete" in result.stderr
-    assert contents(root / kind) == before[kind]
+    assert differences(contents(root / kind), before[kind]) == []
     assert {name: t for name, t in stamps(root / kind).items() if name not in missing} == times
 
 
