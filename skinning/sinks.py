@@ -33,6 +33,7 @@ chunk k + 1 (:func:`skinning.threads.prefetch`).
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -46,6 +47,7 @@ from skinning.errors import MocapskinError
 ORDER = "parse -> bind -> skin -> export/render/metrics"
 
 _CANCEL = threading.Event()
+_ASKED: contextvars.ContextVar = contextvars.ContextVar("mocapskin_cancel_asked", default=None)
 
 
 class Interrupted(MocapskinError):
@@ -58,9 +60,24 @@ def cancel() -> None:
     _CANCEL.set()
 
 
+@contextlib.contextmanager
+def cancelled_when(asked):
+    """Within the block, the calling thread's run also stops when ``asked()`` is true (a batch
+    clip on a Dask worker watches its batch's stop flag this way: the process-wide
+    :func:`cancel` would stop the other batches that share the worker). Checked at the same
+    safe points, on the thread that runs the pass."""
+    token = _ASKED.set(asked)
+    try:
+        yield
+    finally:
+        _ASKED.reset(token)
+
+
 def check_cancelled() -> None:
-    """Raise :class:`Interrupted` when :func:`cancel` was called; sinks call it between frames."""
-    if _CANCEL.is_set():
+    """Raise :class:`Interrupted` when :func:`cancel` was called (or the thread's
+    :func:`cancelled_when` says so); sinks call it between frames."""
+    asked = _ASKED.get()
+    if _CANCEL.is_set() or (asked is not None and asked()):
         raise Interrupted("interrupted: every output written so far is complete, the rest was removed; "
                           "rerun with --resume to finish")
 

@@ -180,6 +180,29 @@ def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):
     plan_clips(clips, recipe, False, True)
 
 
+PATTERNS = [(None, "07_02_dqbs_00137.ply"), ("{method}/{frame:03d}.{ext}", "lbs/941.ply"),
+            ("f{frame}-{method}.{ext}", "f12345-dqbs.ply")]
+
+
+@pytest.mark.parametrize("pattern, name", PATTERNS, ids=["default", "folder", "f"])
+def test_a_per_frame_output_under_any_frame_number_is_refused_before_any_work(tmp_path, pattern, name):
+    """The clips' frames are read only by the workers, so the plan probes frames 1 and 2; a file
+    of another frame (a longer earlier run) is found by listing the output folder."""
+    clips = _clips(tmp_path, "07_02.amc", "07_03.amc")
+    recipe = _recipe(("ply", str(tmp_path / "out" / "{stem}")), **({"pattern": pattern} if pattern else {}))
+    plan_clips(clips, recipe, False, False)
+    path = tmp_path / "out" / "07_02" / name
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"old")
+    with pytest.raises(MocapskinError, match="already exist"):
+        plan_clips(clips, recipe, False, False)
+    plan_clips(clips, recipe, True, False)
+    plan_clips(clips, recipe, False, True)
+    for other in ("07_02_lbs_00137.ply.bak", "07_02_cor_00137.ply", "notes.txt"):  # not a name the export writes
+        path.rename(path.parent / other) if path.exists() else (path.parent / other).write_bytes(b"x")
+    plan_clips(clips, recipe, False, False)
+
+
 def test_a_done_record_holds_while_its_outputs_and_inputs_are_unchanged(tmp_path):
     from skinning.batch.plan import is_complete, record_path, write_record
 
@@ -250,6 +273,29 @@ def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_pat
     assert how == "computed" and changed.mesh.vertices[0, 0] == pytest.approx(x + 1e-3)
     entries = sorted(p.name for p in (tmp_path / "bindings").iterdir() if p.name.endswith(".binding.npz"))
     assert len(entries) == 3
+
+
+def test_the_binding_cache_keeps_the_centres_of_rotation_with_the_weights(tmp_path, monkeypatch):
+    """A CoR batch computes a subject's centres once: the entry's weight file gets them
+    (``cor_centres``), and another worker reads them instead of computing them again."""
+    from skinning import asfamc, cor
+    from skinning.stream import centres
+
+    skeleton = asfamc.load_asf(ASF)
+    options = dict(mesh=BODY, align="auto", smooth=1, influences=4, weights="projection")
+    monkeypatch.setattr(bcache, "_MEMORY", {})
+    plain, how = bcache.cached_binding(skeleton, options, str(tmp_path))
+    assert how == "computed" and plain.centres is None
+    with_centres, how = bcache.cached_binding(skeleton, options, str(tmp_path), centres=True)
+    assert how == "computed" and with_centres.centres is not None
+    np.testing.assert_array_equal(with_centres.centres, centres(plain))          # computed from the binding
+    monkeypatch.setattr(bcache, "_MEMORY", {})                                   # another worker
+    calls = []
+    monkeypatch.setattr(cor, "centres_of_rotation", lambda *a, **k: calls.append(1))
+    again, how = bcache.cached_binding(skeleton, options, str(tmp_path), centres=True)
+    assert how == "disk" and calls == []
+    np.testing.assert_array_equal(again.centres, with_centres.centres)
+    assert bcache.cached_binding(skeleton, options, str(tmp_path))[1] == "memory"
 
 
 # ------------------------------------------------------------------------------- whole batches
@@ -366,6 +412,32 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
                                 timeout=600)
         assert result.returncode == 0, result.stderr
         assert differences(tree(out), expected) == []
+
+        # Ctrl-C of a batch on that cluster stops the clips running on its workers too (the stop
+        # flag), waits for them, and leaves no temporary; the workers stay up and --resume finishes.
+        out = tmp_path / "tcp-int"
+        line = _ply_batch(out, "--scheduler", address, "--summary", str(tmp_path / "i.json"))
+        line.insert(line.index("skin") + 1, "--chunk-frames")          # safe points every 4 frames
+        line.insert(line.index("skin") + 2, "4")
+        process = subprocess.Popen(line, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 180
+        while process.poll() is None and time.monotonic() < deadline and not \
+                [n for _, _, names in os.walk(out) for n in names if n.endswith((".ply", ".part"))]:
+            time.sleep(0.02)
+        assert process.poll() is None, "the batch ended before it could be stopped"
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=180)
+        assert process.returncode == 130, stderr
+        assert not temporaries(out) and "Traceback" not in stderr
+        rows = json.loads((tmp_path / "i.json").read_text())
+        partial = tree(out)
+        assert len(partial) < len(expected) and all(expected[k] == v for k, v in partial.items())
+        assert "interrupted" in {r["status"] for r in rows}, rows
+        assert all(p.poll() is None for p in started), "a worker went down with the batch"
+        result = subprocess.run(_ply_batch(out, "--scheduler", address, "--resume"), cwd=ROOT, capture_output=True,
+                                text=True, timeout=600)
+        assert result.returncode == 0, result.stderr
+        assert differences(tree(out), expected) == [] and not temporaries(out)
     finally:
         for process in reversed(started):
             process.terminate()

@@ -273,6 +273,28 @@ def test_force_sweeps_only_the_temporaries_of_dead_writers(tmp_path):
         sleeper.wait()
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="zombies are read from /proc")
+def test_a_killed_writer_not_yet_reaped_counts_as_dead(tmp_path):
+    """A worker killed a moment ago is a zombie until its parent reaps it, and signal 0 still
+    reaches it: its temporaries must be swept all the same (a resume right after kill -9 left
+    them behind)."""
+    killed = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        os.kill(killed.pid, signal.SIGKILL)
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            with open(f"/proc/{killed.pid}/stat", "rb") as handle:
+                if handle.read().rsplit(b")", 1)[1].split()[0] == b"Z":
+                    break
+            time.sleep(0.01)
+        os.kill(killed.pid, 0)                                  # still there, as a zombie
+        temporary = tmp_path / f".walk.pc2.{killed.pid}.0a1b.part"
+        temporary.write_bytes(b"partial")
+        assert atomic.sweep_stale([tmp_path / "walk.pc2"]) == 1 and not temporary.exists()
+    finally:
+        killed.wait()
+
+
 def _mocapskin(*args, **kwargs):
     return subprocess.Popen([sys.executable, "-m", "cli.main", "-q", *[str(a) for a in args]],
                             cwd=SAMPLES.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kwargs)

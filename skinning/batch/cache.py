@@ -115,7 +115,7 @@ def _save(folder: str, key: str, binding) -> None:
     from skinning.exchange.atomic import atomic_open
     from skinning.exchange.weights import save_weights
 
-    save_weights(os.path.join(folder, f"{key}.weights.npz"), binding.weights)
+    save_weights(os.path.join(folder, f"{key}.weights.npz"), binding.weights, binding.centres)
     rig = binding.skeleton
     with atomic_open(os.path.join(folder, f"{key}.binding.npz"), "wb") as handle:
         np.savez(handle, bind_world=binding.bind_world, mesh_from_skeleton=binding.mesh_from_skeleton,
@@ -126,7 +126,7 @@ def _save(folder: str, key: str, binding) -> None:
 
 def _load(folder: str, key: str, skeleton, mesh):
     """The cached Binding, or None when the entry is absent or unreadable."""
-    from skinning.exchange.weights import load_weights
+    from skinning.exchange.weights import load_centres, load_weights
     from skinning.types import Binding
 
     pose = os.path.join(folder, f"{key}.binding.npz")
@@ -137,13 +137,16 @@ def _load(folder: str, key: str, skeleton, mesh):
             arrays = {k: data[k] for k in data.files}
         rig = replace(skeleton, lengths=arrays["lengths"])
         metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
-        weights = load_weights(os.path.join(folder, f"{key}.weights.npz"), skeleton.names, mesh.n_vertices, metres)
+        path = os.path.join(folder, f"{key}.weights.npz")
+        weights = load_weights(path, skeleton.names, mesh.n_vertices, metres)
+        centres = load_centres(path, mesh.n_vertices, len(skeleton.names))
     except (OSError, ValueError, KeyError, MocapskinError):
         return None                     # damaged: computed again and rewritten
     warnings = tuple(str(w) for w in arrays["warnings"] if str(w))
     return Binding(mesh=mesh, bind_world=arrays["bind_world"], mesh_from_skeleton=arrays["mesh_from_skeleton"],
                    weights=weights, summary=str(arrays["summary"]), up=str(arrays["up"]),
-                   facing=int(arrays["facing"]), scale=float(arrays["scale"]), skeleton=rig, warnings=warnings)
+                   facing=int(arrays["facing"]), scale=float(arrays["scale"]), skeleton=rig, warnings=warnings,
+                   centres=centres)
 
 
 class _Locked:
@@ -167,20 +170,24 @@ class _Locked:
         return False
 
 
-def cached_binding(skeleton, options: dict, cache: str | None) -> tuple:
+def cached_binding(skeleton, options: dict, cache: str | None, centres: bool = False) -> tuple:
     """(Binding, how) for ``skeleton`` and the bind options (``mesh`` and :data:`BIND_KEYS`);
     ``how``: ``"memory"`` (this process had it), ``"disk"`` (another clip's, from the cache
-    directory) or ``"computed"`` (and stored). ``cache`` None: memory only."""
+    directory) or ``"computed"`` (and stored). ``cache`` None: memory only. ``centres``: the
+    binding also carries its CoR centres of rotation, computed once and stored with the entry's
+    weights (``cor_centres``)."""
     digest, mesh = load_mesh_once(options["mesh"])
     key = binding_key(skeleton, digest, options)
-    if key in _MEMORY:
+    if key in _MEMORY and (_MEMORY[key].centres is not None or not centres):
         binding = _MEMORY[key]
         if binding.mesh is mesh:
             return binding, "memory"
         _MEMORY[key] = binding = replace(binding, mesh=mesh)
         return binding, "memory"
     if cache is None:
-        binding, how = compute_binding(skeleton, mesh, options), "computed"
+        binding, how = _MEMORY.get(key) or compute_binding(skeleton, mesh, options), "computed"
+        if centres and binding.centres is None:
+            binding = _with_centres(binding)
     else:
         folder = os.path.join(cache, "bindings")
         try:
@@ -189,10 +196,18 @@ def cached_binding(skeleton, options: dict, cache: str | None) -> tuple:
             raise MocapskinError(f"{folder}: cannot create the binding cache: {error.strerror or error}") from None
         with _Locked(os.path.join(folder, f"{key}.lock")):
             binding, how = _load(folder, key, skeleton, mesh), "disk"
-            if binding is None:
-                computed = compute_binding(skeleton, mesh, options)
+            if binding is None or (centres and binding.centres is None):
+                computed = binding or compute_binding(skeleton, mesh, options)
+                if centres:
+                    computed = _with_centres(computed)
                 _save(folder, key, computed)
                 # What every other clip will read: the same numbers whichever worker computed them.
                 binding, how = _load(folder, key, skeleton, mesh) or computed, "computed"
     _MEMORY[key] = binding
     return binding, how
+
+
+def _with_centres(binding):
+    from skinning.stream import centres
+
+    return replace(binding, centres=centres(binding))

@@ -11,7 +11,11 @@ hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
 * :class:`DaskPool` -- ``--scheduler ADDRESS`` (a running Dask distributed scheduler) or
   ``--scheduler local`` (a ``distributed.LocalCluster`` of N worker processes, one thread
   each). Dask re-runs the clip of a worker that died on another worker (up to its
-  ``distributed.scheduler.allowed-failures``). Ctrl-C cancels the clips not started.
+  ``distributed.scheduler.allowed-failures``). Ctrl-C creates the batch's stop flag, a file in
+  the cache directory that every clip watches (:attr:`.job.ClipTask.stop_flag`; workers share
+  the filesystem): running clips stop at their next safe point and remove their temporaries,
+  clips not started return at once, and the batch waits for them (at most :data:`DRAIN`
+  seconds) so that nothing is still writing when it exits.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from skinning.errors import MocapskinError
 ATTEMPTS = 3
 #: Seconds between looks at the cancel flag while waiting for clips.
 POLL = 0.2
+#: Seconds a cancelled Dask batch waits for its running clips to stop.
+DRAIN = 120.0
 
 
 def _watch(stop) -> None:
@@ -149,20 +155,27 @@ class DaskPool:
             raise MocapskinError(f"cannot reach the Dask scheduler at {self.address}: {error}") from None
 
     def run(self, tasks, on_result, cancelled) -> bool:
+        from dataclasses import replace
+
         from distributed import wait
         from distributed.scheduler import KilledWorker
 
         client, cluster = self._client()
-        interrupted = False
+        interrupted, drained = False, False
+        token = f"{os.getpid()}-{time.time_ns()}"
+        flag = os.path.join(tasks[0].cache or os.getcwd(), "stop", token) if tasks else None
         try:
-            token = f"{os.getpid()}-{time.time_ns()}"
             # Dask runs higher priorities first: the tasks' order (longest first).
-            futures = {client.submit(run_clip, task, key=f"mocapskin-clip-{task.index}-{token}", pure=False,
-                                     priority=len(tasks) - k): task
+            futures = {client.submit(run_clip, replace(task, stop_flag=flag), pure=False,
+                                     key=f"mocapskin-clip-{task.index}-{token}", priority=len(tasks) - k): task
                        for k, task in enumerate(tasks)}
+            deadline = None
             while futures:
-                if cancelled():
+                if cancelled() and not interrupted:
                     interrupted = True
+                    _raise_flag(flag)
+                    deadline = time.monotonic() + DRAIN
+                if deadline is not None and time.monotonic() > deadline:
                     client.cancel(list(futures))
                     break
                 try:
@@ -178,8 +191,27 @@ class DaskPool:
                     except Exception as error:  # noqa: BLE001  (a lost worker, a cancelled future)
                         result = _died(task, 1, f"Dask: {one_line(error)}")
                     on_result(result)
+            drained = True
         finally:
             client.close()
             if cluster is not None:
                 cluster.close()
+            if drained and flag is not None:          # (a second Ctrl-C: the flag stays, for the workers)
+                _lower_flag(flag)
         return not interrupted
+
+
+def _raise_flag(path: str) -> None:
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as handle:
+            handle.write("stop\n")
+    except OSError as error:
+        raise MocapskinError(f"{path}: cannot create the batch's stop flag: {error.strerror or error}") from None
+
+
+def _lower_flag(path: str) -> None:
+    import contextlib
+
+    with contextlib.suppress(OSError):
+        os.remove(path)

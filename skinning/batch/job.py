@@ -40,6 +40,9 @@ class ClipTask:
         Overwrite outputs (else complete ones are kept).
     threads : int or None
         Compiled kernel threads of the worker process (None: numba's default).
+    stop_flag : str or None
+        A file whose existence asks the clip to stop at its next safe point (a Dask batch's
+        Ctrl-C: workers elsewhere see it on the shared filesystem).
     """
 
     index: int
@@ -48,6 +51,7 @@ class ClipTask:
     cache: str | None = None
     force: bool = False
     threads: int | None = None
+    stop_flag: str | None = None
 
 
 @dataclass
@@ -103,9 +107,11 @@ def run_clip(task: ClipTask) -> ClipResult:
     result = ClipResult(index=task.index, clip=clip.motion, skeleton=clip.skeleton or "",
                         worker=f"{socket.gethostname()}:{os.getpid()}")
     started = time.perf_counter()
+    flag = task.stop_flag
     try:
-        sinkmod.check_cancelled()
-        _run(task, result)
+        with sinkmod.cancelled_when((lambda: os.path.exists(flag)) if flag else (lambda: False)):
+            sinkmod.check_cancelled()
+            _run(task, result)
         result.status = "done"
     except sinkmod.Interrupted:
         result.status, result.error = "interrupted", "interrupted"
@@ -145,7 +151,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     binding = None
     if recipe.bind is not None:
         started = time.perf_counter()
-        binding, result.binding = cached_binding(skeleton, recipe.bind, task.cache)
+        binding, result.binding = cached_binding(skeleton, recipe.bind, task.cache, centres="cor" in recipe.methods)
         result.bind_seconds = time.perf_counter() - started
         result.warnings += list(binding.warnings)
     result.outputs = "; ".join(outputs)

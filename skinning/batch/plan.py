@@ -8,7 +8,8 @@ clip's name) and ``{subject}`` (its skeleton's) are filled in per clip here; ``{
 
 :func:`plan_clips` plans every clip's sinks (with probe frame numbers: the frames are read only
 by the worker) and refuses, before anything runs, two clips writing one file and outputs that
-exist without ``--force``/``--resume``. Completed clips leave a *done record* (their outputs and
+exist without ``--force``/``--resume`` (per-frame outputs under any frame number: their folders
+are listed). Completed clips leave a *done record* (their outputs and
 sizes) in the cache directory: ``--resume`` skips a clip whose record matches the files on disk
 (and whose inputs have not changed since).
 """
@@ -115,18 +116,64 @@ def probe_frames(options: ClipOptions) -> np.ndarray:
     return np.array([first, first + step], dtype=np.int64)
 
 
-def probe_job(clip, recipe: Recipe):
+def probe_job(clip, recipe: Recipe, frames=None):
+    """The :class:`skinning.sinks.Job` a clip's sinks are planned with before it is read:
+    :func:`probe_frames`, or the given frame numbers."""
     from skinning.sinks import Job
 
-    return Job(stem=clip.stem, methods=recipe.methods, frame_numbers=probe_frames(recipe.clip_options),
+    frames = probe_frames(recipe.clip_options) if frames is None else np.asarray(frames, dtype=np.int64)
+    return Job(stem=clip.stem, methods=recipe.methods, frame_numbers=frames,
                fps=recipe.clip_options.fps or 120.0, normals=bool(recipe.skin and recipe.skin.get("normals")),
                subject=clip.subject)
 
 
+def _frame_slots(recipe_sink, clip, recipe: Recipe) -> list:
+    """Where a per-frame output of ``clip`` puts its frame number: (directory, name regex with
+    the number as group 1) for each path that differs between two probe frames only in its
+    file name (single-file outputs, and numbers in folder names, give none)."""
+    import re
+
+    first = int(probe_frames(recipe.clip_options)[0])
+    paths = [recipe_sink.make(clip, False, True).plan(probe_job(clip, recipe, [f])) for f in (first, first + 1)]
+    slots = []
+    for a, b in zip(*paths):
+        folder = os.path.dirname(os.path.abspath(a))
+        if a == b or folder != os.path.dirname(os.path.abspath(b)):
+            continue
+        a, b = os.path.basename(a), os.path.basename(b)
+        head = len(os.path.commonprefix([a, b]))
+        while head and a[head - 1].isdigit():                  # the number starts at its first digit
+            head -= 1
+        tail = len(os.path.commonprefix([a[::-1], b[::-1]]))
+        while tail and a[len(a) - tail].isdigit():
+            tail -= 1
+        slots.append((folder, re.compile(re.escape(a[:head]) + r"(\d+)" + re.escape(a[len(a) - tail:]) + r"\Z")))
+    return slots
+
+
+def _check_other_frames(recipe_sink, clip, recipe: Recipe, listings: dict) -> None:
+    """Raise the sink's own "already exist" error when a file of ``clip`` exists under any frame
+    number, not only the probe frames (the clip's real frames are known only to its worker): the
+    output folders are listed once, and a name that fits a slot's pattern is confirmed by
+    planning that frame."""
+    for folder, regex in _frame_slots(recipe_sink, clip, recipe):
+        if folder not in listings:
+            try:
+                listings[folder] = sorted(os.listdir(folder))
+            except OSError:
+                listings[folder] = []
+        for name in listings[folder]:
+            match = regex.match(name)
+            if match:       # planning that frame without resume/force raises the sink's error
+                recipe_sink.make(clip, False, False).plan(probe_job(clip, recipe, [int(match.group(1))]))
+
+
 def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
     """Plan every clip's sinks; raise MocapskinError when two clips (or two sinks) would write
-    one file, or when an output exists without ``resume``/``force``. Writes nothing."""
+    one file, or when an output exists without ``resume``/``force`` (under any frame number).
+    Writes nothing."""
     owner: dict = {}
+    listings: dict = {}
     for clip in clips:
         if clip.problem:
             continue
@@ -141,6 +188,8 @@ def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
                     raise MocapskinError(f"{who} would both write {path} ('{label}' and '{sink.label}'): put "
                                          "{stem} in the output path")
                 owner[key] = (clip.motion, sink.label)
+            if not (resume or force):
+                _check_other_frames(recipe_sink, clip, recipe, listings)
 
 
 def default_cache(recipe: Recipe) -> str:

@@ -59,6 +59,8 @@ def writer_pid(entry: str, name: str) -> int | None:
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` may still write: it exists and is not a zombie (a writer killed
+    a moment ago stays one until its parent reaps it, and signal 0 still reaches it)."""
     if pid == os.getpid():
         return True
     try:
@@ -67,7 +69,12 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:          # another user's live process
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as handle:
+            state = handle.read().rsplit(b")", 1)[1].split()[0]     # the field after "(comm)"
+    except (OSError, IndexError):    # no /proc (not Linux), or gone meanwhile
+        return not os.path.isdir("/proc/self") or os.path.exists(f"/proc/{pid}")
+    return state not in (b"Z", b"X")
 
 
 def sweep_stale(paths) -> int:
