@@ -180,11 +180,16 @@ def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):
     plan_clips(clips, recipe, False, True)
 
 
-PATTERNS = [(None, "07_02_dqbs_00137.ply"), ("{method}/{frame:03d}.{ext}", "lbs/941.ply"),
-            ("f{frame}-{method}.{ext}", "f12345-dqbs.ply")]
+PATTERNS = {"default": (None, "07_02_dqbs_00137.ply"), "folder": ("{method}/{frame:03d}.{ext}", "lbs/941.ply"),
+            "f": ("f{frame}-{method}.{ext}", "f12345-dqbs.ply"),
+            "stem-digits-before": ("{stem}{frame}_{method}.{ext}", "07_02137_lbs.ply"),
+            "stem-digits-after": ("{frame}{stem}_{method}.{ext}", "13707_02_lbs.ply"),
+            "space-fill": ("{frame:5}_{method}.{ext}", "  137_lbs.ply"),
+            "other-fill": ("{frame:_>5}_{method}.{ext}", "__137_lbs.ply"),
+            "left-aligned": ("{method}_{frame:<6}.{ext}", "dqbs_137   .ply")}
 
 
-@pytest.mark.parametrize("pattern, name", PATTERNS, ids=["default", "folder", "f"])
+@pytest.mark.parametrize("pattern, name", list(PATTERNS.values()), ids=list(PATTERNS))
 def test_a_per_frame_output_under_any_frame_number_is_refused_before_any_work(tmp_path, pattern, name):
     """The clips' frames are read only by the workers, so the plan probes frames 1 and 2; a file
     of another frame (a longer earlier run) is found by listing the output folder."""
@@ -198,8 +203,11 @@ def test_a_per_frame_output_under_any_frame_number_is_refused_before_any_work(tm
         plan_clips(clips, recipe, False, False)
     plan_clips(clips, recipe, True, False)
     plan_clips(clips, recipe, False, True)
-    for other in ("07_02_lbs_00137.ply.bak", "07_02_cor_00137.ply", "notes.txt"):  # not a name the export writes
-        path.rename(path.parent / other) if path.exists() else (path.parent / other).write_bytes(b"x")
+    path.unlink()
+    for other in ("07_02_lbs_00137.ply.bak", "07_02_cor_00137.ply", "notes.txt", "lbs_" + "9" * 30 + ".ply",
+                  "07_02_lbs_" + "9" * 30 + ".ply", "lbs/" + "9" * 30 + ".ply"):   # not names the export writes
+        (path.parent / other).parent.mkdir(parents=True, exist_ok=True)
+        (path.parent / other).write_bytes(b"x")
     plan_clips(clips, recipe, False, False)
 
 
@@ -420,15 +428,12 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
         line.insert(line.index("skin") + 1, "--chunk-frames")          # safe points every 4 frames
         line.insert(line.index("skin") + 2, "4")
         process = subprocess.Popen(line, cwd=ROOT, stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 180
-        while process.poll() is None and time.monotonic() < deadline and not \
-                [n for _, _, names in os.walk(out) for n in names if n.endswith((".ply", ".part"))]:
-            time.sleep(0.02)
-        assert process.poll() is None, "the batch ended before it could be stopped"
+        _wait_for_output(process, out)
         process.send_signal(signal.SIGINT)
         _, stderr = process.communicate(timeout=180)
         assert process.returncode == 130, stderr
         assert not temporaries(out) and "Traceback" not in stderr
+        assert not (out / ".mocapskin-cache" / "stop").exists()                 # the flag is gone
         rows = json.loads((tmp_path / "i.json").read_text())
         partial = tree(out)
         assert len(partial) < len(expected) and all(expected[k] == v for k, v in partial.items())
@@ -442,6 +447,38 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
         for process in reversed(started):
             process.terminate()
             process.wait(timeout=60)
+
+
+def _wait_for_output(process, out, deadline=180) -> None:
+    """Until a clip has started writing (a PLY or a temporary outside the cache)."""
+    started = time.monotonic()
+    while process.poll() is None and time.monotonic() - started < deadline and not \
+            [n for f, _, names in os.walk(out) if ".mocapskin-cache" not in f for n in names
+             if n.endswith((".ply", ".part"))]:
+        time.sleep(0.02)
+    assert process.poll() is None, "the batch ended before it could be stopped"
+
+
+@pytest.mark.slow
+def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
+    """The terminal's Ctrl-C reaches the whole process group, LocalCluster workers included: they
+    ignore it (a preload) and stop their clips at the batch's stop flag instead of dying with a
+    traceback; --resume then finishes the batch."""
+    pytest.importorskip("distributed")
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    subprocess.run(_ply_batch(ref, "--workers", "2"), cwd=ROOT, check=True, capture_output=True, timeout=600)
+    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2"), cwd=ROOT,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for_output(process, out)
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=180)
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert not temporaries(out)
+    result = subprocess.run(_ply_batch(out, "--scheduler", "local", "--workers", "2", "--resume"), cwd=ROOT,
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
 
 
 @pytest.mark.slow

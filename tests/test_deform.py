@@ -263,8 +263,8 @@ def test_stream_in_chunks_equals_one_batch():
 
 
 
-@pytest.mark.parametrize("dq_signs", ["blender", "hierarchy"])
-@pytest.mark.parametrize("method", ["lbs", "dqbs", "cor"])
+@pytest.mark.parametrize("method, dq_signs", [("lbs", "blender"), ("dqbs", "blender"), ("dqbs", "hierarchy"),
+                                              ("cor", "blender"), ("cor", "hierarchy")])
 def test_a_frame_is_skinned_to_the_same_bits_wherever_it_sits_in_a_chunk(method, dq_signs):
     """A resumed export or a re-run clip skins only the missing frames, so a frame lands at
     another position of another chunk length: its points and normals must not change by a bit

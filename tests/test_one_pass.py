@@ -287,6 +287,8 @@ def test_a_killed_writer_not_yet_reaped_counts_as_dead(tmp_path):
                 if handle.read().rsplit(b")", 1)[1].split()[0] == b"Z":
                     break
             time.sleep(0.01)
+        else:
+            pytest.fail("the killed child never became a zombie")
         os.kill(killed.pid, 0)                                  # still there, as a zombie
         temporary = tmp_path / f".walk.pc2.{killed.pid}.0a1b.part"
         temporary.write_bytes(b"partial")

@@ -147,7 +147,8 @@ class DaskPool:
         if self.address == "local":
             env = {"NUMBA_NUM_THREADS": str(self.threads)} if self.threads else {}
             cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR, env=env)
+                                   dashboard_address=None, silence_logs=logging.ERROR, env=env,
+                                   preload=[__name__])                 # dask_setup: Ctrl-C is the batch's
             return Client(cluster), cluster
         try:
             return Client(self.address, timeout="15s"), None
@@ -160,10 +161,12 @@ class DaskPool:
         from distributed import wait
         from distributed.scheduler import KilledWorker
 
-        client, cluster = self._client()
-        interrupted, drained = False, False
         token = f"{os.getpid()}-{time.time_ns()}"
         flag = os.path.join(tasks[0].cache or os.getcwd(), "stop", token) if tasks else None
+        if flag is not None:
+            _sweep_flags(os.path.dirname(flag))
+        client, cluster = self._client()
+        interrupted, drained, gave_up = False, False, False
         try:
             # Dask runs higher priorities first: the tasks' order (longest first).
             futures = {client.submit(run_clip, replace(task, stop_flag=flag), pure=False,
@@ -176,7 +179,14 @@ class DaskPool:
                     _raise_flag(flag)
                     deadline = time.monotonic() + DRAIN
                 if deadline is not None and time.monotonic() > deadline:
+                    gave_up = True                          # the flag stays: they stop when they see it
+                    for task in futures.values():
+                        on_result(ClipResult(index=task.index, clip=task.clip.motion,
+                                             skeleton=task.clip.skeleton or "", status="interrupted",
+                                             error=f"still running on its Dask worker after {DRAIN:.0f} s; it "
+                                                   "stops at its next safe point"))
                     client.cancel(list(futures))
+                    futures.clear()
                     break
                 try:
                     done, _ = wait(list(futures), timeout=POLL, return_when="FIRST_COMPLETED")
@@ -191,13 +201,13 @@ class DaskPool:
                     except Exception as error:  # noqa: BLE001  (a lost worker, a cancelled future)
                         result = _died(task, 1, f"Dask: {one_line(error)}")
                     on_result(result)
-            drained = True
+            drained = not gave_up
         finally:
+            if drained and flag is not None:          # (a second Ctrl-C, a timeout: it stays, for the workers)
+                _lower_flag(flag)
             client.close()
             if cluster is not None:
                 cluster.close()
-            if drained and flag is not None:          # (a second Ctrl-C: the flag stays, for the workers)
-                _lower_flag(flag)
         return not interrupted
 
 
@@ -215,3 +225,36 @@ def _lower_flag(path: str) -> None:
 
     with contextlib.suppress(OSError):
         os.remove(path)
+    with contextlib.suppress(OSError):
+        os.rmdir(os.path.dirname(path))          # when no other batch's flag is there
+
+
+#: Age (s) past which a stop flag left by a batch that could not wait for its clips is removed.
+FLAG_AGE = 24 * 3600.0
+
+
+def _sweep_flags(folder: str) -> None:
+    """Remove stop flags older than :data:`FLAG_AGE` (their batch and its clips are long gone)."""
+    import contextlib
+
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    now = time.time()
+    for name in names:
+        path = os.path.join(folder, name)
+        with contextlib.suppress(OSError):
+            if now - os.stat(path).st_mtime > FLAG_AGE:
+                os.remove(path)
+
+
+def dask_setup(worker) -> None:
+    """Dask preload hook (``LocalCluster(preload=["skinning.batch.executors"])``): a worker of a
+    LocalCluster shares the terminal's process group, so Ctrl-C would reach it and kill it
+    mid-clip; it ignores SIGINT, and the batch's stop flag stops its clips instead."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)

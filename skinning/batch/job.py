@@ -140,6 +140,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     if clip.problem:
         raise MocapskinError(clip.problem)
     skeleton, motion = load_clip(clip.motion, clip.skeleton, recipe.clip_options)
+    sinkmod.check_cancelled()
     result.frames = motion.n_frames
     sinks = [s.make(clip, resume=not task.force, force=task.force) for s in recipe.sinks]
     for sink in sinks:
@@ -153,6 +154,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
         started = time.perf_counter()
         binding, result.binding = cached_binding(skeleton, recipe.bind, task.cache, centres="cor" in recipe.methods)
         result.bind_seconds = time.perf_counter() - started
+        sinkmod.check_cancelled()
         result.warnings += list(binding.warnings)
     result.outputs = "; ".join(outputs)
     if not sinks:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -127,14 +128,17 @@ def probe_job(clip, recipe: Recipe, frames=None):
                subject=clip.subject)
 
 
-def _frame_slots(recipe_sink, clip, recipe: Recipe) -> list:
-    """Where a per-frame output of ``clip`` puts its frame number: (directory, name regex with
-    the number as group 1) for each path that differs between two probe frames only in its
-    file name (single-file outputs, and numbers in folder names, give none)."""
-    import re
+#: Two frame numbers that share no digit position and are wider than any usual padding: the
+#: names a per-frame output gives them differ exactly where the frame number goes.
+_PROBES = (1234567, 2345678)
+_NUMBER = re.compile(r"(\D*)(\d{1,18})(\D*)")
 
-    first = int(probe_frames(recipe.clip_options)[0])
-    paths = [recipe_sink.make(clip, False, True).plan(probe_job(clip, recipe, [f])) for f in (first, first + 1)]
+
+def _frame_slots(recipe_sink, clip, recipe: Recipe) -> list:
+    """Where a per-frame output of ``clip`` puts its frame number: (folder, text before the
+    number, text after it) for each of its paths that carries the frame number in its file
+    name (single-file outputs, and numbers in folder names, give none)."""
+    paths = [recipe_sink.make(clip, False, True).plan(probe_job(clip, recipe, [f])) for f in _PROBES]
     slots = []
     for a, b in zip(*paths):
         folder = os.path.dirname(os.path.abspath(a))
@@ -142,30 +146,38 @@ def _frame_slots(recipe_sink, clip, recipe: Recipe) -> list:
             continue
         a, b = os.path.basename(a), os.path.basename(b)
         head = len(os.path.commonprefix([a, b]))
-        while head and a[head - 1].isdigit():                  # the number starts at its first digit
-            head -= 1
         tail = len(os.path.commonprefix([a[::-1], b[::-1]]))
-        while tail and a[len(a) - tail].isdigit():
-            tail -= 1
-        slots.append((folder, re.compile(re.escape(a[:head]) + r"(\d+)" + re.escape(a[len(a) - tail:]) + r"\Z")))
+        slots.append((folder, a[:head], a[len(a) - tail:]))
     return slots
 
 
 def _check_other_frames(recipe_sink, clip, recipe: Recipe, listings: dict) -> None:
     """Raise the sink's own "already exist" error when a file of ``clip`` exists under any frame
-    number, not only the probe frames (the clip's real frames are known only to its worker): the
-    output folders are listed once, and a name that fits a slot's pattern is confirmed by
-    planning that frame."""
-    for folder, regex in _frame_slots(recipe_sink, clip, recipe):
+    number, not only the probe frames (the clip's real frames are known only to its worker).
+    Each output folder is listed once (sorted: a slot's names are found by bisection on the text
+    before the number); a name with the slot's text around a number (its padding, whatever the
+    fill) is confirmed by planning that frame, which raises the error when the file is the
+    output's."""
+    import bisect
+
+    for folder, before, after in _frame_slots(recipe_sink, clip, recipe):
         if folder not in listings:
             try:
                 listings[folder] = sorted(os.listdir(folder))
             except OSError:
                 listings[folder] = []
-        for name in listings[folder]:
-            match = regex.match(name)
-            if match:       # planning that frame without resume/force raises the sink's error
-                recipe_sink.make(clip, False, False).plan(probe_job(clip, recipe, [int(match.group(1))]))
+        names = listings[folder]
+        k = bisect.bisect_left(names, before)
+        while k < len(names) and names[k].startswith(before):
+            name = names[k]
+            k += 1
+            middle = name[len(before):len(name) - len(after)] if name.endswith(after) else None
+            match = _NUMBER.fullmatch(middle) if middle and len(name) >= len(before) + len(after) else None
+            if match:
+                frame = int(match.group(2))
+                planned = recipe_sink.make(clip, False, True).plan(probe_job(clip, recipe, [frame]))
+                if os.path.join(folder, name) in {os.path.abspath(p) for p in planned}:
+                    recipe_sink.make(clip, False, False).plan(probe_job(clip, recipe, [frame]))   # raises
 
 
 def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
