@@ -65,6 +65,7 @@ def test_cor_export_equals_the_library(three):
     recomputed = centres_of_rotation(mesh.vertices, triangulate(mesh.face_offsets, mesh.face_vertices), joints,
                                      weights)
     np.testing.assert_array_equal(centres, recomputed)
+    np.testing.assert_array_equal(data["cor_centres"], recomputed)          # the npz carries them too
     T = skinning_transforms(data["joint_world"], data["bind_world"])
     expected = skin("cor", data["rest_vertices"], joints, weights, T, centres=centres, dq_signs="hierarchy",
                     parents=data["parents"])[0]

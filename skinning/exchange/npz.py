@@ -17,8 +17,10 @@ metres_per_unit    () float64             metres per ``length_unit``
 =================  =====================  =============================================
 
 With a bound mesh (see the README): ``rest_vertices`` (V, 3), ``faces`` (T, 3) triangulated,
-``influence_joints`` (V, K) int64, ``influence_weights`` (V, K) float64, and per skinning
-method ``vertices_<method>`` (F, V, 3) float32 (``normals_<method>`` with normals); then every
+``influence_joints`` (V, K) int64, ``influence_weights`` (V, K) float64, ``cor_centres`` (V, 3)
+float64 when ``cor`` is skinned (its centres of rotation, NaN rows: none, as in a weight file),
+and per skinning method ``vertices_<method>`` (F, V, 3) float32 (``normals_<method>`` with
+normals); then every
 length of the archive (``joint_world``, ``bind_world``, ``bone_lengths``, vertices) is in the
 mesh's own units (``length_unit`` ``"mesh"``, ``metres_per_unit`` = the skeleton's metres per
 unit over the alignment's scale), and ``bone_lengths`` are those of the binding's skeleton
@@ -241,6 +243,10 @@ class NpzSink(Sink):
             mesh = binding.mesh
             arrays.update(rest_vertices=mesh.vertices, faces=triangulate(mesh.face_offsets, mesh.face_vertices),
                           influence_joints=binding.weights.joints, influence_weights=binding.weights.weights)
+            if "cor" in self.methods:
+                from skinning.stream import centres
+
+                arrays["cor_centres"] = np.asarray(centres(binding), dtype=np.float64)
             for method in self.methods:
                 streamed[f"vertices_{method}"] = (np.float32, (F, mesh.n_vertices, 3))
                 if self.normals:
