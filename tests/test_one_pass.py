@@ -297,6 +297,28 @@ def test_a_killed_writer_not_yet_reaped_counts_as_dead(tmp_path):
         killed.wait()
 
 
+def test_another_hosts_temporaries_are_swept_only_when_long_unchanged(tmp_path):
+    """On a shared filesystem another machine's PID says nothing here: its temporaries (tagged
+    with its host in the token) stay while they may be in flight, whatever this machine's
+    process table says; this host's and untagged ones go by the PID."""
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    other = "h" + ("0" if atomic._HOST[1] != "0" else "1") + atomic._HOST[2:]
+    fresh = tmp_path / f".walk.pc2.{pid}.{other}0a1b2c3d4e5f.part"
+    old = tmp_path / f".walk.pc2.{pid}.{other}ffeeddccbbaa.part"
+    ours = tmp_path / f".walk.pc2.{pid}.{atomic._HOST}0a1b2c3d4e5f.part"
+    untagged = tmp_path / f".walk.pc2.{pid}.0a1b2c3d4e5f.part"
+    for path in (fresh, old, ours, untagged):
+        path.write_bytes(b"partial")
+    long_ago = time.time() - atomic.FOREIGN_AGE - 60
+    os.utime(old, (long_ago, long_ago))
+    assert atomic.sweep_stale([tmp_path / "walk.pc2"]) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == [fresh.name]
+    fd, made = atomic.create_temporary(tmp_path / "walk.pc2")
+    os.close(fd)
+    assert os.path.basename(made).split(".")[4].startswith(atomic._HOST)
+
+
 def _mocapskin(*args, **kwargs):
     return subprocess.Popen([sys.executable, "-m", "cli.main", "-q", *[str(a) for a in args]],
                             cwd=SAMPLES.parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kwargs)

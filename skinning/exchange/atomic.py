@@ -8,7 +8,10 @@ opened, let alone written through. When complete it is renamed over the final na
 
 A temporary is **stale** when the process in its name is gone (killed, crashed):
 :func:`sweep_stale` removes only those, so two runs into one directory never delete each
-other's work in flight.
+other's work in flight. On a shared filesystem a PID means nothing on another machine, so
+TOKEN starts with a tag of the writing host (``h`` and 5 hex digits of its name's digest; a
+random token never contains ``h``): a temporary tagged by another host is left alone until it
+has not changed for :data:`FOREIGN_AGE` seconds.
 """
 
 from __future__ import annotations
@@ -21,6 +24,18 @@ from skinning.errors import MocapskinError
 
 #: Suffix of every temporary (a writer may add more after it, e.g. ".part.mp4").
 PART = ".part"
+#: Seconds without change after which another host's temporary counts as stale.
+FOREIGN_AGE = 6 * 3600.0
+
+
+def _host_tag() -> str:
+    import hashlib
+    import socket
+
+    return "h" + hashlib.sha1(socket.gethostname().encode(errors="replace")).hexdigest()[:5]
+
+
+_HOST = _host_tag()
 _FLAGS = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 
 
@@ -37,7 +52,7 @@ def create_temporary(path: str | os.PathLike, suffix: str = PART) -> tuple:
     path = os.fspath(path)
     directory, name = os.path.split(path)
     for _ in range(100):
-        tmp = os.path.join(directory, f".{name}.{os.getpid()}.{secrets.token_hex(6)}{suffix}")
+        tmp = os.path.join(directory, f".{name}.{os.getpid()}.{_HOST}{secrets.token_hex(6)}{suffix}")
         try:
             return os.open(tmp, _FLAGS, 0o666), tmp
         except FileExistsError:
@@ -47,15 +62,27 @@ def create_temporary(path: str | os.PathLike, suffix: str = PART) -> tuple:
     raise MocapskinError(f"{path}: cannot write: no free temporary name")  # pragma: no cover
 
 
-def writer_pid(entry: str, name: str) -> int | None:
-    """The writer's pid of directory entry ``entry`` if it is a temporary of file ``name``."""
+def _writer(entry: str, name: str) -> tuple | None:
+    """(pid, host tag or None) of a temporary ``entry`` of file ``name``, else None."""
     prefix = f".{name}."
     if not entry.startswith(prefix):
         return None
     parts = entry[len(prefix):].split(".")
     if len(parts) < 3 or not parts[0].isdigit() or "part" not in parts[2:]:
         return None
-    return int(parts[0])
+    token = parts[1]
+    return int(parts[0]), (token[:6] if token.startswith("h") and len(token) > 6 else None)
+
+
+def _stale(folder: str, entry: str, pid: int, host: str | None) -> bool:
+    if host is None or host == _HOST:           # this machine's (or an untagged) temporary
+        return not _alive(pid)
+    import time
+
+    try:                                        # another machine's: only when long unchanged
+        return time.time() - os.lstat(os.path.join(folder, entry)).st_mtime > FOREIGN_AGE
+    except OSError:
+        return False
 
 
 def _alive(pid: int) -> bool:
@@ -94,8 +121,8 @@ def sweep_stale(paths) -> int:
             if not entry.startswith("."):
                 continue
             for name in names:
-                pid = writer_pid(entry, name)
-                if pid is not None and not _alive(pid):
+                found = _writer(entry, name)
+                if found is not None and _stale(folder or ".", entry, *found):
                     with contextlib.suppress(OSError):
                         os.unlink(os.path.join(folder, entry))
                         removed += 1
