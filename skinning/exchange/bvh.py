@@ -18,9 +18,9 @@ from skinning.bvh import UNITS, check_motion, format_frames, format_header
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_file_name, ensure_directory, plan_file
+from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.kinematics import forward_kinematics
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Summary
 
 
 def unit_metres(units: str | None) -> float:
@@ -39,29 +39,22 @@ def unit_metres(units: str | None) -> float:
     return value
 
 
-class BvhSink(Sink):
+class BvhSink(FileSink):
     """Writes the motion's frames as BVH text, one chunk of frames at a time."""
 
     needs_skin = False
-    concurrent = True
+    kind, expected = "bvh", "a .bvh file name"
 
     def __init__(self, fmt: str, options):
-        super().__init__()
-        self.options = options
-        self.label = f"export {fmt} {options.path}"
+        super().__init__(fmt, options)
         self.fd = self.tmp = None
-        self.skipped = False
 
     def check(self) -> None:
-        check_file_name(self.options.path, "bvh", "a .bvh file name")
+        super().check()
         self.unit = unit_metres(getattr(self.options, "units", None))
 
-    def plan(self, job) -> list:
-        self.skipped = plan_file(self.options.path, "bvh", "a .bvh file name", self.options)
-        return [self.options.path]
-
     def open(self, context) -> None:
-        path, job = self.options.path, context.job
+        path, job = self.path, context.job
         numbers = np.asarray(job.frame_numbers)
         self.frames, self.written = len(numbers), 0
         if self.skipped:
@@ -78,7 +71,7 @@ class BvhSink(Sink):
         self._write(format_header(self.skeleton, len(numbers), per_frame * step, self.unit).encode())
 
     def _write(self, data: bytes) -> None:
-        with removed_on_error(self.tmp, self.options.path):
+        with removed_on_error(self.tmp, self.path):
             view = memoryview(data)
             while view.nbytes:
                 view = view[os.write(self.fd, view):]
@@ -96,10 +89,10 @@ class BvhSink(Sink):
     def close(self) -> Summary:
         if self.fd is None:
             return Summary(label=self.label, frames=self.frames, skipped=1)
-        with removed_on_error(self.tmp, self.options.path):
+        with removed_on_error(self.tmp, self.path):
             os.close(self.fd)
             self.fd = None
-            replace(self.tmp, self.options.path)
+            replace(self.tmp, self.path)
         return Summary(label=self.label, frames=self.frames, files=1, bytes=self.written)
 
     def abort(self) -> None:

@@ -43,9 +43,9 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import sweep_stale, write_atomic
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import ensure_directory, plan_file
+from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import triangulate
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Summary
 
 EXTENSIONS = (".glb", ".gltf")
 
@@ -141,29 +141,24 @@ class _Blob:
         return b"".join(self.parts)
 
 
-class GltfSink(Sink):
+class GltfSink(FileSink):
     """``export gltf FILE``: a skinned, animated glTF 2.0 asset (LBS, played by the viewer). Needs
     a bound mesh, not skinned frames."""
 
     needs_skin = False
     needs_binding = True
-    concurrent = True
+    kind, expected = "gltf", "a glTF file name"
 
     def __init__(self, fmt: str, options):
-        super().__init__()
-        self.options = options
-        self.label = f"export {fmt} {options.path}"
+        super().__init__(fmt, options)
         self.translations = None
-        self.skipped = False
+
+    def file_path(self, stem: str) -> str:
+        return gltf_path(self.options.path, stem)
 
     def check(self) -> None:
-        gltf_path(self.options.path, "motion")
+        super().check()
         _pygltflib()
-
-    def plan(self, job) -> list:
-        self.path = gltf_path(self.options.path, job.stem)
-        self.skipped = plan_file(self.path, "gltf", "a glTF file name", self.options)
-        return [self.path]
 
     def open(self, context) -> None:
         binding = context.binding

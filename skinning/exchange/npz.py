@@ -44,9 +44,9 @@ import numpy as np
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import create_temporary, discard, replace, sweep_stale, write_at
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import check_file_name, ensure_directory, plan_file
+from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import triangulate
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Summary
 
 _LOCAL = struct.Struct("<IHHHHHIIIHH")            # local file header, 30 bytes
 _CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")     # central directory entry, 46 bytes
@@ -194,30 +194,20 @@ class NpzArchive:
         self.fd = None
 
 
-class NpzSink(Sink):
+class NpzSink(FileSink):
     """``export npz FILE``: the skeleton's frames, and after ``bind``/``skin`` the binding and the
     skinned frames, in one archive. Without ``skin`` it writes the skeleton (the one sink that
     needs no skinned frames)."""
 
     needs_skin = False
-    concurrent = True
+    kind, expected = "npz", "an .npz file name"
 
     def __init__(self, fmt: str, options):
-        super().__init__()
-        self.options = options
-        self.label = f"export {fmt} {options.path}"
+        super().__init__(fmt, options)
         self.archive = None
-        self.skipped = False
-
-    def check(self) -> None:
-        check_file_name(self.options.path, "npz", "an .npz file name")
-
-    def plan(self, job) -> list:
-        self.skipped = plan_file(self.options.path, "npz", "an .npz file name", self.options)
-        return [self.options.path]
 
     def open(self, context) -> None:
-        path, job, binding = self.options.path, context.job, context.binding
+        path, job, binding = self.path, context.job, context.binding
         F = len(job.frame_numbers)
         self.frames = F
         if self.skipped:

@@ -81,6 +81,37 @@ def plan_file(path: str, fmt: str, expected: str, options) -> bool:
     return bool(check_existing([path], options.resume, options.force))
 
 
+class FileSink(Sink):
+    """Base of the sinks that write one file per command (npz, bvh, usd, gltf): ``options.path``
+    (through :meth:`file_path`, for formats whose path takes ``{stem}``) must name a file, and
+    under ``--resume`` a complete one is kept (:attr:`skipped`). Subclasses set :attr:`kind`
+    (the format, for messages) and :attr:`expected` (what the path should name) and write
+    :attr:`path`."""
+
+    concurrent = True
+    kind = ""
+    expected = "a file name"
+
+    def __init__(self, fmt: str, options):
+        super().__init__()
+        self.options = options
+        self.label = f"export {fmt} {options.path}"
+        self.path = options.path
+        self.skipped = False
+
+    def file_path(self, stem: str) -> str:
+        """The file written for a clip called ``stem`` (here: the path as given)."""
+        return self.options.path
+
+    def check(self) -> None:
+        check_file_name(self.file_path("motion"), self.kind, self.expected)
+
+    def plan(self, job) -> list:
+        self.path = self.file_path(job.stem)
+        self.skipped = plan_file(self.path, self.kind, self.expected, self.options)
+        return [self.path]
+
+
 def check_existing(paths: list, resume: bool, force: bool) -> set:
     """Which of ``paths`` to skip; raises when outputs exist and neither flag allows it."""
     existing = [p for p in paths if os.path.lexists(p)]

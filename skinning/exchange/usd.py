@@ -49,9 +49,9 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import PART, create_temporary, remove, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.sequence import ensure_directory, plan_file
+from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import frame_bounds
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Summary
 
 EXTENSIONS = (".usdc", ".usd", ".usda")
 DEFAULT_EXTENSION = ".usdc"
@@ -82,26 +82,21 @@ def _pxr():
     return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 
-class UsdSink(Sink):
+class UsdSink(FileSink):
     """``export usd FILE``: baked points per method, and a UsdSkel rig with ``--skel``."""
 
-    concurrent = True
+    kind, expected = "usd", "a USD file name"
 
     def __init__(self, fmt: str, options):
-        super().__init__()
-        self.options = options
-        self.label = f"export {fmt} {options.path}"
+        super().__init__(fmt, options)
         self.layer = self.stage = self.tmp = None
-        self.skipped = False
+
+    def file_path(self, stem: str) -> str:
+        return usd_path(self.options.path, stem)
 
     def check(self) -> None:
-        usd_path(self.options.path, "motion")
+        super().check()
         _pxr()
-
-    def plan(self, job) -> list:
-        self.path = usd_path(self.options.path, job.stem)
-        self.skipped = plan_file(self.path, "usd", "a USD file name", self.options)
-        return [self.path]
 
     def open(self, context) -> None:
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
