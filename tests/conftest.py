@@ -62,3 +62,15 @@ def differences(actual: dict, expected: dict) -> list:
     differ = sorted(k for k in actual.keys() & expected.keys() if actual[k] != expected[k])
     return [f"{what} ({len(names)}): {names[:4]}" for what, names in
             (("missing", missing), ("extra", extra), ("differ", differ)) if names]
+
+
+def matrix_of_quat(w, x, y, z):
+    """3x3 rotation of a quaternion (normalised here), written out (column vectors): the tests'
+    own reading of the rotations USD and glTF files store, independent of skinning.rotations."""
+    import numpy as np
+
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 
-from conftest import MESHES, ROOT, SAMPLES, cmu_path
+from conftest import MESHES, ROOT, SAMPLES, cmu_path, matrix_of_quat
 
 pygltflib = pytest.importorskip("pygltflib")
 
@@ -67,17 +67,10 @@ def accessor(gltf, index) -> np.ndarray:
     return data.reshape(a.count, width) if width > 1 else data
 
 
-def matrix_of_quat(x, y, z, w):
-    n = np.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def trs(translation, rotation, scale):
     M = np.eye(4)
-    M[:3, :3] = matrix_of_quat(*(rotation or [0, 0, 0, 1])) * np.asarray(scale or [1, 1, 1])[None, :]
+    x, y, z, w = rotation or [0, 0, 0, 1]          # glTF stores x, y, z, w
+    M[:3, :3] = matrix_of_quat(w, x, y, z) * np.asarray(scale or [1, 1, 1])[None, :]
     M[:3, 3] = translation or [0, 0, 0]
     return M
 

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from cli.main import cli
 from skinning.exchange import rigs
 
-from conftest import MESHES, SAMPLES, cmu_path
+from conftest import MESHES, SAMPLES, cmu_path, matrix_of_quat
 
 pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, UsdSkel  # noqa: E402
@@ -49,15 +49,6 @@ def obj_faces(path):
 def obj_uvs(path):
     with open(path) as handle:
         return np.array([[float(v) for v in line.split()[1:3]] for line in handle if line.startswith("vt ")])
-
-
-def matrix_of_quat(w, x, y, z):
-    """3x3 rotation of a unit quaternion, written out (column vectors)."""
-    n = np.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def usd_lbs(stage, rig_path, time):

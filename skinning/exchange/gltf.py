@@ -148,17 +148,11 @@ class GltfSink(FileSink):
     needs_skin = False
     needs_binding = True
     kind, expected = "gltf", "a glTF file name"
+    path_rule, requires = staticmethod(gltf_path), staticmethod(_pygltflib)
 
     def __init__(self, fmt: str, options):
         super().__init__(fmt, options)
         self.translations = None
-
-    def file_path(self, stem: str) -> str:
-        return gltf_path(self.options.path, stem)
-
-    def check(self) -> None:
-        super().check()
-        _pygltflib()
 
     def open(self, context) -> None:
         binding = context.binding

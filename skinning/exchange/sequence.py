@@ -91,6 +91,11 @@ class FileSink(Sink):
     concurrent = True
     kind = ""
     expected = "a file name"
+    #: ``path_rule(path, stem) -> file`` for formats whose path may be a folder or lack its
+    #: extension (usd, gltf); None: the path as given.
+    path_rule = None
+    #: A callable that raises MocapskinError when the format's library is missing; None: none.
+    requires = None
 
     def __init__(self, fmt: str, options):
         super().__init__()
@@ -100,11 +105,14 @@ class FileSink(Sink):
         self.skipped = False
 
     def file_path(self, stem: str) -> str:
-        """The file written for a clip called ``stem`` (here: the path as given)."""
-        return self.options.path
+        """The file written for a clip called ``stem``."""
+        rule = type(self).path_rule
+        return self.options.path if rule is None else rule(self.options.path, stem)
 
     def check(self) -> None:
         check_file_name(self.file_path("motion"), self.kind, self.expected)
+        if type(self).requires is not None:
+            type(self).requires()
 
     def plan(self, job) -> list:
         self.path = self.file_path(job.stem)

@@ -86,17 +86,11 @@ class UsdSink(FileSink):
     """``export usd FILE``: baked points per method, and a UsdSkel rig with ``--skel``."""
 
     kind, expected = "usd", "a USD file name"
+    path_rule, requires = staticmethod(usd_path), staticmethod(_pxr)
 
     def __init__(self, fmt: str, options):
         super().__init__(fmt, options)
         self.layer = self.stage = self.tmp = None
-
-    def file_path(self, stem: str) -> str:
-        return usd_path(self.options.path, stem)
-
-    def check(self) -> None:
-        super().check()
-        _pxr()
 
     def open(self, context) -> None:
         Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
