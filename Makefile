@@ -14,12 +14,21 @@ MOCAPSKIN := $(VENV)/bin/mocapskin
 # Another apt run (unattended upgrades, a second make) may hold the dpkg lock: wait for it.
 APT_WAIT := -o DPkg::Lock::Timeout=600
 
-.PHONY: help setup osmesa gltf-validator demo batch still golden regress paper test test-fast test-slow bench lint samples clean
+.PHONY: help setup kernels osmesa gltf-validator demo batch still golden regress paper test test-fast test-slow bench lint samples clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
 
-setup: $(STAMP) osmesa gltf-validator  ## create .venv and install everything (idempotent)
+setup: $(STAMP) osmesa gltf-validator kernels  ## create .venv and install everything (idempotent)
+
+# The compiled kernels are C (skinning/_native/kernels.c), built once per machine with the system
+# compiler into skinning/_native/__pycache__ (the first run would build them otherwise).
+kernels: $(STAMP)  ## install gcc with apt-get when there is no C compiler; build the compiled kernels
+	@command -v $${CC:-cc} >/dev/null || { echo "installing gcc (the compiled kernels) ..."; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get $(APT_WAIT) update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq gcc libc6-dev >/dev/null; }
+	@$(PY) -c "from skinning import _native; _native.library()"
 
 # Re-installs only when pyproject.toml changes. pyrender 0.1.45 pins PyOpenGL==3.1.0, whose
 # OSMesa binding is broken; it is installed without its pins, and pyproject's 'render' extra

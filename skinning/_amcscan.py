@@ -1,4 +1,5 @@
-"""Compiled scanner of AMC frame data (numba): bytes -> frame numbers, bone lines and values.
+"""Compiled scanner of AMC frame data (C, :mod:`skinning._native`): bytes -> frame numbers, bone
+lines and values.
 
 One pass over the bytes does what the per-line Python loop of :mod:`skinning.asfamc` does, for
 any layout (bone lines in any order, blank lines, ``#`` comments). It recognises bone names by a
@@ -19,7 +20,8 @@ reads a file, the Python one reads the same records and values.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from skinning._native import address, library
 
 _FNV_OFFSET = 14695981039346656037
 _FNV_PRIME = 1099511628211
@@ -38,12 +40,6 @@ def name_key(name: str) -> int:
     return h - (1 << 64) if h >= 1 << 63 else h
 
 
-@njit(cache=True, nogil=True)
-def _space(c):
-    return c == 32 or c == 9 or c == 13 or c == 11 or c == 12
-
-
-@njit(cache=True, nogil=True)
 def scan(buf, keys, joints, pow10):
     """Scan AMC body bytes.
 
@@ -53,159 +49,26 @@ def scan(buf, keys, joints, pow10):
         The text after the header (starting at the first frame number line).
     keys : (B,) int64 sorted; joints : (B,) int64
         Name keys and their joint indices.
+    pow10 : (23,) float64
+        :data:`POW10`.
 
     Returns
     -------
     ok, frame_numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count, values
         Lines are 0-based within ``buf``; ``ok`` False means: parse this file the slow way.
     """
+    buf = np.ascontiguousarray(buf, dtype=np.uint8)
+    keys = np.ascontiguousarray(keys, dtype=np.int64)
+    joints = np.ascontiguousarray(joints, dtype=np.int64)
+    pow10 = np.ascontiguousarray(pow10, dtype=np.float64)
     n = buf.shape[0]
-    max_lines = 1
-    for i in range(n):
-        if buf[i] == 10:
-            max_lines += 1
-    frame_numbers = np.empty(max_lines, np.int64)
-    frame_lines = np.empty(max_lines, np.int64)
-    rec_joint = np.empty(max_lines, np.int64)
-    rec_frame = np.empty(max_lines, np.int64)
-    rec_line = np.empty(max_lines, np.int64)
-    rec_count = np.empty(max_lines, np.int64)
+    max_lines = int(np.count_nonzero(buf == 10)) + 1
+    records = [np.empty(max_lines, np.int64) for _ in range(6)]
     values = np.empty(n // 2 + 1, np.float64)
-    nf = 0
-    nr = 0
-    nv = 0
-    line = 0
-    pos = 0
-    ok = True
-    while pos < n:
-        while pos < n and _space(buf[pos]):
-            pos += 1
-        if pos >= n:
-            break
-        c = buf[pos]
-        if c == 10:
-            pos += 1
-            line += 1
-            continue
-        if c == 35:  # '#': comment to the end of the line
-            while pos < n and buf[pos] != 10:
-                pos += 1
-            continue
-        start = pos
-        while pos < n and not _space(buf[pos]) and buf[pos] != 10 and buf[pos] != 35:
-            pos += 1
-        digits = True
-        for k in range(start, pos):
-            if buf[k] < 48 or buf[k] > 57:
-                digits = False
-                break
-        if digits:
-            q = pos
-            while q < n and _space(buf[q]):
-                q += 1
-            if (q < n and buf[q] != 10) or pos - start > 18:
-                ok = False  # a number that is not alone on its line: let the slow path explain
-                break
-            value = 0
-            for k in range(start, pos):
-                value = value * 10 + (buf[k] - 48)
-            frame_numbers[nf] = value
-            frame_lines[nf] = line
-            nf += 1
-            pos = q
-            continue
-        h = np.uint64(14695981039346656037)
-        for k in range(start, pos):
-            h = (h ^ np.uint64(buf[k])) * np.uint64(1099511628211)
-        key = np.int64(h)
-        lo, hi = 0, keys.shape[0]
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if keys[mid] < key:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo >= keys.shape[0] or keys[lo] != key or nf == 0:
-            ok = False
-            break
-        rec_joint[nr] = joints[lo]
-        rec_frame[nr] = nf - 1
-        rec_line[nr] = line
-        count = 0
-        while True:
-            while pos < n and _space(buf[pos]):
-                pos += 1
-            if pos >= n or buf[pos] == 10 or buf[pos] == 35:
-                break
-            negative = False
-            if buf[pos] == 45 or buf[pos] == 43:
-                negative = buf[pos] == 45
-                pos += 1
-            mantissa = 0
-            n_digits = 0
-            scale = 0
-            seen_digit = False
-            while pos < n and 48 <= buf[pos] <= 57:
-                if n_digits < 15:
-                    mantissa = mantissa * 10 + (buf[pos] - 48)
-                    if mantissa:
-                        n_digits += 1
-                else:
-                    ok = False
-                seen_digit = True
-                pos += 1
-            if pos < n and buf[pos] == 46:
-                pos += 1
-                while pos < n and 48 <= buf[pos] <= 57:
-                    if n_digits < 15:
-                        mantissa = mantissa * 10 + (buf[pos] - 48)
-                        if mantissa:
-                            n_digits += 1
-                        scale -= 1
-                    else:
-                        ok = False
-                    seen_digit = True
-                    pos += 1
-            if not seen_digit:
-                ok = False
-            if pos < n and (buf[pos] == 101 or buf[pos] == 69):
-                pos += 1
-                esign = 1
-                if pos < n and (buf[pos] == 45 or buf[pos] == 43):
-                    esign = -1 if buf[pos] == 45 else 1
-                    pos += 1
-                e = 0
-                e_digits = 0
-                while pos < n and 48 <= buf[pos] <= 57:
-                    if e < 10000:
-                        e = e * 10 + (buf[pos] - 48)
-                    e_digits += 1
-                    pos += 1
-                if e_digits == 0:
-                    ok = False
-                scale += esign * e
-            if pos < n and not _space(buf[pos]) and buf[pos] != 10 and buf[pos] != 35:
-                ok = False
-            if not ok:
-                break
-            if mantissa == 0:
-                x = 0.0
-            elif scale >= 0:
-                if scale > 22:
-                    ok = False
-                    break
-                x = mantissa * pow10[scale]
-            else:
-                if -scale > 22:
-                    ok = False
-                    break
-                x = mantissa / pow10[-scale]
-            values[nv] = -x if negative else x
-            nv += 1
-            count += 1
-        if not ok:
-            break
-        rec_count[nr] = count
-        nr += 1
-    return (ok, frame_numbers[:nf], frame_lines[:nf], rec_joint[:nr], rec_frame[:nr], rec_line[:nr],
+    counts = np.zeros(3, np.int64)
+    ok = library().amc_scan(address(buf), n, address(keys), address(joints), len(keys), address(pow10),
+                            *(address(a) for a in records), address(values), address(counts))
+    nf, nr, nv = (int(c) for c in counts)
+    frame_numbers, frame_lines, rec_joint, rec_frame, rec_line, rec_count = records
+    return (bool(ok), frame_numbers[:nf], frame_lines[:nf], rec_joint[:nr], rec_frame[:nr], rec_line[:nr],
             rec_count[:nr], values[:nv])

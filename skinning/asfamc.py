@@ -541,10 +541,8 @@ def _amc_header(lines: list, source: str) -> tuple:
 def _scan_compiled(text: str, lines: list, body: int, skeleton: Skeleton):
     """The compiled scanner's records (see :mod:`skinning._amcscan`) with 1-based file lines, or
     None when it gives up (the Python scanner then parses and explains)."""
-    try:
-        from skinning import _amcscan
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
+    from skinning import _amcscan
+
     text = text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
     if text.count("\n") + (not text.endswith("\n")) != len(lines):
         return None                      # lines split elsewhere than at LF: slow path

@@ -18,8 +18,8 @@ Shapes: V vertices, T triangles, K influences per vertex, P (triangle, pair) ent
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
+from skinning._native import address, library, parallel
 from skinning.errors import MocapskinError
 
 #: The similarity's width (Le & Hodgins' sigma).
@@ -67,16 +67,23 @@ def centres_of_rotation(vertices: np.ndarray, triangles: np.ndarray, joints: np.
     corners = vertices[triangles]                                        # T x 3 x 3
     areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     centroids = corners.mean(axis=1)
-    counts = _pair_counts(triangles, joints, weights)
-    offsets = np.zeros(len(triangles) + 1, dtype=np.int64)
+    lib, T, K = library(), len(triangles), joints.shape[1]
+    counts = np.zeros(T, dtype=np.int64)
+    args = (address(triangles), T, address(joints), address(weights), K, n_joints)
+    if lib.cor_pairs(*args, address(counts), None, None, None, None):
+        raise MemoryError("no memory for the centres' pair lists")
+    offsets = np.zeros(T + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     keys = np.empty(offsets[-1], dtype=np.int64)
     entries = np.empty(offsets[-1], dtype=np.int64)
     pair_weights = np.empty((offsets[-1], 2), dtype=np.float64)
-    _fill_pairs(triangles, joints, weights, n_joints, offsets, keys, entries, pair_weights)
+    if lib.cor_pairs(*args, address(counts), address(offsets), address(keys), address(entries),
+                     address(pair_weights)):
+        raise MemoryError("no memory for the centres' pair lists")
     order = np.argsort(keys, kind="stable")                              # group by pair: P entries
     keys, entries, pair_weights = keys[order], entries[order], pair_weights[order]
     groups, starts = np.unique(keys, return_index=True)
+    groups = np.ascontiguousarray(groups, dtype=np.int64)
     starts = np.append(starts, len(keys)).astype(np.int64)
     # Per entry, contiguous in group order: w_tj, w_tk, w_tj w_tk a_t, and that times c_t.
     mass = pair_weights[:, 0] * pair_weights[:, 1] * areas[entries]
@@ -84,142 +91,7 @@ def centres_of_rotation(vertices: np.ndarray, triangles: np.ndarray, joints: np.
     kappa = 1.0 / (sigma * sigma)
     largest = max(1.0, float(weights.max(initial=0.0))) ** 4      # (w_pj w_vk - w_pk w_vj)^2 at most
     centres = np.empty((V, 3), dtype=np.float64)
-    _vertex_centres(joints, weights, n_joints, groups, starts, table, kappa, kappa * largest <= 256 * EXP_REACH,
-                    centres)
+    parallel(lib.cor_vertex_centres, V, address(joints), address(weights), K, n_joints, address(groups),
+             len(groups), address(starts), address(table), table.shape[1], kappa,
+             int(kappa * largest <= 256 * EXP_REACH), address(centres), align=1, grain=64)
     return centres
-
-
-@njit(cache=True)
-def _triangle_influences(triangles, joints, weights, t, tj, tw):
-    """The dense mean weights of triangle t as (joint, weight) lists; returns their count."""
-    n = 0
-    K = joints.shape[1]
-    for c in range(3):
-        v = triangles[t, c]
-        for k in range(K):
-            w = weights[v, k]
-            if w <= 0.0:
-                continue
-            j = joints[v, k]
-            found = False
-            for m in range(n):
-                if tj[m] == j:
-                    tw[m] += w / 3.0
-                    found = True
-                    break
-            if not found:
-                tj[n] = j
-                tw[n] = w / 3.0
-                n += 1
-    return n
-
-
-@njit(cache=True)
-def _pair_counts(triangles, joints, weights):
-    T = triangles.shape[0]
-    counts = np.zeros(T, dtype=np.int64)
-    tj = np.empty(3 * joints.shape[1], dtype=np.int64)
-    tw = np.empty(3 * joints.shape[1], dtype=np.float64)
-    for t in range(T):
-        n = _triangle_influences(triangles, joints, weights, t, tj, tw)
-        counts[t] = n * (n - 1) // 2
-    return counts
-
-
-@njit(cache=True)
-def _fill_pairs(triangles, joints, weights, n_joints, offsets, keys, entries, pair_weights):
-    """Per (triangle, pair): key j * J + k with j < k, the triangle, (w_tj, w_tk)."""
-    tj = np.empty(3 * joints.shape[1], dtype=np.int64)
-    tw = np.empty(3 * joints.shape[1], dtype=np.float64)
-    for t in range(triangles.shape[0]):
-        n = _triangle_influences(triangles, joints, weights, t, tj, tw)
-        p = offsets[t]
-        for a in range(n):
-            for b in range(a + 1, n):
-                if tj[a] < tj[b]:
-                    j, k, wj, wk = tj[a], tj[b], tw[a], tw[b]
-                else:
-                    j, k, wj, wk = tj[b], tj[a], tw[b], tw[a]
-                keys[p] = j * n_joints + k
-                entries[p] = t
-                pair_weights[p, 0] = wj
-                pair_weights[p, 1] = wk
-                p += 1
-
-
-@njit(inline="always", fastmath=True)
-def _exp_fast(x):
-    """exp(-x) for 0 <= x <= 256 EXP_REACH, straight-line (vectorises, where libm's exp does not):
-    a degree-14 Taylor polynomial of exp(-x / 256), squared 8 times; relative error ~1e-14."""
-    y = x * (1.0 / 256.0)
-    e = 1.0 - y * (1.0 - y * (1.0 / 2) * (1.0 - y * (1.0 / 3) * (1.0 - y * (1.0 / 4) * (1.0 - y * (1.0 / 5) * (
-        1.0 - y * (1.0 / 6) * (1.0 - y * (1.0 / 7) * (1.0 - y * (1.0 / 8) * (1.0 - y * (1.0 / 9) * (
-            1.0 - y * (1.0 / 10) * (1.0 - y * (1.0 / 11) * (1.0 - y * (1.0 / 12) * (1.0 - y * (1.0 / 13) * (
-                1.0 - y * (1.0 / 14))))))))))))))
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    e = e * e
-    return e * e
-
-
-@njit(parallel=True, cache=True, fastmath=True)
-def _vertex_centres(joints, weights, n_joints, groups, starts, table, kappa, fast, centres):
-    """centres[v] = sum s a_t c_t / sum s a_t over the groups of v's influence pairs; ``kappa``
-    = 1 / sigma^2; ``fast``: every exponent is in :func:`_exp_fast`'s range."""
-    V, K = joints.shape
-    tj, tk, mass, mx, my, mz = table[0], table[1], table[2], table[3], table[4], table[5]
-    for v in prange(V):
-        num0 = 0.0
-        num1 = 0.0
-        num2 = 0.0
-        den = 0.0
-        for a in range(K):
-            wa = weights[v, a]
-            if wa <= 0.0:
-                continue
-            for b in range(K):
-                wb = weights[v, b]
-                ja, jb = joints[v, a], joints[v, b]
-                if wb <= 0.0 or ja >= jb:            # each pair once, as j < k
-                    continue
-                key = ja * n_joints + jb
-                g = np.searchsorted(groups, key)
-                if g >= groups.shape[0] or groups[g] != key:
-                    continue
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
-                s3 = 0.0
-                if fast:
-                    for p in range(starts[g], starts[g + 1]):
-                        d = wa * tk[p] - wb * tj[p]
-                        e = _exp_fast(d * d * kappa)
-                        s0 += mass[p] * e
-                        s1 += mx[p] * e
-                        s2 += my[p] * e
-                        s3 += mz[p] * e
-                else:
-                    for p in range(starts[g], starts[g + 1]):
-                        d = wa * tk[p] - wb * tj[p]
-                        e = np.exp(-d * d * kappa)
-                        s0 += mass[p] * e
-                        s1 += mx[p] * e
-                        s2 += my[p] * e
-                        s3 += mz[p] * e
-                ab = wa * wb
-                den += ab * s0
-                num0 += ab * s1
-                num1 += ab * s2
-                num2 += ab * s3
-        if den > 0.0:
-            centres[v, 0] = num0 / den
-            centres[v, 1] = num1 / den
-            centres[v, 2] = num2 / den
-        else:
-            centres[v, 0] = np.nan
-            centres[v, 1] = np.nan
-            centres[v, 2] = np.nan

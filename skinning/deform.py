@@ -25,7 +25,7 @@ Shapes: F frames, J joints, V vertices, K influences per vertex.
   transform. Scaled transforms get DQBS's two-phase treatment: the scale factors blended by LBS
   move the vertex and its centre, then CoR of the rigid parts.
 
-Two implementations: the compiled kernels in :mod:`skinning._kernels` (numba; float32; the
+Two implementations: the compiled kernels in :mod:`skinning._kernels` (C; float32; the
 default) and plain numpy (float64; ``backend="numpy"``), which is the reference the kernels are
 tested against. Both return float32 positions.
 
@@ -212,7 +212,7 @@ def _run_kernel(points_kernel, normals_kernel, table, rest, normals, joints, wei
     return out, out_n
 
 
-def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _lbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
     from skinning import _kernels
 
     mats = _frames_last(transforms[..., :3, :].reshape(transforms.shape[0], -1, 12))
@@ -220,7 +220,7 @@ def _lbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None,
                        out, out_n)
 
 
-def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _dqbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
     from skinning import _kernels
 
     if has_scale(transforms):
@@ -229,8 +229,8 @@ def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None
         rigid, scale = _split_scale(transforms)
         points, out_n = [], []
         for f in range(transforms.shape[0]):
-            p, n = _lbs_numba(rest, normals, joints, weights, scale[f:f + 1])
-            p, n = _dqbs_numba(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
+            p, n = _lbs_compiled(rest, normals, joints, weights, scale[f:f + 1])
+            p, n = _dqbs_compiled(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
                                rigid[f:f + 1], parents=parents)
             points.append(p)
             out_n.append(n)
@@ -240,7 +240,7 @@ def _dqbs_numba(rest, normals, joints, weights, transforms, out=None, out_n=None
                        out, out_n, running_sum=parents is None)
 
 
-def _cor_numba(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _cor_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
     from skinning import _kernels
 
     centres = _centres_or_rest(centres, rest)
@@ -249,9 +249,9 @@ def _cor_numba(rest, normals, joints, weights, transforms, out=None, out_n=None,
         rigid, scale = _split_scale(transforms)
         points, out_n = [], []
         for f in range(transforms.shape[0]):
-            p, n = _lbs_numba(rest, normals, joints, weights, scale[f:f + 1])
-            c, _ = _lbs_numba(centres, None, joints, weights, scale[f:f + 1])
-            p, n = _cor_numba(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
+            p, n = _lbs_compiled(rest, normals, joints, weights, scale[f:f + 1])
+            c, _ = _lbs_compiled(centres, None, joints, weights, scale[f:f + 1])
+            p, n = _cor_compiled(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
                               rigid[f:f + 1], parents=parents, centres=c[0].astype(np.float64))
             points.append(p)
             out_n.append(n)
@@ -294,20 +294,16 @@ def _kernel_inputs(rest, joints, weights):
 _IMPLEMENTATIONS = {
     ("lbs", "numpy"): _lbs_numpy,
     ("dqbs", "numpy"): _dqbs_numpy,
-    ("lbs", "numba"): _lbs_numba,
-    ("dqbs", "numba"): _dqbs_numba,
+    ("lbs", "compiled"): _lbs_compiled,
+    ("dqbs", "compiled"): _dqbs_compiled,
     ("cor", "numpy"): _cor_numpy,
-    ("cor", "numba"): _cor_numba,
+    ("cor", "compiled"): _cor_compiled,
 }
 
 
 def available_backend() -> str:
-    """``"numba"`` when the compiled kernels import, else ``"numpy"``."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return "numpy"
-    return "numba"
+    """The default backend: ``"compiled"`` (:mod:`skinning._native` builds it where missing)."""
+    return "compiled"
 
 
 def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray, transforms: np.ndarray,
@@ -330,7 +326,7 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     normals : (V, 3) float, optional
         Rest normals to deform as well.
     backend : str
-        ``"numba"`` (compiled, float32), ``"numpy"`` (reference, float64) or ``"auto"``.
+        ``"compiled"`` (C kernels, float32), ``"numpy"`` (reference, float64) or ``"auto"``.
     out : (points, normals) of (F, V, 3) float32 buffers, optional
         Written in place by the compiled backend (``normals`` may be None); saves the page
         faults of a fresh allocation per chunk, which cost as much as the skinning itself.
@@ -361,7 +357,7 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     args = (rest, None if normals is None else np.asarray(normals, dtype=np.float64),
             np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
     options = {"parents": None if dq_signs == "blender" else np.asarray(parents), "centres": centres}
-    if backend == "numba" and out is not None and not has_scale(transforms):
+    if backend == "compiled" and out is not None and not has_scale(transforms):
         points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, out=out[0], out_n=out[1], **options)
     else:
         points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, **options)

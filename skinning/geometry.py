@@ -48,9 +48,14 @@ def coincident(vertices: np.ndarray) -> tuple | None:
 
 def unique_edges(triangles: np.ndarray) -> np.ndarray:
     """(E, 2) int64 undirected edges of (T, 3) triangles, each once, smaller index first."""
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    t = np.asarray(triangles, dtype=np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
+    if not len(e):
+        return e.reshape(0, 2)
+    n = int(e.max()) + 1                  # one int64 key per edge: 1-D unique is ~10x a row unique
+    keys = np.unique(e[:, 0] * n + e[:, 1])
+    return np.stack([keys // n, keys % n], axis=1)
 
 
 def winding_numbers(vertices: np.ndarray, triangles: np.ndarray, points: np.ndarray,

@@ -199,8 +199,6 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
     unshared corners) are smoothed as one: their edges are pooled and they end with the same
     weights, so the skin does not open along the seam.
     """
-    from scipy import sparse
-
     if rounds <= 0:
         return weights
     k = max_influences or weights.n_influences
@@ -221,14 +219,16 @@ def smooth_weights(weights: SkinWeights, triangles: np.ndarray, rounds: int,
     V = dense.shape[0]
     e = unique_edges(triangles)
     e = e[e[:, 0] != e[:, 1]]                         # a sliver that welding collapsed
-    adjacency = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                                  shape=(V, V)).tocsr()
-    degree = np.asarray(adjacency.sum(1)).ravel()
-    mean = sparse.diags(np.divide(1.0, degree, out=np.zeros(V), where=degree > 0)) @ adjacency
-    lonely = degree == 0
+    rows, cols = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
+    order = np.lexsort((cols, rows))                  # each vertex's neighbours, in index order
+    rows, cols = rows[order], cols[order]
+    degree = np.bincount(rows, minlength=V)
+    present = np.flatnonzero(degree)                  # vertices on an edge (the others keep theirs)
+    starts = np.searchsorted(rows, present)
     for _ in range(rounds):
-        averaged = mean @ dense
-        averaged[lonely] = dense[lonely]
+        averaged = dense.copy()
+        if len(present):
+            averaged[present] = np.add.reduceat(dense[cols], starts, axis=0) / degree[present, None]
         dense = 0.5 * dense + 0.5 * averaged
         if progress is not None:
             progress(1)

@@ -413,7 +413,7 @@ def test_local_pool_and_dask_local_cluster_give_the_same_bytes_even_when_a_worke
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         started.append(subprocess.Popen([dask, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                                         "--no-dashboard"], env={**os.environ, "NUMBA_NUM_THREADS": "1"},
+                                         "--no-dashboard"], env={**os.environ, "MOCAPSKIN_THREADS": "1"},
                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         out = tmp_path / "tcp"
         result = subprocess.run(_ply_batch(out, "--scheduler", address), cwd=ROOT, capture_output=True, text=True,

@@ -14,7 +14,7 @@ from skinning.cor import SIGMA, centres_of_rotation
 from skinning.deform import skin
 from skinning.errors import MocapskinError
 
-BACKENDS = ["numpy", "numba"]
+BACKENDS = ["numpy", "compiled"]
 
 
 def tube(rings=24, around=12, length=2.0, radius=0.25):
@@ -201,7 +201,7 @@ def test_compiled_cor_agrees_with_numpy_reference(signs):
     parents = np.array([-1, 0, 1, 2, 0, 4, 5, 1])
     a = skin("cor", rest, joints, weights, T, normals=normals, backend="numpy", centres=centres, dq_signs=signs,
              parents=parents)
-    b = skin("cor", rest, joints, weights, T, normals=normals, backend="numba", centres=centres, dq_signs=signs,
+    b = skin("cor", rest, joints, weights, T, normals=normals, backend="compiled", centres=centres, dq_signs=signs,
              parents=parents)
     np.testing.assert_allclose(a[0], b[0], atol=1e-5)
     np.testing.assert_allclose(a[1], b[1], atol=1e-5)
@@ -209,7 +209,7 @@ def test_compiled_cor_agrees_with_numpy_reference(signs):
     S = T.copy()
     S[..., :3, :3] *= rng.uniform(0.5, 1.5, size=(7, J, 1, 1))
     a = skin("cor", rest, joints, weights, S, normals=normals, backend="numpy", centres=centres)
-    b = skin("cor", rest, joints, weights, S, normals=normals, backend="numba", centres=centres)
+    b = skin("cor", rest, joints, weights, S, normals=normals, backend="compiled", centres=centres)
     np.testing.assert_allclose(a[0], b[0], atol=1e-5)
     np.testing.assert_allclose(a[1], b[1], atol=1e-5)
 

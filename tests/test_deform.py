@@ -20,7 +20,7 @@ from skinning.rotations import (
     transforms_from_dual_quats,
 )
 
-BACKENDS = ["numpy", "numba"]
+BACKENDS = ["numpy", "compiled"]
 METHODS = ["lbs", "dqbs"]
 
 unit_quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
@@ -168,7 +168,7 @@ def test_compiled_kernels_agree_with_numpy_reference(method):
     normals = rng.normal(size=(1000, 3))
     joints, weights = random_weights(rng, 1000, 31, 4)
     a, an = skin(method, rest, joints, weights, T, normals=normals, backend="numpy")
-    b, bn = skin(method, rest, joints, weights, T, normals=normals, backend="numba")
+    b, bn = skin(method, rest, joints, weights, T, normals=normals, backend="compiled")
     np.testing.assert_allclose(a, b, atol=1e-5)
     np.testing.assert_allclose(an, bn, atol=1e-5)
 
@@ -278,13 +278,40 @@ def test_a_frame_is_skinned_to_the_same_bits_wherever_it_sits_in_a_chunk(method,
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     joints, weights = random_weights(rng, V, J, 4)
     options = {"dq_signs": dq_signs, "parents": np.array([-1, *range(J - 1)]), "centres": rest + 0.05,
-               "normals": normals, "backend": "numba"}
+               "normals": normals, "backend": "compiled"}
     whole = skin(method, rest, joints, weights, T, **options)
     windows = [(f, f + 1) for f in range(0, F, 5)] + [(3, 20), (1, 34), (17, 37), (0, 9), (5, 22), (30, 37)]
     for lo, hi in windows:
         part = skin(method, rest, joints, weights, T[lo:hi], **options)
         for a, b in zip(whole, part):
             assert np.array_equal(a[lo:hi], b), (lo, hi)
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqbs", "cor"])
+def test_a_vertex_is_skinned_to_the_same_bits_whatever_the_thread_split(method):
+    """The kernels split the vertices over threads in ranges of 128: the result must not depend
+    on the thread count (plain IEEE arithmetic, every vertex computed alike)."""
+    from skinning import _native
+
+    rng = np.random.default_rng(12)
+    V, J, F = 3000, 9, 11
+    T = random_rigid(rng, (F, J))
+    rest = rng.normal(size=(V, 3))
+    normals = rng.normal(size=(V, 3))
+    joints, weights = random_weights(rng, V, J, 4)
+    options = {"dq_signs": "hierarchy", "parents": np.array([-1, *range(J - 1)]), "centres": rest + 0.05,
+               "normals": normals, "backend": "compiled"}
+    results = []
+    try:
+        for threads in (1, 2, 5):
+            _native.set_threads(threads)
+            results.append(skin(method, rest, joints, weights, T, **options))
+    finally:
+        _native.set_threads(None)
+    for other in results[1:]:
+        for a, b in zip(results[0], other):
+            assert np.array_equal(a, b)
+
 
 # ------------------------------------------------------------------ the paper's artefacts
 

@@ -37,7 +37,7 @@ def neighbour_stretch(points, rest):
                   / np.linalg.norm(np.diff(rest, axis=0), axis=1)).max())
 
 
-@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
 @pytest.mark.parametrize("method", ["dqbs", "cor"])
 def test_per_bone_signs_do_not_tear_where_the_running_sum_does(method, backend):
     rest, joints, weights, T = twisted_chain()
@@ -50,7 +50,7 @@ def test_per_bone_signs_do_not_tear_where_the_running_sum_does(method, backend):
     np.testing.assert_allclose(blender[:50], hierarchy[:50], atol=1e-5)
 
 
-@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
 def test_the_rules_agree_below_180_degrees(backend):
     """Influences within 180 degrees of each other: the two rules give the same skin."""
     rng = np.random.default_rng(3)

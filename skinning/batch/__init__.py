@@ -1,6 +1,6 @@
 """Batch over a motion library: the same command line run per clip, on long-lived workers.
 
-The modules, in the order a batch uses them (none imports numba or dask at import time, so a
+The modules, in the order a batch uses them (none imports the kernels or dask at import time, so a
 worker can set its kernel threads before the kernels load):
 
 * :mod:`.discovery` -- CLIPS (AMC and BVH files, directories searched recursively) -> :class:`Clip`,

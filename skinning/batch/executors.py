@@ -2,7 +2,7 @@
 hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
 
 * :class:`LocalPool` -- ``--workers N`` long-lived worker processes (``spawn``: a fresh
-  interpreter each, whose numba kernels load once and serve every clip it runs). At most N clips
+  interpreter each, whose compiled kernels load once and serve every clip it runs). At most N clips
   are in flight, so the clips in flight are the ones running. A worker that dies mid-clip
   breaks the pool: the pool is started again and the clips that were in flight run again
   (their finished files are kept, their temporaries swept), up to :data:`ATTEMPTS` times each.
@@ -43,7 +43,7 @@ def _watch(stop) -> None:
 
 
 def _start_worker(threads, stop) -> None:
-    """Initializer of a local worker process: kernel threads set before numba loads; Ctrl-C from
+    """Initializer of a local worker process: kernel threads set; Ctrl-C from
     the terminal is the batch's to handle (it sets ``stop``)."""
     import signal
     import threading
@@ -145,7 +145,7 @@ class DaskPool:
         import logging
 
         if self.address == "local":
-            env = {"NUMBA_NUM_THREADS": str(self.threads)} if self.threads else {}
+            env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
             cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=logging.ERROR, env=env,
                                    preload=[__name__])                 # dask_setup: Ctrl-C is the batch's

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import socket
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -39,7 +38,7 @@ class ClipTask:
     force : bool
         Overwrite outputs (else complete ones are kept).
     threads : int or None
-        Compiled kernel threads of the worker process (None: numba's default).
+        Compiled kernel threads of the worker process (None: the process's default).
     stop_flag : str or None
         A file whose existence asks the clip to stop at its next safe point (a Dask batch's
         Ctrl-C: workers elsewhere see it on the shared filesystem).
@@ -77,17 +76,13 @@ class ClipResult:
 
 
 def set_threads(threads: int | None) -> None:
-    """Make the compiled kernels of this process use ``threads`` threads: the NUMBA_NUM_THREADS
-    variable before numba loads (numba's pool, the default of every thread), else its setting
-    for the calling thread."""
+    """Make the compiled kernels of this process use ``threads`` threads (None or 0: leave the
+    process's setting, ``$MOCAPSKIN_THREADS`` or its CPUs)."""
     if not threads:
         return
-    if "numba" not in sys.modules:
-        os.environ["NUMBA_NUM_THREADS"] = str(int(threads))
-        return
-    import numba
+    from skinning._native import set_threads as set_kernel_threads
 
-    numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    set_kernel_threads(int(threads))
 
 
 def one_line(error: BaseException) -> str:

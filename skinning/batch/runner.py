@@ -80,7 +80,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
 
     tasks = []
     # This machine's split (cores / workers) for its own workers; a remote cluster's workers keep
-    # theirs (NUMBA_NUM_THREADS where they were started) unless --threads is given.
+    # theirs (MOCAPSKIN_THREADS where they were started) unless --threads is given.
     remote = options.scheduler not in (None, "local")
     threads = options.threads if remote else threads_per_worker(options)
     for index, clip in enumerate(clips):

@@ -1,0 +1,82 @@
+"""The compiled kernels' build and loading (skinning/_native): built once per machine, a missing
+compiler is a one-line error, a one-frame run loads neither numba nor scipy (the fixed cost)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from skinning import _native
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
+
+
+def test_the_library_is_keyed_by_source_flags_and_cpu(monkeypatch):
+    path = _native.library_path()
+    assert os.path.basename(path).startswith("kernels-") and path.endswith(".so")
+    monkeypatch.setenv("CC", "some-other-cc")
+    assert _native.library_path() != path          # another compiler: another build
+
+
+def test_no_c_compiler_is_one_line_from_the_cli(tmp_path):
+    """A machine without the compiler (and without a build for it) gets one line, exit 1."""
+    env = {**os.environ, "CC": str(tmp_path / "no-such-cc"), "XDG_CACHE_HOME": str(tmp_path)}
+    process = subprocess.run([EXE, "parse", os.path.join(ROOT, "samples", "sample.asf"),
+                              os.path.join(ROOT, "samples", "walk.amc"), "--frames", "1"],
+                             capture_output=True, text=True, env=env)
+    assert process.returncode == 1, process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and "C compiler" in lines[0] and "Traceback" not in process.stderr
+
+
+def test_a_build_is_complete_under_its_final_name(tmp_path, monkeypatch):
+    """Built into a temporary and renamed: the final name holds a loadable library and no
+    temporary is left."""
+    target = tmp_path / "kernels-test.so"
+    _native._build(str(target))
+    assert target.exists() and [p.name for p in tmp_path.iterdir()] == ["kernels-test.so"]
+    import ctypes
+
+    assert ctypes.CDLL(str(target)).lbs
+
+
+def test_format_rows_matches_printf():
+    """The C formatter writes what '%.6f' writes (values away from rounding ties)."""
+    from skinning.exchange.text import format_rows
+
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.normal(scale=10.0 ** rng.integers(-8, 8, size=(500, 1)), size=(500, 3)),
+                             [[0.0, -0.0, -1e-9], [1.0, -2.0, 1e11]]])
+    expected = "".join("v " + " ".join("%.6f" % x for x in row) + "\n" for row in values)
+    assert format_rows(values).decode() == expected
+
+
+def test_a_one_frame_run_loads_neither_numba_nor_scipy(tmp_path):
+    """What the fixed cost rests on: the one-frame chain to PLY imports no numba (gone) and no
+    scipy (~0.15 s of imports; the projection weights and their smoothing need neither)."""
+    code = ("import sys; from cli.main import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'numba', 'scipy'}))")
+    args = ["-q", "parse", "samples/sample.asf", "samples/walk.amc", "--frames", "1", "bind", "samples/body.obj",
+            "skin", "export", "ply", "PLACEHOLDER", "--force"]
+    out = str(tmp_path / "ply")
+    args[args.index("PLACEHOLDER")] = out
+    process = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.strip().splitlines()[-1] == "[]"
+    assert len(os.listdir(out)) == 2                  # one frame, two methods
+
+
+@pytest.mark.parametrize("threads", ["0", "x"])
+def test_a_bad_thread_setting_is_one_line(threads, monkeypatch):
+    monkeypatch.setenv("MOCAPSKIN_THREADS", threads)
+    if threads == "0":
+        assert _native.thread_count() == 1
+    else:
+        with pytest.raises(_native.MocapskinError, match="MOCAPSKIN_THREADS"):
+            _native.thread_count()
