@@ -52,7 +52,7 @@ def test_format_rows_matches_printf():
     rng = np.random.default_rng(3)
     values = np.concatenate([rng.normal(scale=10.0 ** rng.integers(-8, 8, size=(500, 1)), size=(500, 3)),
                              [[0.0, -0.0, -1e-9], [1.0, -2.0, 1e11]]])
-    expected = "".join("v " + " ".join("%.6f" % x for x in row) + "\n" for row in values)
+    expected = "".join("v " + " ".join(f"{x:.6f}" for x in row) + "\n" for row in values)
     assert format_rows(values).decode() == expected
 
 

@@ -11,9 +11,10 @@ shared filesystem serving other CPUs gets one library per kind). Compiling takes
 second; ``make setup`` does it ahead. Concurrent first imports each compile to a private
 temporary and rename it into place, so any of them wins whole.
 
-**Arithmetic.** Plain IEEE float32/float64: no ``-ffast-math`` and ``-ffp-contract=off``, so a
-result does not depend on the vector width, the thread split or where a frame sits in its
-chunk (see the C file's header).
+**Arithmetic.** Plain IEEE float32/float64: no ``-ffast-math`` and ``-ffp-contract=off`` (no
+errno and no trap care, which change no value but let loops with a clamp or a square root
+vectorise), so a result does not depend on the vector width, the thread split or where a frame
+sits in its chunk (see the C file's header).
 
 **Threads.** Each kernel takes a range (vertices, frames, rows); :func:`parallel` splits the
 range over :func:`thread_count` threads (ctypes releases the GIL during a call). The count is
@@ -34,8 +35,8 @@ import numpy as np
 from skinning.errors import MocapskinError
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "kernels.c")
-FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-fPIC", "-shared",
-         "-std=c11")
+FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd",
+         "-fPIC", "-shared", "-std=c11")
 #: Items (vertices, frames, rows) below which a call stays on one thread.
 MIN_SPLIT = 512
 

@@ -48,14 +48,14 @@ static inline void blend_running(const float *R table, const int32_t *R joints, 
     const float *t = table + (i64)joints[v * K] * C * F;
     float w = weights[v * K];
     for (i64 i = 0; i < C * F; i++) acc[i] = w * t[i];
-    float *s = acc + scratch * F;
+    float *R s = acc + scratch * F;
     for (i64 k = 1; k < K; k++) {
         w = weights[v * K + k];
         if (w == 0.0f) continue;
         t = table + (i64)joints[v * K + k] * C * F;
         for (i64 i = 0; i < q0 * F; i++) acc[i] += w * t[i];
-        const float *a0 = acc + q0 * F, *a1 = a0 + F, *a2 = a1 + F, *a3 = a2 + F;
-        const float *t0 = t + q0 * F, *t1 = t0 + F, *t2 = t1 + F, *t3 = t2 + F;
+        const float *R a0 = acc + q0 * F, *R a1 = a0 + F, *R a2 = a1 + F, *R a3 = a2 + F;
+        const float *R t0 = t + q0 * F, *R t1 = t0 + F, *R t2 = t1 + F, *R t3 = t2 + F;
         for (i64 f = 0; f < F; f++) {
             float dot = a0[f] * t0[f] + a1[f] * t1[f] + a2[f] * t2[f] + a3[f] * t3[f];
             s[f] = dot >= 0.0f ? w : -w;
@@ -84,10 +84,10 @@ int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, cons
         for (i64 v = b0; v < b1; v++) {
             blend_plain(table, joints, weights, K, v, 12, F, acc);
             const float x = rest[3 * v], y = rest[3 * v + 1], z = rest[3 * v + 2];
-            const float *m0 = acc, *m1 = acc + F, *m2 = acc + 2 * F, *m3 = acc + 3 * F, *m4 = acc + 4 * F,
-                        *m5 = acc + 5 * F, *m6 = acc + 6 * F, *m7 = acc + 7 * F, *m8 = acc + 8 * F,
-                        *m9 = acc + 9 * F, *m10 = acc + 10 * F, *m11 = acc + 11 * F;
-            float *o = buf + (v - b0) * 3;
+            const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
+                        *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
+                        *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
+            float *R o = buf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
                 o[f * BLOCK * 3] = m0[f] * x + m1[f] * y + m2[f] * z + m3[f];
                 o[f * BLOCK * 3 + 1] = m4[f] * x + m5[f] * y + m6[f] * z + m7[f];
@@ -95,7 +95,7 @@ int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, cons
             }
             if (!rnorm) continue;
             const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *q = nbuf + (v - b0) * 3;
+            float *R q = nbuf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
                 /* columns c0 = (m0, m4, m8), c1, c2: cof(M) n = n0 c1 x c2 + n1 c2 x c0 + n2 c0 x c1 */
                 float ox = nx * (m5[f] * m10[f] - m9[f] * m6[f]) + ny * (m6[f] * m8[f] - m10[f] * m4[f])
@@ -132,15 +132,21 @@ int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, con
         for (i64 v = b0; v < b1; v++) {
             if (running_sum) blend_running(table, joints, weights, K, v, 8, 0, F, acc, 8);
             else blend_plain(table, joints, weights, K, v, 8, F, acc);
-            float *a0 = acc, *a1 = acc + F, *a2 = acc + 2 * F, *a3 = acc + 3 * F, *a4 = acc + 4 * F,
-                  *a5 = acc + 5 * F, *a6 = acc + 6 * F, *a7 = acc + 7 * F;
+            float *R inv = acc + 8 * F;                 /* row 8: 1 / |real part| */
+            for (i64 f = 0; f < F; f++)
+                inv[f] = 1.0f / sqrtf(acc[f] * acc[f] + acc[F + f] * acc[F + f] + acc[2 * F + f] * acc[2 * F + f]
+                                      + acc[3 * F + f] * acc[3 * F + f]);
+            for (i64 c = 0; c < 8; c++) {
+                float *R a = acc + c * F;
+                for (i64 f = 0; f < F; f++) a[f] *= inv[f];
+            }
+            const float *R a0 = acc, *R a1 = acc + F, *R a2 = acc + 2 * F, *R a3 = acc + 3 * F,
+                        *R a4 = acc + 4 * F, *R a5 = acc + 5 * F, *R a6 = acc + 6 * F, *R a7 = acc + 7 * F;
             const float x = rest[3 * v], y = rest[3 * v + 1], z = rest[3 * v + 2];
-            float *o = buf + (v - b0) * 3;
+            float *R o = buf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
-                float inv = 1.0f / sqrtf(a0[f] * a0[f] + a1[f] * a1[f] + a2[f] * a2[f] + a3[f] * a3[f]);
-                float rw = a0[f] * inv, rx = a1[f] * inv, ry = a2[f] * inv, rz = a3[f] * inv;
-                float dw = a4[f] * inv, dx = a5[f] * inv, dy = a6[f] * inv, dz = a7[f] * inv;
-                a0[f] = rw; a1[f] = rx; a2[f] = ry; a3[f] = rz;
+                float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
+                float dw = a4[f], dx = a5[f], dy = a6[f], dz = a7[f];
                 float cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
                 o[f * BLOCK * 3] = x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy);
                 o[f * BLOCK * 3 + 1] = y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz);
@@ -148,7 +154,7 @@ int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, con
             }
             if (!rnorm) continue;
             const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *q = nbuf + (v - b0) * 3;
+            float *R q = nbuf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
                 float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
                 float cx = ry * nz - rz * ny + rw * nx, cy = rz * nx - rx * nz + rw * ny,
@@ -189,13 +195,13 @@ int cor(const float *R rest, const float *R centres, const float *R rnorm, const
         for (i64 v = b0; v < b1; v++) {
             if (running_sum) blend_running(table, joints, weights, K, v, 16, 12, F, acc, 16);
             else blend_plain(table, joints, weights, K, v, 16, F, acc);
-            const float *m0 = acc, *m1 = acc + F, *m2 = acc + 2 * F, *m3 = acc + 3 * F, *m4 = acc + 4 * F,
-                        *m5 = acc + 5 * F, *m6 = acc + 6 * F, *m7 = acc + 7 * F, *m8 = acc + 8 * F,
-                        *m9 = acc + 9 * F, *m10 = acc + 10 * F, *m11 = acc + 11 * F;
-            const float *q0 = acc + 12 * F, *q1 = acc + 13 * F, *q2 = acc + 14 * F, *q3 = acc + 15 * F;
+            const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
+                        *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
+                        *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
+            const float *R q0 = acc + 12 * F, *R q1 = acc + 13 * F, *R q2 = acc + 14 * F, *R q3 = acc + 15 * F;
             const float cx = centres[3 * v], cy = centres[3 * v + 1], cz = centres[3 * v + 2];
             const float dx = rest[3 * v] - cx, dy = rest[3 * v + 1] - cy, dz = rest[3 * v + 2] - cz;
-            float *o = buf + (v - b0) * 3;
+            float *R o = buf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
                 float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
                 COR_ROTATE(qw, qx, qy, qz, dx, dy, dz, rx, ry, rz);
@@ -205,7 +211,7 @@ int cor(const float *R rest, const float *R centres, const float *R rnorm, const
             }
             if (!rnorm) continue;
             const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *n = nbuf + (v - b0) * 3;
+            float *R n = nbuf + (v - b0) * 3;
             for (i64 f = 0; f < F; f++) {
                 float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
                 COR_ROTATE(qw, qx, qy, qz, nx, ny, nz, rx, ry, rz);
