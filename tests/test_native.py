@@ -45,6 +45,27 @@ def test_a_build_is_complete_under_its_final_name(tmp_path, monkeypatch):
     assert ctypes.CDLL(str(target)).lbs
 
 
+def test_a_damaged_library_is_built_again(tmp_path):
+    """A library file that does not load (truncated by a full disk, say) is rebuilt, not a
+    traceback: a fresh process finds the damaged file under its key and still skins."""
+    env = {**os.environ, "CC": "cc -DMOCAPSKIN_TEST_KEY", "XDG_CACHE_HOME": str(tmp_path)}
+    code = "from skinning import _native; print(_native.library_path())"
+    path = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          check=True).stdout.strip()
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "wb") as handle:
+        handle.write(b"not a shared library")
+    code = ("import numpy as np; from skinning.deform import skin; "
+            "p, _ = skin('lbs', np.zeros((2, 3)), np.zeros((2, 1), int), np.ones((2, 1)), np.eye(4)[None, None]); "
+            "print(p.shape)")
+    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.strip() == "(1, 2, 3)"
+    with open(path, "rb") as handle:
+        assert handle.read(4) == b"\x7fELF"
+    os.unlink(path)
+
+
 def test_format_rows_matches_printf():
     """The C formatter writes what '%.6f' writes (values away from rounding ties)."""
     from skinning.exchange.text import format_rows

@@ -119,7 +119,14 @@ def library() -> ctypes.CDLL:
                 path = library_path()
                 if not os.path.exists(path):
                     _build(path)
-                lib = ctypes.CDLL(path)
+                try:
+                    lib = ctypes.CDLL(path)
+                except OSError:              # damaged (a full disk, a killed copy): build it again
+                    _build(path)
+                    try:
+                        lib = ctypes.CDLL(path)
+                    except OSError as error:
+                        raise MocapskinError(f"cannot load the compiled kernels {path}: {error}") from None
                 for name, (result, arguments) in SIGNATURES.items():
                     function = getattr(lib, name)
                     function.restype, function.argtypes = result, arguments
