@@ -72,13 +72,35 @@ static inline void store(float *R out, const float *R buf, i64 V, i64 F, i64 v0,
     for (i64 f = 0; f < F; f++) memcpy(out + (f * V + v0) * 3, buf + f * BLOCK * 3, (size_t)(v1 - v0) * 3 * sizeof(float));
 }
 
+/* The per-thread buffers of a skinning kernel: the blend (rows x F) and the block buffers of
+ * points and (when normals are skinned) normals, (F, BLOCK, 3) each. */
+typedef struct { float *acc, *buf, *nbuf; } Scratch;
+
+static int scratch_open(Scratch *s, i64 rows, i64 F, int normals) {
+    s->acc = malloc(sizeof(float) * rows * F);
+    s->buf = malloc(sizeof(float) * F * BLOCK * 3);
+    s->nbuf = normals ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
+    return s->acc && s->buf && (!normals || s->nbuf) ? 0 : -1;
+}
+
+static int scratch_close(Scratch *s, int code) {
+    free(s->acc); free(s->buf); free(s->nbuf);
+    return code;
+}
+
+/* Copy the block [b0, b1) of points (and normals) out, frame by frame as contiguous runs. */
+static void scratch_store(const Scratch *s, float *R out, float *R out_n, i64 V, i64 F, i64 b0, i64 b1) {
+    store(out, s->buf, V, F, b0, b1);
+    if (s->nbuf) store(out_n, s->nbuf, V, F, b0, b1);
+}
+
 /* LBS: out[f, v] = (sum_k w_vk M_f[j_vk]) [rest_v, 1]; table (J, 12, F) row-major 3x4. Normals
  * (optional) by the cofactor of the blended 3x3, normalised. Vertices [v0, v1). */
 int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
         const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
-    float *acc = malloc(sizeof(float) * 12 * F), *buf = malloc(sizeof(float) * F * BLOCK * 3);
-    float *nbuf = rnorm ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
-    if (!acc || !buf || (rnorm && !nbuf)) { free(acc); free(buf); free(nbuf); return -1; }
+    Scratch sc;
+    if (scratch_open(&sc, 12, F, rnorm != NULL)) return scratch_close(&sc, -1);
+    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
@@ -111,11 +133,9 @@ int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, cons
                 q[f * BLOCK * 3 + 2] = oz * inv;
             }
         }
-        store(out, buf, V, F, b0, b1);
-        if (rnorm) store(out_n, nbuf, V, F, b0, b1);
+        scratch_store(&sc, out, out_n, V, F, b0, b1);
     }
-    free(acc); free(buf); free(nbuf);
-    return 0;
+    return scratch_close(&sc, 0);
 }
 
 /* DQBS; table (J, 8, F) = (real wxyz, dual wxyz). running_sum: Blender's per-vertex sign rule,
@@ -124,9 +144,9 @@ int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, cons
  * the rotation only. */
 int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
          const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
-    float *acc = malloc(sizeof(float) * 9 * F), *buf = malloc(sizeof(float) * F * BLOCK * 3);
-    float *nbuf = rnorm ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
-    if (!acc || !buf || (rnorm && !nbuf)) { free(acc); free(buf); free(nbuf); return -1; }
+    Scratch sc;
+    if (scratch_open(&sc, 9, F, rnorm != NULL)) return scratch_close(&sc, -1);
+    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
@@ -164,11 +184,9 @@ int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, con
                 q[f * BLOCK * 3 + 2] = nz + 2.0f * (rx * cy - ry * cx);
             }
         }
-        store(out, buf, V, F, b0, b1);
-        if (rnorm) store(out_n, nbuf, V, F, b0, b1);
+        scratch_store(&sc, out, out_n, V, F, b0, b1);
     }
-    free(acc); free(buf); free(nbuf);
-    return 0;
+    return scratch_close(&sc, 0);
 }
 
 /* (x, y, z) turned by the quaternion (qw, qx, qy, qz), not normalised:
@@ -187,9 +205,9 @@ int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, con
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
         const float *R weights, i64 V, i64 K, const float *R table, i64 F, float *R out, float *R out_n,
         int running_sum, i64 v0, i64 v1) {
-    float *acc = malloc(sizeof(float) * 17 * F), *buf = malloc(sizeof(float) * F * BLOCK * 3);
-    float *nbuf = rnorm ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
-    if (!acc || !buf || (rnorm && !nbuf)) { free(acc); free(buf); free(nbuf); return -1; }
+    Scratch sc;
+    if (scratch_open(&sc, 17, F, rnorm != NULL)) return scratch_close(&sc, -1);
+    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
@@ -220,11 +238,9 @@ int cor(const float *R rest, const float *R centres, const float *R rnorm, const
                 n[f * BLOCK * 3 + 2] = rz;
             }
         }
-        store(out, buf, V, F, b0, b1);
-        if (rnorm) store(out_n, nbuf, V, F, b0, b1);
+        scratch_store(&sc, out, out_n, V, F, b0, b1);
     }
-    free(acc); free(buf); free(nbuf);
-    return 0;
+    return scratch_close(&sc, 0);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
