@@ -94,99 +94,103 @@ static void scratch_store(const Scratch *s, float *R out, float *R out_n, i64 V,
     if (s->nbuf) store(out_n, s->nbuf, V, F, b0, b1);
 }
 
-/* LBS: out[f, v] = (sum_k w_vk M_f[j_vk]) [rest_v, 1]; table (J, 12, F) row-major 3x4. Normals
- * (optional) by the cofactor of the blended 3x3, normalised. Vertices [v0, v1). */
-int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
-        const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
+/* One skinning call: the inputs every method shares (centres only for CoR; normals optional). */
+typedef struct {
+    const float *rest, *rnorm, *centres;
+    const int32_t *joints;
+    const float *weights, *table;
+    i64 V, K, F;
+} Job;
+
+/* The per-vertex part of a method: from the blend in acc (rows x F), the vertex's points into o
+ * and, when normals are skinned, its normals into n; o and n step by BLOCK * 3 per frame. */
+typedef void (*VertexFn)(const Job *job, i64 v, float *R acc, float *R o, float *R n);
+
+/* The loop every method shares: per thread its scratch, vertices [v0, v1) in blocks of BLOCK, the
+ * blend of C table rows per vertex (rows q0.. signed by the running sum when running_sum, with
+ * row C as scratch), the method's per-vertex part, each block copied out. Inlined with the
+ * method's function, so each method is one straight loop. */
+static inline __attribute__((always_inline)) int run_blocks(const Job *job, i64 C, i64 q0, int running_sum,
+                                                            VertexFn vertex, float *R out, float *R out_n, i64 v0,
+                                                            i64 v1) {
     Scratch sc;
-    if (scratch_open(&sc, 12, F, rnorm != NULL)) return scratch_close(&sc, -1);
-    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
+    const i64 F = job->F;
+    if (scratch_open(&sc, C + 1, F, job->rnorm != NULL)) return scratch_close(&sc, -1);
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
-            blend_plain(table, joints, weights, K, v, 12, F, acc);
-            const float x = rest[3 * v], y = rest[3 * v + 1], z = rest[3 * v + 2];
-            const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
-                        *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
-                        *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
-            float *R o = buf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                o[f * BLOCK * 3] = m0[f] * x + m1[f] * y + m2[f] * z + m3[f];
-                o[f * BLOCK * 3 + 1] = m4[f] * x + m5[f] * y + m6[f] * z + m7[f];
-                o[f * BLOCK * 3 + 2] = m8[f] * x + m9[f] * y + m10[f] * z + m11[f];
-            }
-            if (!rnorm) continue;
-            const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *R q = nbuf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                /* columns c0 = (m0, m4, m8), c1, c2: cof(M) n = n0 c1 x c2 + n1 c2 x c0 + n2 c0 x c1 */
-                float ox = nx * (m5[f] * m10[f] - m9[f] * m6[f]) + ny * (m6[f] * m8[f] - m10[f] * m4[f])
-                           + nz * (m4[f] * m9[f] - m8[f] * m5[f]);
-                float oy = nx * (m9[f] * m2[f] - m1[f] * m10[f]) + ny * (m10[f] * m0[f] - m2[f] * m8[f])
-                           + nz * (m8[f] * m1[f] - m0[f] * m9[f]);
-                float oz = nx * (m1[f] * m6[f] - m5[f] * m2[f]) + ny * (m2[f] * m4[f] - m6[f] * m0[f])
-                           + nz * (m0[f] * m5[f] - m4[f] * m1[f]);
-                float len = sqrtf(ox * ox + oy * oy + oz * oz);
-                float inv = 1.0f / (len > 1e-30f ? len : 1e-30f);
-                q[f * BLOCK * 3] = ox * inv;
-                q[f * BLOCK * 3 + 1] = oy * inv;
-                q[f * BLOCK * 3 + 2] = oz * inv;
-            }
+            if (running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, q0, F, sc.acc, C);
+            else blend_plain(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc);
+            vertex(job, v, sc.acc, sc.buf + (v - b0) * 3, sc.nbuf ? sc.nbuf + (v - b0) * 3 : NULL);
         }
-        scratch_store(&sc, out, out_n, V, F, b0, b1);
+        scratch_store(&sc, out, out_n, job->V, F, b0, b1);
     }
     return scratch_close(&sc, 0);
 }
 
-/* DQBS; table (J, 8, F) = (real wxyz, dual wxyz). running_sum: Blender's per-vertex sign rule,
- * else the table's signs are used as they are. The blend is divided by its real part's norm; the
- * point goes by p' = p + 2 u x (u x p + w p) + 2 (w_r v_d - w_d v_r + v_r x v_d), the normal by
- * the rotation only. */
-int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
-         const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
-    Scratch sc;
-    if (scratch_open(&sc, 9, F, rnorm != NULL)) return scratch_close(&sc, -1);
-    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
-    for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
-        i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
-        for (i64 v = b0; v < b1; v++) {
-            if (running_sum) blend_running(table, joints, weights, K, v, 8, 0, F, acc, 8);
-            else blend_plain(table, joints, weights, K, v, 8, F, acc);
-            float *R inv = acc + 8 * F;                 /* row 8: 1 / |real part| */
-            for (i64 f = 0; f < F; f++)
-                inv[f] = 1.0f / sqrtf(acc[f] * acc[f] + acc[F + f] * acc[F + f] + acc[2 * F + f] * acc[2 * F + f]
-                                      + acc[3 * F + f] * acc[3 * F + f]);
-            for (i64 c = 0; c < 8; c++) {
-                float *R a = acc + c * F;
-                for (i64 f = 0; f < F; f++) a[f] *= inv[f];
-            }
-            const float *R a0 = acc, *R a1 = acc + F, *R a2 = acc + 2 * F, *R a3 = acc + 3 * F,
-                        *R a4 = acc + 4 * F, *R a5 = acc + 5 * F, *R a6 = acc + 6 * F, *R a7 = acc + 7 * F;
-            const float x = rest[3 * v], y = rest[3 * v + 1], z = rest[3 * v + 2];
-            float *R o = buf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
-                float dw = a4[f], dx = a5[f], dy = a6[f], dz = a7[f];
-                float cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
-                o[f * BLOCK * 3] = x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy);
-                o[f * BLOCK * 3 + 1] = y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz);
-                o[f * BLOCK * 3 + 2] = z + 2.0f * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx);
-            }
-            if (!rnorm) continue;
-            const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *R q = nbuf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
-                float cx = ry * nz - rz * ny + rw * nx, cy = rz * nx - rx * nz + rw * ny,
-                      cz = rx * ny - ry * nx + rw * nz;
-                q[f * BLOCK * 3] = nx + 2.0f * (ry * cz - rz * cy);
-                q[f * BLOCK * 3 + 1] = ny + 2.0f * (rz * cx - rx * cz);
-                q[f * BLOCK * 3 + 2] = nz + 2.0f * (rx * cy - ry * cx);
-            }
-        }
-        scratch_store(&sc, out, out_n, V, F, b0, b1);
+/* LBS: the blended row-major 3x4 applied to [rest_v, 1]; normals by the cofactor of the blended
+ * 3x3, normalised. */
+static inline void lbs_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R q) {
+    const i64 F = job->F;
+    const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
+    const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
+                *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
+                *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
+    for (i64 f = 0; f < F; f++) {
+        o[f * BLOCK * 3] = m0[f] * x + m1[f] * y + m2[f] * z + m3[f];
+        o[f * BLOCK * 3 + 1] = m4[f] * x + m5[f] * y + m6[f] * z + m7[f];
+        o[f * BLOCK * 3 + 2] = m8[f] * x + m9[f] * y + m10[f] * z + m11[f];
     }
-    return scratch_close(&sc, 0);
+    if (!q) return;
+    const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
+    for (i64 f = 0; f < F; f++) {
+        /* columns c0 = (m0, m4, m8), c1, c2: cof(M) n = n0 c1 x c2 + n1 c2 x c0 + n2 c0 x c1 */
+        float ox = nx * (m5[f] * m10[f] - m9[f] * m6[f]) + ny * (m6[f] * m8[f] - m10[f] * m4[f])
+                   + nz * (m4[f] * m9[f] - m8[f] * m5[f]);
+        float oy = nx * (m9[f] * m2[f] - m1[f] * m10[f]) + ny * (m10[f] * m0[f] - m2[f] * m8[f])
+                   + nz * (m8[f] * m1[f] - m0[f] * m9[f]);
+        float oz = nx * (m1[f] * m6[f] - m5[f] * m2[f]) + ny * (m2[f] * m4[f] - m6[f] * m0[f])
+                   + nz * (m0[f] * m5[f] - m4[f] * m1[f]);
+        float len = sqrtf(ox * ox + oy * oy + oz * oz);
+        float inv = 1.0f / (len > 1e-30f ? len : 1e-30f);
+        q[f * BLOCK * 3] = ox * inv;
+        q[f * BLOCK * 3 + 1] = oy * inv;
+        q[f * BLOCK * 3 + 2] = oz * inv;
+    }
+}
+
+/* DQBS: the blend divided by its real part's norm; the point by
+ * p' = p + 2 u x (u x p + w p) + 2 (w_r v_d - w_d v_r + v_r x v_d), the normal by the rotation. */
+static inline void dqbs_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R q) {
+    const i64 F = job->F;
+    float *R inv = acc + 8 * F;                 /* row 8: 1 / |real part| */
+    for (i64 f = 0; f < F; f++)
+        inv[f] = 1.0f / sqrtf(acc[f] * acc[f] + acc[F + f] * acc[F + f] + acc[2 * F + f] * acc[2 * F + f]
+                              + acc[3 * F + f] * acc[3 * F + f]);
+    for (i64 c = 0; c < 8; c++) {
+        float *R a = acc + c * F;
+        for (i64 f = 0; f < F; f++) a[f] *= inv[f];
+    }
+    const float *R a0 = acc, *R a1 = acc + F, *R a2 = acc + 2 * F, *R a3 = acc + 3 * F,
+                *R a4 = acc + 4 * F, *R a5 = acc + 5 * F, *R a6 = acc + 6 * F, *R a7 = acc + 7 * F;
+    const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
+    for (i64 f = 0; f < F; f++) {
+        float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
+        float dw = a4[f], dx = a5[f], dy = a6[f], dz = a7[f];
+        float cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
+        o[f * BLOCK * 3] = x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy);
+        o[f * BLOCK * 3 + 1] = y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz);
+        o[f * BLOCK * 3 + 2] = z + 2.0f * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx);
+    }
+    if (!q) return;
+    const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
+    for (i64 f = 0; f < F; f++) {
+        float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
+        float cx = ry * nz - rz * ny + rw * nx, cy = rz * nx - rx * nz + rw * ny, cz = rx * ny - ry * nx + rw * nz;
+        q[f * BLOCK * 3] = nx + 2.0f * (ry * cz - rz * cy);
+        q[f * BLOCK * 3 + 1] = ny + 2.0f * (rz * cx - rx * cz);
+        q[f * BLOCK * 3 + 2] = nz + 2.0f * (rx * cy - ry * cx);
+    }
 }
 
 /* (x, y, z) turned by the quaternion (qw, qx, qy, qz), not normalised:
@@ -200,47 +204,55 @@ int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, con
         oz = z + s_ * (qw * tz_ + qx * ty_ - qy * tx_);                                                  \
     } while (0)
 
-/* Centre-of-rotation skinning: v' = R (v - p*) + M~ [p*, 1], R from the blended quaternion, M~
- * the LBS blend; table (J, 16, F) = (row-major 3x4, quaternion wxyz). Normals by R. */
+/* CoR: v' = R (v - p*) + M~ [p*, 1], R from the blended quaternion (rows 12..15), M~ the LBS blend
+ * (rows 0..11); normals by R. */
+static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R n) {
+    const i64 F = job->F;
+    const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
+                *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
+                *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
+    const float *R q0 = acc + 12 * F, *R q1 = acc + 13 * F, *R q2 = acc + 14 * F, *R q3 = acc + 15 * F;
+    const float *c = job->centres + 3 * v, *p = job->rest + 3 * v;
+    const float cx = c[0], cy = c[1], cz = c[2], dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
+    for (i64 f = 0; f < F; f++) {
+        float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
+        COR_ROTATE(qw, qx, qy, qz, dx, dy, dz, rx, ry, rz);
+        o[f * BLOCK * 3] = rx + (m0[f] * cx + m1[f] * cy + m2[f] * cz + m3[f]);
+        o[f * BLOCK * 3 + 1] = ry + (m4[f] * cx + m5[f] * cy + m6[f] * cz + m7[f]);
+        o[f * BLOCK * 3 + 2] = rz + (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
+    }
+    if (!n) return;
+    const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
+    for (i64 f = 0; f < F; f++) {
+        float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
+        COR_ROTATE(qw, qx, qy, qz, nx, ny, nz, rx, ry, rz);
+        n[f * BLOCK * 3] = rx;
+        n[f * BLOCK * 3 + 1] = ry;
+        n[f * BLOCK * 3 + 2] = rz;
+    }
+}
+
+/* The exported kernels (vertices [v0, v1); out and out_n (F, V, 3); rnorm and out_n may be NULL).
+ * LBS: table (J, 12, F) row-major 3x4. DQBS: table (J, 8, F) = (real wxyz, dual wxyz). CoR: table
+ * (J, 16, F) = (row-major 3x4, quaternion wxyz), centres (V, 3). running_sum: Blender's
+ * per-vertex sign rule, else the table's signs are used as they are. */
+int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
+        const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F};
+    return run_blocks(&job, 12, 0, 0, lbs_vertex, out, out_n, v0, v1);
+}
+
+int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
+         const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F};
+    return run_blocks(&job, 8, 0, running_sum, dqbs_vertex, out, out_n, v0, v1);
+}
+
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
         const float *R weights, i64 V, i64 K, const float *R table, i64 F, float *R out, float *R out_n,
         int running_sum, i64 v0, i64 v1) {
-    Scratch sc;
-    if (scratch_open(&sc, 17, F, rnorm != NULL)) return scratch_close(&sc, -1);
-    float *R acc = sc.acc, *R buf = sc.buf, *R nbuf = sc.nbuf;
-    for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
-        i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
-        for (i64 v = b0; v < b1; v++) {
-            if (running_sum) blend_running(table, joints, weights, K, v, 16, 12, F, acc, 16);
-            else blend_plain(table, joints, weights, K, v, 16, F, acc);
-            const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
-                        *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
-                        *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
-            const float *R q0 = acc + 12 * F, *R q1 = acc + 13 * F, *R q2 = acc + 14 * F, *R q3 = acc + 15 * F;
-            const float cx = centres[3 * v], cy = centres[3 * v + 1], cz = centres[3 * v + 2];
-            const float dx = rest[3 * v] - cx, dy = rest[3 * v + 1] - cy, dz = rest[3 * v + 2] - cz;
-            float *R o = buf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
-                COR_ROTATE(qw, qx, qy, qz, dx, dy, dz, rx, ry, rz);
-                o[f * BLOCK * 3] = rx + (m0[f] * cx + m1[f] * cy + m2[f] * cz + m3[f]);
-                o[f * BLOCK * 3 + 1] = ry + (m4[f] * cx + m5[f] * cy + m6[f] * cz + m7[f]);
-                o[f * BLOCK * 3 + 2] = rz + (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
-            }
-            if (!rnorm) continue;
-            const float nx = rnorm[3 * v], ny = rnorm[3 * v + 1], nz = rnorm[3 * v + 2];
-            float *R n = nbuf + (v - b0) * 3;
-            for (i64 f = 0; f < F; f++) {
-                float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
-                COR_ROTATE(qw, qx, qy, qz, nx, ny, nz, rx, ry, rz);
-                n[f * BLOCK * 3] = rx;
-                n[f * BLOCK * 3 + 1] = ry;
-                n[f * BLOCK * 3 + 2] = rz;
-            }
-        }
-        scratch_store(&sc, out, out_n, V, F, b0, b1);
-    }
-    return scratch_close(&sc, 0);
+    const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F};
+    return run_blocks(&job, 16, 12, running_sum, cor_vertex, out, out_n, v0, v1);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
