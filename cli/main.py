@@ -120,6 +120,10 @@ def run_stages(stages, quiet, progress):
     except KeyboardInterrupt:
         click.echo("Error: interrupted; no partial file is left under a final name", err=True)
         raise click.exceptions.Exit(130) from None
+    except MemoryError:
+        click.echo("Error: out of memory (skin --chunk-frames N with a smaller N holds fewer frames at once); "
+                   "no partial file is left under a final name", err=True)
+        raise click.exceptions.Exit(1) from None
 
 
 class _CleanInterrupt:

@@ -101,3 +101,37 @@ def test_a_bad_thread_setting_is_one_line(threads, monkeypatch):
     else:
         with pytest.raises(_native.MocapskinError, match="MOCAPSKIN_THREADS"):
             _native.thread_count()
+
+
+def test_empty_ranges_call_nothing():
+    """No frames (or no vertices) is an empty result, not an error of the range split."""
+    from skinning.deform import skin
+    from skinning.geometry import frame_bounds
+
+    points, _ = skin("dqbs", np.zeros((5, 3)), np.zeros((5, 1), int), np.ones((5, 1)), np.zeros((0, 2, 4, 4)))
+    assert points.shape == (0, 5, 3)
+    assert frame_bounds(np.zeros((0, 5, 3), np.float32)).shape == (0, 2, 3)
+
+
+def test_out_of_memory_in_the_kernels_is_one_line_and_leaves_no_file(tmp_path, monkeypatch):
+    """A kernel that cannot allocate its buffers raises MemoryError (what :func:`parallel` does
+    on a non-zero code); the CLI says so in one line, exit 1, and no output file is left."""
+    from click.testing import CliRunner
+
+    from cli.main import cli
+    from skinning import _kernels
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError("the compiled kernels could not allocate their buffers")
+
+    monkeypatch.setattr(_kernels, "parallel", no_memory)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["-q", "parse", os.path.join(ROOT, "samples", "sample.asf"),
+                                      os.path.join(ROOT, "samples", "walk.amc"), "--frames", "1:20", "bind",
+                                      os.path.join(ROOT, "samples", "body.obj"), "skin", "export", "ply", str(out),
+                                      "export", "npz", str(tmp_path / "all.npz")])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "out of memory" in lines[0] and "Traceback" not in result.output
+    leftovers = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert leftovers == []

@@ -187,10 +187,12 @@ def parallel(function, n: int, *arguments, align: int = 128, grain: int = MIN_SP
     """Call ``function(*arguments, start, stop)`` over [0, n) split into up to :func:`thread_count`
     ranges of at least ``grain`` items (multiples of ``align``), the first on this thread; a
     non-zero result is an allocation failure."""
+    if n <= 0:
+        return
     parts = min(thread_count(), max(1, n // max(1, grain)))
     step = -(-n // parts)
     step = -(-step // align) * align
-    ranges = [(start, min(n, start + step)) for start in range(0, n, step)] or [(0, 0)]
+    ranges = [(start, min(n, start + step)) for start in range(0, n, step)]
     futures = [_executor().submit(function, *arguments, a, b) for a, b in ranges[1:]]
     codes = [function(*arguments, *ranges[0])] + [future.result() for future in futures]
     if any(codes):
