@@ -23,12 +23,15 @@ setup: $(STAMP) osmesa gltf-validator kernels  ## create .venv and install every
 
 # The compiled kernels are C (skinning/_native/kernels.c), built once per machine with the system
 # compiler into skinning/_native/__pycache__ (the first run would build them otherwise).
-kernels: $(STAMP)  ## install gcc with apt-get when there is no C compiler; build the compiled kernels
+kernels: $(STAMP)  ## install gcc with apt-get when there is no C compiler; build the compiled kernels and the byte-code
 	@command -v $${CC:-cc} >/dev/null || { echo "installing gcc (the compiled kernels) ..."; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get $(APT_WAIT) update -qq && \
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get $(APT_WAIT) install -y -qq gcc libc6-dev >/dev/null; }
 	@$(PY) -c "from skinning import _native; _native.library()"
+	@# Byte-code of the project's modules: where PYTHONDONTWRITEBYTECODE is set (containers, CI)
+	@# every process would compile them again, 0.15 s of each start (a batch worker's too).
+	@$(PY) -m compileall -q cli skinning
 
 # Re-installs only when pyproject.toml changes. pyrender 0.1.45 pins PyOpenGL==3.1.0, whose
 # OSMesa binding is broken; it is installed without its pins, and pyproject's 'render' extra

@@ -1,9 +1,10 @@
 """Batch over the shared motion library (issue 15), whole processes.
 
-    python bench/bench_batch.py [--quick]
+    python bench/bench_batch.py [--quick] [--runs N]
 
-Every clip of ../shared/data/cmu/ (8 clips, 4,874 frames) with makehuman_body.obj, LBS and
-DQBS, ``export npz`` (about 1.6 GB a run), as
+Every shared clip -- ../shared/data/cmu/ (8 AMC clips, 4,874 frames) and ../shared/data/bvh/
+(3 BVH clips, 3,236 frames) -- with makehuman_body.obj, LBS and DQBS, ``export npz`` (about
+2.9 GB a run), as
 
 * a shell loop of single commands (``mocapskin parse ASF AMC bind MESH skin export npz``, one
   process per clip: start-up, compilation and bind paid every time);
@@ -16,8 +17,11 @@ Targets: ``--workers 2`` >= 2x the loop and >= 1.5x ``--workers 1``; the LocalCl
 1.3x of ``--workers 2``. Prints wall and CPU seconds (user + system, all processes), clips/s and
 frames/s of each, and the peak RSS of each worker (from the batch summary: every clip records
 its worker's peak). On a machine others use too, the CPU seconds are the steadier figure.
-``--quick``: the first 200 frames of each clip. One run each (the figures on a shared machine
-move by 10-20 %); outputs go to out/bench_batch/ and are removed after each run.
+``--quick``: the first 200 frames of each clip. Each form runs ``--runs`` times (default 3),
+the forms in turn, and the best run of each is reported: on this machine one run's wall time
+moves by up to 30 % (the page cache's writeback of the 2.9 GB competes for the two cores), and
+the best of several is the figure least disturbed by it. Outputs go to out/bench_batch/ and are
+removed after each run.
 """
 
 from __future__ import annotations
@@ -85,42 +89,63 @@ def timed_batch(args: list) -> tuple:
     return seconds, sum(r["frames"] for r in rows), sorted(peaks.values()), cpu
 
 
+def _clip_command(exe: str, clip: str, frames: list, body: str) -> str:
+    """One clip as a single command (the shell loop's), its output named as the batch names it."""
+    stem = os.path.splitext(os.path.basename(clip))[0]
+    if clip.endswith(".bvh"):
+        source = clip
+    else:
+        source = f"{os.path.join(os.path.dirname(clip), stem.split('_')[0] + '.asf')} {clip}"
+    return (f"{exe} -q parse {source} {' '.join(frames)} bind {body} skin export npz "
+            f"{os.path.join(OUT, stem + '.npz')} || exit 1")
+
+
+FORMS = (("workers 1", ["--workers", "1"]), ("workers 2", ["--workers", "2"]),
+         ("workers 2 x threads 2", ["--workers", "2", "--threads", "2"]),
+         ("workers 1 x threads 1", ["--workers", "1", "--threads", "1"]),
+         ("scheduler local, 2 workers", ["--scheduler", "local", "--workers", "2"]))
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     quick = "--quick" in argv
+    runs = int(argv[argv.index("--runs") + 1]) if "--runs" in argv else 3
     cmu, body = os.path.join(SHARED, "cmu"), os.path.join(SHARED, "meshes", "makehuman_body.obj")
-    clips = sorted(glob.glob(os.path.join(cmu, "*.amc")))
+    clips = sorted(glob.glob(os.path.join(cmu, "*.amc"))) + sorted(glob.glob(os.path.join(SHARED, "bvh", "*.bvh")))
     if not clips or not os.path.exists(body):
         print("batch   (../shared/data absent: skipped)")
         return
     frames = ["--frames", "1:201"] if quick else []
     line = ["bind", body, "skin", "export", "npz", os.path.join(OUT, "{stem}.npz")]
-    print(f"batch   {len(clips)} clips of {cmu}{' (first 200 frames)' if quick else ''} + makehuman_body.obj, "
-          "LBS + DQBS, export npz, whole processes (one run each; the machine is shared)")
+    print(f"batch   {len(clips)} clips of {SHARED}/cmu and /bvh{' (first 200 frames)' if quick else ''} + "
+          f"makehuman_body.obj, LBS + DQBS, export npz, whole processes (best of {runs} runs each)")
     try:
         exe = " ".join(_command())
-        loop = "; ".join(
-            f"{exe} -q parse {os.path.join(cmu, os.path.basename(c).split('_')[0] + '.asf')} {c} {' '.join(frames)} "
-            f"bind {body} skin export npz {os.path.join(OUT, os.path.basename(c)[:-4] + '.npz')} || exit 1"
-            for c in clips)
-        loop_s, loop_cpu = timed_shell(loop)
-        runs = {}
-        for name, extra in (("workers 1", ["--workers", "1"]), ("workers 2", ["--workers", "2"]),
-                            ("workers 2 x threads 2", ["--workers", "2", "--threads", "2"]),
-                            ("workers 1 x threads 1", ["--workers", "1", "--threads", "1"]),
-                            ("scheduler local, 2 workers", ["--scheduler", "local", "--workers", "2"])):
-            runs[name] = timed_batch(([*clips, *frames, *extra], line))
-        total_frames = runs["workers 2"][1]
+        loop = "; ".join(_clip_command(exe, c, frames, body) for c in clips)
+        best: dict = {}
+        for _ in range(runs):
+            seconds, cpu = timed_shell(loop)
+            if "loop" not in best or seconds < best["loop"][0]:
+                best["loop"] = (seconds, None, [], cpu)
+            for name, extra in FORMS:
+                run = timed_batch(([*clips, *frames, *extra], line))
+                if name not in best or run[0] < best[name][0]:
+                    best[name] = run
+        loop_s, _, _, loop_cpu = best.pop("loop")
+        total_frames = best["workers 2"][1]
         print(f"  shell loop of {len(clips)} commands: {loop_s:.2f} s ({loop_cpu:.1f} CPU s), "
               f"{len(clips) / loop_s:.2f} clips/s, {total_frames / loop_s:.0f} frames/s")
-        for name, (seconds, n, peaks, cpu) in runs.items():
+        for name, (seconds, n, peaks, cpu) in best.items():
             rss = ", ".join(f"{p:.0f}" for p in peaks)
             print(f"  batch --{name}: {seconds:.2f} s ({cpu:.1f} CPU s), {len(clips) / seconds:.2f} clips/s, "
                   f"{n / seconds:.0f} frames/s; peak RSS per worker {rss} MB")
-        w1, w2, local = runs["workers 1"][0], runs["workers 2"][0], runs["scheduler local, 2 workers"][0]
+        w1, w2, local = best["workers 1"][0], best["workers 2"][0], best["scheduler local, 2 workers"][0]
         print(f"  --workers 2 is {loop_s / w2:.2f} x the loop (target >= 2: {verdict(loop_s >= 2 * w2)}), "
               f"{w1 / w2:.2f} x --workers 1 (target >= 1.5: {verdict(w1 >= 1.5 * w2)}); "
               f"--scheduler local {local / w2:.2f} x --workers 2 (target <= 1.3: {verdict(local <= 1.3 * w2)})")
+        w1_cpu = best["workers 1"][3]
+        print(f"  bound on --workers 2 from --workers 1's CPU time on 2 cores: {w1_cpu / 2:.2f} s, "
+              f"at most {2 * w1 / w1_cpu:.2f} x --workers 1")
     finally:
         shutil.rmtree(OUT, ignore_errors=True)
 

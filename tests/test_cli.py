@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -109,3 +113,21 @@ def test_cli_import_does_not_import_heavy_modules():
     code = "import sys, cli.main; print(any(m.startswith(('OpenGL', 'pyrender', 'numpy')) for m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def _threads_after_numpy(environ: dict) -> tuple:
+    """(threads of a fresh process once cli and numpy are imported, its OPENBLAS_NUM_THREADS)."""
+
+    code = "import cli, numpy, os; print(len(os.listdir('/proc/self/task')), os.environ['OPENBLAS_NUM_THREADS'])"
+    out = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True, check=True,
+                         cwd=str(SAMPLES.parent)).stdout.split()
+    return int(out[0]), out[1]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs /proc")
+def test_the_command_line_keeps_numpy_s_blas_to_one_thread_unless_told_otherwise():
+    """OpenBLAS's threads busy-wait after each call and take CPU from the kernels and other
+    workers; the command line starts it with one (counted in /proc), and a user's setting wins."""
+    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    assert _threads_after_numpy(environ) == (1, "1")
+    assert _threads_after_numpy({**environ, "OPENBLAS_NUM_THREADS": "2"}) == (2, "2")

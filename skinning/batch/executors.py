@@ -145,10 +145,13 @@ class DaskPool:
         import logging
 
         if self.address == "local":
+            import dask
+
             env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
-            cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR, env=env,
-                                   preload=[__name__])                 # dask_setup: Ctrl-C is the batch's
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": local_worker_environ()}):
+                cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR, env=env,
+                                       preload=[__name__])             # dask_setup: Ctrl-C is the batch's
             return Client(cluster), cluster
         try:
             return Client(self.address, timeout="15s"), None
@@ -209,6 +212,20 @@ class DaskPool:
             if cluster is not None:
                 cluster.close()
         return not interrupted
+
+
+def local_worker_environ() -> dict:
+    """The environment a LocalCluster's nannies set before starting their workers: Dask's
+    (``distributed.nanny.pre-spawn-environ``) without ``MALLOC_TRIM_THRESHOLD_``. Setting that
+    variable at all fixes glibc's mmap threshold at 128 KiB, so every larger block (a chunk's
+    temporaries, the kernels' scratch) is a fresh mapping whose pages fault in again. Measured
+    on a worker's second and third run of a 1,247-frame clip to npz on tmpfs: 76,000-84,000
+    page faults and 1.11-1.14 s with it, 6,500-9,200 and 0.97-1.01 s without."""
+    import dask
+
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {})
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return environ
 
 
 def _raise_flag(path: str) -> None:
