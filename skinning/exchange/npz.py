@@ -37,7 +37,6 @@ from __future__ import annotations
 import io
 import os
 import struct
-import zlib
 
 import numpy as np
 
@@ -47,6 +46,11 @@ from skinning.exchange.formats import Format, register
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import triangulate
 from skinning.sinks import Summary
+
+try:        # ISA-L's CRC-32 (zip's polynomial, the same values) runs at 3x zlib's speed
+    from isal.isal_zlib import crc32
+except ImportError:  # pragma: no cover  (a platform without isal's wheel)
+    from zlib import crc32
 
 _LOCAL = struct.Struct("<IHHHHHIIIHH")            # local file header, 30 bytes
 _CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")     # central directory entry, 46 bytes
@@ -115,7 +119,7 @@ class NpzArchive:
                 data = _npy_bytes(value)
                 index = self._layout(name + ".npy", offset, len(data))
                 self._pwrite(data, self.members[index][2])
-                self.members[index][4] = zlib.crc32(data)
+                self.members[index][4] = crc32(data)
                 offset = self.members[index][2] + len(data)
             for name, (dtype, shape) in streamed.items():
                 header = _npy_header(dtype, shape)
@@ -124,7 +128,7 @@ class NpzArchive:
                 index = self._layout(name + ".npy", offset, len(header) + rows * row_bytes)
                 start = self.members[index][2]
                 self._pwrite(header, start)
-                self.members[index][4] = zlib.crc32(header)
+                self.members[index][4] = crc32(header)
                 self.fill[name] = [index, np.dtype(dtype), tuple(shape[1:]), start + len(header), rows]
                 offset = start + self.members[index][3]
             self.end = offset
@@ -154,7 +158,7 @@ class NpzArchive:
                                  f"({left} rows of {trailing} left)")
         self._pwrite(block, position)
         member = self.members[index]
-        member[4] = zlib.crc32(memoryview(block).cast("B"), member[4])
+        member[4] = crc32(memoryview(block).cast("B"), member[4])
         self.fill[name][3:] = [position + block.nbytes, left - block.shape[0]]
 
     def close(self) -> int:
