@@ -515,10 +515,21 @@ def rest_offsets(skeleton: Skeleton) -> tuple:
     return offsets, segment
 
 
-def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: float = 1.0) -> tuple:
-    """(the HIERARCHY text and MOTION header, per-joint position flags): the root with six
-    channels, the other joints three (six where the motion moves them). ``unit``: metres per
-    written unit; lengths are divided by ``unit / metres_per_unit``."""
+def moved_joints(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+    """(J,) bool: the non-root joints the motion translates (position channels), which the
+    writer gives six channels; the root always has them."""
+    flags = np.zeros(skeleton.n_joints, dtype=bool)
+    if motion.translations is not None:
+        flags[1:] = np.any(motion.translations[:, 1:] != 0.0, axis=(0, 2))
+    return flags
+
+
+def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: float = 1.0,
+                  moved: np.ndarray | None = None) -> str:
+    """The HIERARCHY text and MOTION header: the root with six channels, the other joints three,
+    six where ``moved`` (:func:`moved_joints`) says the motion translates them. ``unit``: metres
+    per written unit; lengths are divided by ``unit / metres_per_unit``. Joints are written in
+    index order, which is depth first (children after their parent, a subtree whole)."""
     k = skeleton.metres_per_unit / unit
     offsets, segment = rest_offsets(skeleton)
     children = [[] for _ in range(skeleton.n_joints)]
@@ -536,7 +547,7 @@ def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: fl
         out.append(f"{pad}{keyword} {skeleton.names[j]}")
         out.append(f"{pad}{{")
         out.append(f"{pad}\tOFFSET {' '.join(number(v) for v in offsets[j])}")
-        if j == 0:
+        if j == 0 or (moved is not None and moved[j]):
             out.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation")
         else:
             out.append(f"{pad}\tCHANNELS 3 Zrotation Yrotation Xrotation")
@@ -554,21 +565,24 @@ def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: fl
     return "\n".join(out) + "\n"
 
 
-def format_frames(skeleton: Skeleton, world: np.ndarray, unit: float = 1.0) -> bytes:
+def format_frames(skeleton: Skeleton, world: np.ndarray, unit: float = 1.0,
+                  moved: np.ndarray | None = None) -> bytes:
     """Motion lines of frames with world transforms (F, J, 4, 4) (skeleton world, its units):
-    root position and ZYX Euler angles per joint, six decimals."""
+    per joint in index order, its position channels (the root's world position; a ``moved``
+    joint's position in its parent's frame, ``G_p^T (o_j - o_p)`` with ``G_p`` the parent's
+    rotation from rest and ``o`` the joints' world positions) and ZYX Euler angles, six
+    decimals."""
     from skinning.exchange.text import format_rows
 
     k = skeleton.metres_per_unit / unit
+    G = world[..., :3, :3] @ np.swapaxes(skeleton.axis_matrices, -1, -2)           # F x J x 3 x 3
     euler = euler_zyx(local_rotations(skeleton, world))                        # F x J x 3
-    F = world.shape[0]
-    rows = np.concatenate([world[:, 0, :3, 3] * k, euler.reshape(F, -1)], axis=1)
-    return format_rows(rows, prefix=b"", decimals=6)
-
-
-def check_motion(skeleton: Skeleton, motion: Motion) -> None:
-    """Refuse what BVH as written here cannot carry: position channels on non-root joints."""
-    if motion.translations is not None and np.any(motion.translations[:, 1:]):
-        moved = [skeleton.names[j] for j in range(1, skeleton.n_joints) if np.any(motion.translations[:, j])]
-        raise MocapskinError(f"export bvh: joints {', '.join(moved[:3])} have position channels, which the BVH "
-                             "writer (three rotation channels per joint) does not carry")
+    F, J = world.shape[:2]
+    columns = [world[:, 0, :3, 3] * k, euler[:, 0]]
+    p = skeleton.parents
+    for j in range(1, J):
+        if moved is not None and moved[j]:
+            local = np.einsum("fki,fk->fi", G[:, p[j]], world[:, j, :3, 3] - world[:, p[j], :3, 3])
+            columns.append(local * k)
+        columns.append(euler[:, j])
+    return format_rows(np.concatenate(columns, axis=1), prefix=b"", decimals=6)

@@ -308,11 +308,32 @@ def test_export_bvh_of_a_bvh_keeps_attached_joints(tmp_path):
     back, again = parse_bvh(_export(sk, motion.frames_between(1, 300, 10)))
     a = motion_world(sk, motion.frames_between(1, 300, 10))[0]
     np.testing.assert_allclose(motion_world(back, again)[0][..., :3, 3], a[..., :3, 3], atol=1e-5)
+
+
+def test_export_bvh_carries_position_channels_of_joints_the_motion_translates(tmp_path):
+    """The paper file's Slider has an Xposition channel: the written file gives it six channels
+    (the others three), and the plain reader finds every joint and end site of every frame where
+    it finds them in the source (worked out on paper in test_a_bvh_worked_out_on_paper)."""
     path = tmp_path / "paper.bvh"
     path.write_text(PAPER)
     result = run("parse", path, "--units", "m", "export", "bvh", tmp_path / "out.bvh")
-    assert result.exit_code == 1 and "position channels" in result.output
-    assert not (tmp_path / "out.bvh").exists() and [p.name for p in tmp_path.iterdir()] == ["paper.bvh"]
+    assert result.exit_code == 0, result.output
+    joints, _, frames = reference_bvh.read(tmp_path / "out.bvh")
+    assert [(j["name"], len(j["channels"])) for j in joints] == [("Hips", 6), ("Chest", 3), ("Slider", 6)]
+    source, _, source_frames = reference_bvh.read(path)
+    for frame, expected in zip(frames, source_frames):
+        got, got_ends = reference_bvh.positions(joints, frame)
+        want, want_ends = reference_bvh.positions(source, expected)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        np.testing.assert_allclose(got_ends, want_ends, atol=1e-6)
+    np.testing.assert_allclose(reference_bvh.positions(joints, frames[1])[0], [[10, 2, 3], [10, 3, 3], [12, 3, 3]],
+                               atol=1e-6)
+    # a joint whose position channels only repeat its OFFSET keeps three channels
+    still = PAPER.replace("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 1 0 0 0")
+    path.write_text(still)
+    result = run("parse", path, "--units", "m", "export", "bvh", tmp_path / "still.bvh")
+    assert result.exit_code == 0, result.output
+    assert [len(j["channels"]) for j in reference_bvh.read(tmp_path / "still.bvh")[0]] == [6, 3, 3]
 
 
 def test_rest_holds_joints_at_their_rest_rotation():

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from skinning.bvh import UNITS, check_motion, format_frames, format_header
+from skinning.bvh import UNITS, format_frames, format_header, moved_joints
 from skinning.errors import MocapskinError
 from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale
 from skinning.exchange.formats import Format, register
@@ -61,14 +61,15 @@ class BvhSink(FileSink):
             self.wanted = np.zeros(len(numbers), dtype=bool)
             return
         self.skeleton, self.motion = context.skeleton, context.motion
-        check_motion(self.skeleton, self.motion)
+        self.moved = moved_joints(self.skeleton, self.motion)
         step = int(numbers[1] - numbers[0]) if len(numbers) > 1 else 1
         per_frame = self.motion.frame_time if self.motion.frame_time else 1.0 / job.fps
         ensure_directory(os.path.dirname(os.path.abspath(path)))
         if self.options.resume or self.options.force:
             sweep_stale([path])
         self.fd, self.tmp = create_temporary(path)
-        self._write(format_header(self.skeleton, len(numbers), per_frame * step, self.unit).encode())
+        self._write(format_header(self.skeleton, len(numbers), per_frame * step, self.unit,
+                                  self.moved).encode())
 
     def _write(self, data: bytes) -> None:
         with removed_on_error(self.tmp, self.path):
@@ -84,7 +85,7 @@ class BvhSink(FileSink):
         rows = np.searchsorted(m.frame_numbers, chunk.frame_numbers)
         moved = None if m.translations is None else m.translations[rows]
         world, _ = forward_kinematics(self.skeleton, m.root_translation[rows], m.angles[rows], moved)
-        self._write(format_frames(self.skeleton, world, self.unit))
+        self._write(format_frames(self.skeleton, world, self.unit, self.moved))
 
     def close(self) -> Summary:
         if self.fd is None:
