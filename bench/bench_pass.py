@@ -151,6 +151,7 @@ def main(argv=None):
             "metrics": ["metrics", os.path.join(OUT, "m")],
             "render png": ["render", os.path.join(OUT, "png"), "--size", "64x48", "--force"],
             "render mp4": ["render", os.path.join(OUT, "v.mp4"), "--size", "64x48", "--force"],
+            "render gif": ["render", os.path.join(OUT, "v.gif"), "--size", "64x48", "--force"],
         }
         if quick:
             sinks = {k: sinks[k] for k in ("ply", "npz")}

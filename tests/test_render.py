@@ -442,6 +442,47 @@ def test_gif_round_trip_and_nothing_left_on_error(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["a.gif"]
 
 
+def test_gif_frames_stream_to_disk_and_read_back_exactly(tmp_path):
+    """Each frame's image block is on disk as it is appended (the file grows frame by frame,
+    nothing is held), and Pillow and imageio read back every frame as its quantised image, the
+    delays in whole centiseconds and an endless loop."""
+    import imageio.v3 as iio
+    from PIL import Image, ImageSequence
+
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (37, 53, 3), dtype=np.uint8) for _ in range(6)]
+    images.append(np.zeros((37, 53, 3), np.uint8))                   # one colour only
+    images.append(np.repeat(np.linspace(0, 255, 53, dtype=np.uint8)[None, :, None], 37, 0).repeat(3, 2))
+    images.append(images[-1].copy())                                 # no change: a one-pixel block
+    images.append(images[-1].copy())
+    images[-1][5:9, 40:50] = (250, 10, 10)                           # a patch changes: a box
+    path = tmp_path / "s.gif"
+    sizes = []
+    with video.VideoWriter(path, fps=40) as writer:
+        for image in images:
+            writer.append(image)
+            (part,) = [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+            sizes.append(part.stat().st_size)
+    assert all(b > a for a, b in zip(sizes, sizes[1:])) and sorted(os.listdir(tmp_path)) == ["s.gif"]
+    expected = [np.asarray(Image.fromarray(i, "RGB").quantize(256).convert("RGB")) for i in images]
+    with Image.open(path) as gif:
+        assert gif.n_frames == len(images) and gif.info.get("loop") == 0
+        read = [(f.info["duration"], np.asarray(f.convert("RGB"))) for f in ImageSequence.Iterator(gif)]
+        boxes = []
+        for k in (0, 8, 9):
+            gif.seek(k)
+            boxes.append(gif.tile[0][1])                             # the block's extent in the file
+    assert boxes == [(0, 0, 53, 37), (0, 0, 1, 1), (40, 5, 50, 9)]
+    # 40 fps is 2.5 cs a frame: the running ends 2, 5, 8, 10 ... cs (halves to even) sum to 8 / 40 s
+    assert [d for d, _ in read] == [20, 30, 30, 20, 20, 30, 30, 20, 20, 30]
+    for (_, frame), want in zip(read, expected):
+        np.testing.assert_array_equal(frame, want)
+    decoded = iio.imread(path, index=None)
+    assert decoded.shape[:3] == (len(images), 37, 53)
+    for frame, want in zip(decoded, expected):
+        np.testing.assert_array_equal(frame[..., :3], want)
+
+
 def test_bad_input_is_a_mocapskin_error(gl, body):
     faces, v = body
     with render.Renderer(faces, len(v), ["LBS", "DQBS"], size=SIZE) as r:

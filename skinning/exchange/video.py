@@ -1,14 +1,15 @@
 """Rendered frames to files: lossless PNG stills, MP4 (H.264) and GIF animations.
 
 Images are ``(H, W, 3) uint8`` RGB arrays, as :meth:`skinning.render.Renderer.render_frame`
-returns them. A file appears under its final name only complete: PNG and GIF go through
-:func:`atomic.atomic_open`; MP4 is written by an ffmpeg process of our own to an exclusive
+returns them. A file appears under its final name only complete: PNG goes through
+:func:`atomic.atomic_open`, GIF frames are appended to an exclusive temporary renamed when the
+last is in; MP4 is written by an ffmpeg process of our own to an exclusive
 temporary beside the target (its name carries this process's pid, so that a later
 ``--force``/``--resume`` removes it only once this process is gone: :func:`sweep_stale`),
 renamed on :meth:`VideoWriter.close`, and removed when writing fails.
 
-Memory: the MP4 writer holds no frame (they stream to ffmpeg); the GIF writer holds every
-frame, quantised, until close (GIF is for short clips).
+Memory: no writer holds more than the frame it is given (MP4 frames stream to ffmpeg, GIF
+frames are encoded and appended one by one).
 
 Animation formats are chosen by extension, one entry per format in :data:`WRITERS`.
 """
@@ -20,6 +21,7 @@ import ctypes
 import io
 import os
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -28,7 +30,7 @@ import threading
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open, create_temporary, remove
+from skinning.exchange.atomic import atomic_open, create_temporary, discard, remove, removed_on_error, replace
 
 #: zlib level of PNG stills: 1 is ~4x faster than Pillow's default 6 on renders and ~15% larger.
 PNG_COMPRESS_LEVEL = 1
@@ -216,36 +218,110 @@ GIF_MAX_FPS = 50
 
 
 class _Gif:
-    """Animated GIF through Pillow: each frame quantised to its own 256-colour palette as it
-    arrives and **held until close** (1 byte a pixel: memory grows with the clip, unlike MP4 and
-    PNG frames; GIF is for short clips)."""
+    """Animated GIF, streamed: each frame is quantised by Pillow to its own 256-colour palette,
+    cut to the box where its shown pixels differ from the last frame's (kept: disposal 1),
+    encoded alone, and its image block (the palette as the block's local colour table, behind a
+    Graphic Control Extension with its delay) is appended to an exclusive temporary as it
+    arrives; ``finish`` writes the trailer and renames. Memory holds the last frame as shown,
+    whatever the clip's length. Loops forever (NETSCAPE2.0 extension)."""
 
     def __init__(self, path: str, fps: float, size=None):
-        self.frames = []
+        self.path = path
         self.fps = min(float(fps), GIF_MAX_FPS)
+        self.fd = self.tmp = None
+        self.count = 0
+        self.previous = None             # (H, W, 3) the last frame as shown: the next one's block is its change
 
     def delays_ms(self, n: int) -> list:
         """Whole-centisecond delays of ``n`` frames whose running sum keeps to the frame rate
-        (at 40 fps: 30, 20, 30, 20 ... ms), each at least 20 ms."""
+        (at 40 fps, 2.5 cs a frame: 20, 30, 30, 20 ... ms, the running ends rounded half to even),
+        each at least 20 ms."""
         ends = np.round(np.arange(1, n + 1) * 100.0 / self.fps) * 10
         return np.diff(ends, prepend=0.0).astype(int).tolist()
+
+    def _write(self, data: bytes) -> None:
+        with removed_on_error(self.tmp, self.path):
+            view = memoryview(data)
+            while view.nbytes:
+                view = view[os.write(self.fd, view):]
 
     def append(self, image: np.ndarray) -> None:
         from PIL import Image
 
-        self.frames.append(Image.fromarray(image, "RGB").quantize(256))
+        height, width = image.shape[:2]
+        if self.fd is None:
+            try:
+                os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+            except OSError as error:
+                raise MocapskinError(f"{self.path}: cannot write: {error.strerror or error}") from None
+            self.fd, self.tmp = create_temporary(self.path)
+            self._write(b"GIF89a" + struct.pack("<HHBBB", width, height, 0x70, 0, 0)   # no global table
+                        + b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")           # loop forever
+        frame = Image.fromarray(image, "RGB").quantize(256)
+        shown = np.asarray(frame.convert("RGB"))
+        left, top = 0, 0
+        if self.previous is not None:     # only the box where the shown pixels change, as Pillow does
+            changed = np.any(shown != self.previous, axis=2)
+            rows, columns = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+            left, top = (int(columns[0]), int(rows[0])) if rows.size else (0, 0)
+            right, bottom = (int(columns[-1]) + 1, int(rows[-1]) + 1) if rows.size else (1, 1)
+            frame = frame.crop((left, top, right, bottom))
+        self.previous = shown
+        table, flags, data = gif_image_block(frame)
+        ends = np.round(np.array([self.count, self.count + 1]) * 100.0 / self.fps)
+        delay = int(ends[1] - ends[0])                                          # centiseconds
+        self._write(b"\x21\xf9\x04" + struct.pack("<BHBB", 1 << 2, delay, 0, 0)      # keep, no transparency
+                    + b"\x2c" + struct.pack("<HHHHB", left, top, frame.width, frame.height, flags) + table + data)
+        self.count += 1
 
     def finish(self, path: str) -> None:
-        if not self.frames:
+        if self.fd is None:
             raise MocapskinError(f"{path}: no frames to write")
-        first, *rest = self.frames
-        with atomic_open(path, "wb") as handle:
-            first.save(handle, format="GIF", save_all=True, append_images=rest,
-                       duration=self.delays_ms(len(self.frames)), loop=0, optimize=False)
-        self.frames = []
+        self._write(b"\x3b")
+        with removed_on_error(self.tmp, self.path):
+            os.close(self.fd)
+            self.fd = None
+            replace(self.tmp, self.path)
+        self.tmp = None
 
     def abort(self) -> None:
-        self.frames = []
+        if self.fd is not None or self.tmp is not None:
+            discard(self.fd, self.tmp)
+            self.fd = self.tmp = None
+
+
+def gif_image_block(image) -> tuple:
+    """One palette image (Pillow, mode P) as the parts of a GIF image block: (its colour table,
+    the descriptor's flags for a local table of that size (rows in order), the
+    LZW minimum code size and data sub-blocks through their terminator). Pillow encodes the
+    image alone; its colour table and image data are taken out of that file."""
+    buffer = io.BytesIO()
+    image.save(buffer, format="GIF", optimize=False, interlace=False)    # (interlaced rows: 15 % larger)
+    data = buffer.getvalue()
+    if data[:6] not in (b"GIF87a", b"GIF89a"):
+        raise MocapskinError("Pillow wrote no GIF")
+    packed, at = data[10], 13
+    table, size = b"", 0
+    if packed & 0x80:
+        size = packed & 0x07
+        table, at = data[at:at + 3 * (2 << size)], at + 3 * (2 << size)
+
+    def skip_sub_blocks(at):
+        while data[at]:
+            at += data[at] + 1
+        return at + 1
+
+    while data[at] == 0x21:                          # extensions: Pillow's own, not needed
+        at = skip_sub_blocks(at + 2)
+    if data[at] != 0x2C:
+        raise MocapskinError("Pillow's GIF has no image block")
+    flags, at = data[at + 9], at + 10
+    if flags & 0x80:                                 # a local table of its own wins
+        size = flags & 0x07
+        table, at = data[at:at + 3 * (2 << size)], at + 3 * (2 << size)
+    if not table:
+        raise MocapskinError("Pillow's GIF has no colour table")
+    return table, 0x80 | (flags & 0x40) | size, data[at:skip_sub_blocks(at + 1)]
 
 
 #: Animation writers by file extension.
