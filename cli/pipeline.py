@@ -88,8 +88,9 @@ def check_order(stages) -> None:
             raise StageOrderError("'batch' takes the place of 'parse': 'batch CLIPS... bind MESH skin export ...' "
                                   f"(stages run in the order {ORDER})")
         if stage.kind != "sink" and stage.kind in seen | {previous.kind}:
-            raise StageOrderError(f"'{stage.name}' appears twice: a command line runs one clip "
-                                  f"(stages run in the order {ORDER})")
+            raise StageOrderError(f"'{stage.name}' appears twice: a line has one parse (or batch), one bind and one "
+                                  "skin (several methods: 'skin --method lbs --method dqbs'), and any number of "
+                                  f"outputs (stages run in the order {ORDER})")
         if rank[stage.kind] < rank[previous.kind]:
             raise StageOrderError(f"'{stage.name}' cannot follow '{previous.name}' (stages run in the order {ORDER})")
         if stage.kind == "skin" and "bind" not in seen | {previous.kind}:

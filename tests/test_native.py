@@ -45,6 +45,26 @@ def test_a_build_is_complete_under_its_final_name(tmp_path, monkeypatch):
     assert ctypes.CDLL(str(target)).lbs
 
 
+def test_a_build_removes_the_builds_of_other_sources_in_its_own_folder(tmp_path, monkeypatch):
+    """Each edit of kernels.c leaves a build behind: a new build in the package's folder removes
+    those of other sources (and the old single-key names), keeps other machines' builds of this
+    source, and leaves any other folder (the shared cache) alone."""
+    monkeypatch.setattr(_native, "PYCACHE", str(tmp_path))
+    source_key = os.path.basename(_native.library_path()).split("-")[1]
+    names = {"stale": "kernels-000000000000-111111111111.so", "old": "kernels-0123456789abcdef.so",
+             "other cpu": f"kernels-{source_key}-222222222222.so", "unrelated": "notes.txt"}
+    for name in names.values():
+        (tmp_path / name).write_bytes(b"x")
+    target = tmp_path / f"kernels-{source_key}-333333333333.so"
+    _native._build(str(target))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([target.name, names["other cpu"], "notes.txt"])
+    elsewhere = tmp_path / "cache"
+    elsewhere.mkdir()
+    (elsewhere / names["stale"]).write_bytes(b"x")
+    _native._build(str(elsewhere / target.name))
+    assert sorted(p.name for p in elsewhere.iterdir()) == sorted([names["stale"], target.name])
+
+
 def test_a_damaged_library_is_built_again(tmp_path):
     """A library file that does not load (truncated by a full disk, say) is rebuilt, not a
     traceback: a fresh process finds the damaged file under its key and still skins."""

@@ -5,11 +5,14 @@ of every process (its typing registries, and scipy.linalg for BLAS, load on the 
 function), more than the whole rest of a one-frame run; a shared library loads in a millisecond.
 
 **Build.** The first import compiles ``kernels.c`` with the system C compiler (``cc``, or
-``$CC``) into ``__pycache__/kernels-KEY.so`` beside it (or ``$XDG_CACHE_HOME/mocapskin`` when
-that is not writable), KEY a hash of the source, the flags and the CPU (``-march=native``: a
-shared filesystem serving other CPUs gets one library per kind). Compiling takes about a
-second; ``make setup`` does it ahead. Concurrent first imports each compile to a private
-temporary and rename it into place, so any of them wins whole.
+``$CC``) into ``__pycache__/kernels-SOURCE-MACHINE.so`` beside it (or
+``$XDG_CACHE_HOME/mocapskin`` when that is not writable), SOURCE a hash of the source, MACHINE
+one of the compiler, the flags and the CPU (``-march=native``: a shared filesystem serving other
+CPUs gets one library per kind). Compiling takes about a second; ``make setup`` does it ahead.
+Concurrent first imports each compile to a private temporary and rename it into place, so any
+of them wins whole. A build into ``__pycache__`` removes the builds there of other versions of
+the source (another SOURCE), which nothing of this checkout loads again; the shared cache
+folder, which other installs may use, is left alone.
 
 **Arithmetic.** Plain IEEE float32/float64: no ``-ffast-math`` and ``-ffp-contract=off`` (no
 errno and no trap care, which change no value but let loops with a clamp or a square root
@@ -35,6 +38,8 @@ import numpy as np
 from skinning.errors import MocapskinError
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "kernels.c")
+#: The package's own build folder (swept of other sources' builds, :func:`_sweep`).
+PYCACHE = os.path.join(os.path.dirname(SOURCE), "__pycache__")
 FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd",
          "-fPIC", "-shared", "-std=c11")
 #: Items (vertices, frames, rows) below which a call stays on one thread.
@@ -81,8 +86,9 @@ def library_path() -> str:
     """Where this machine's build of the kernels lives (built or not)."""
     with open(SOURCE, "rb") as handle:
         source = handle.read()
-    key = hashlib.sha256(source + repr((_compiler(), FLAGS)).encode() + _cpu_key().encode()).hexdigest()[:16]
-    folder = os.path.join(os.path.dirname(SOURCE), "__pycache__")
+    source_key = hashlib.sha256(source).hexdigest()[:12]
+    machine_key = hashlib.sha256(repr((_compiler(), FLAGS)).encode() + _cpu_key().encode()).hexdigest()[:12]
+    folder = PYCACHE
     try:
         os.makedirs(folder, exist_ok=True)
         if not os.access(folder, os.W_OK):
@@ -90,7 +96,24 @@ def library_path() -> str:
     except OSError:
         folder = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mocapskin")
         os.makedirs(folder, exist_ok=True)
-    return os.path.join(folder, f"kernels-{key}.so")
+    return os.path.join(folder, f"kernels-{source_key}-{machine_key}.so")
+
+
+def _sweep(path: str) -> None:
+    """After building ``path`` in :data:`PYCACHE`: remove the builds there of other versions of
+    ``kernels.c`` (another source key, or the single-key names of earlier versions). A process
+    that still has one loaded keeps its mapping."""
+    import contextlib
+
+    folder, name = os.path.split(path)
+    if os.path.abspath(folder) != os.path.abspath(PYCACHE):
+        return
+    source_key = name[len("kernels-"):].split("-")[0]
+    for other in os.listdir(folder):
+        if other.startswith("kernels-") and other.endswith(".so") and other != name \
+                and other[len("kernels-"):-3].split("-")[0] != source_key:
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(folder, other))
 
 
 def _build(path: str) -> None:
@@ -108,6 +131,7 @@ def _build(path: str) -> None:
         detail = (result.stderr.strip().splitlines() or ["no message"])[-1]
         raise MocapskinError(f"compiling {SOURCE} failed: {detail}")
     os.replace(temporary, path)
+    _sweep(path)
 
 
 def library() -> ctypes.CDLL:
