@@ -524,8 +524,8 @@ def moved_joints(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     return flags
 
 
-def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: float = 1.0,
-                  moved: np.ndarray | None = None) -> str:
+def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: float,
+                  moved: np.ndarray) -> str:
     """The HIERARCHY text and MOTION header: the root with six channels, the other joints three,
     six where ``moved`` (:func:`moved_joints`) says the motion translates them. ``unit``: metres
     per written unit; lengths are divided by ``unit / metres_per_unit``. Joints are written in
@@ -547,7 +547,7 @@ def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: fl
         out.append(f"{pad}{keyword} {skeleton.names[j]}")
         out.append(f"{pad}{{")
         out.append(f"{pad}\tOFFSET {' '.join(number(v) for v in offsets[j])}")
-        if j == 0 or (moved is not None and moved[j]):
+        if j == 0 or moved[j]:
             out.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation")
         else:
             out.append(f"{pad}\tCHANNELS 3 Zrotation Yrotation Xrotation")
@@ -565,11 +565,11 @@ def format_header(skeleton: Skeleton, n_frames: int, frame_time: float, unit: fl
     return "\n".join(out) + "\n"
 
 
-def format_frames(skeleton: Skeleton, world: np.ndarray, unit: float = 1.0,
-                  moved: np.ndarray | None = None) -> bytes:
+def format_frames(skeleton: Skeleton, world: np.ndarray, unit: float, moved: np.ndarray) -> bytes:
     """Motion lines of frames with world transforms (F, J, 4, 4) (skeleton world, its units):
     per joint in index order, its position channels (the root's world position; a ``moved``
-    joint's position in its parent's frame, ``G_p^T (o_j - o_p)`` with ``G_p`` the parent's
+    joint's, :func:`moved_joints` as given to :func:`format_header`: its position in its parent's
+    frame, ``G_p^T (o_j - o_p)`` with ``G_p`` the parent's
     rotation from rest and ``o`` the joints' world positions) and ZYX Euler angles, six
     decimals."""
     from skinning.exchange.text import format_rows
@@ -581,7 +581,7 @@ def format_frames(skeleton: Skeleton, world: np.ndarray, unit: float = 1.0,
     columns = [world[:, 0, :3, 3] * k, euler[:, 0]]
     p = skeleton.parents
     for j in range(1, J):
-        if moved is not None and moved[j]:
+        if moved[j]:
             local = np.einsum("fki,fk->fi", G[:, p[j]], world[:, j, :3, 3] - world[:, p[j], :3, 3])
             columns.append(local * k)
         columns.append(euler[:, j])

@@ -388,22 +388,23 @@ def _ply_batch(out, *extra):
 def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold(monkeypatch):
     """Dask's nannies set MALLOC_TRIM_THRESHOLD_ before starting a worker, which fixes glibc's
     mmap threshold (every block over 128 KiB faults its pages in again); --scheduler local's
-    workers go without it and keep Dask's other settings (one BLAS thread). Asked of a real
+    workers go without it and keep Dask's other settings (OMP_NUM_THREADS=1). Asked of a real
     worker process."""
     pytest.importorskip("distributed")
     from skinning.batch.executors import DaskPool
 
-    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)    # (an earlier cluster in this process)
+    for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # (an earlier cluster
+        monkeypatch.delenv(name, raising=False)                                       # here sets them)
     client, cluster = DaskPool("local", 1)._client()
     try:
         trim = client.submit(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset", pure=False).result(timeout=120)
-        blas = client.submit(os.getenv, "OPENBLAS_NUM_THREADS", "unset", pure=False).result(timeout=120)
+        omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
     finally:
         client.close()
         cluster.close()
     assert pid != os.getpid()                                      # a worker process, not this one
-    assert (trim, blas) == ("unset", "1")
+    assert (trim, omp) == ("unset", "1")                           # Dask's OMP_NUM_THREADS: its other setting
 
 
 @pytest.mark.slow

@@ -264,11 +264,11 @@ def test_joint_map_file_and_bind_error_without_roles(tmp_path):
 
 
 def _export(skeleton, motion, unit=1.0):
-    from skinning.bvh import format_frames, format_header
+    from skinning.bvh import format_frames, format_header, moved_joints
 
-    world = motion_world(skeleton, motion)[0]
-    header = format_header(skeleton, motion.n_frames, 1 / motion.fps, unit)
-    return header + format_frames(skeleton, world, unit).decode()
+    world, moved = motion_world(skeleton, motion)[0], moved_joints(skeleton, motion)
+    header = format_header(skeleton, motion.n_frames, 1 / motion.fps, unit, moved)
+    return header + format_frames(skeleton, world, unit, moved).decode()
 
 
 @pytest.mark.parametrize("subject,clip,frames", CMU_CLIPS)

@@ -117,8 +117,8 @@ def test_cli_import_does_not_import_heavy_modules():
 
 def _threads_after_numpy(environ: dict) -> tuple:
     """(threads of a fresh process once cli and numpy are imported, its OPENBLAS_NUM_THREADS)."""
-
-    code = "import cli, numpy, os; print(len(os.listdir('/proc/self/task')), os.environ['OPENBLAS_NUM_THREADS'])"
+    code = ("import cli, numpy, os; "
+            "print(len(os.listdir('/proc/self/task')), os.environ.get('OPENBLAS_NUM_THREADS', '-'))")
     out = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True, check=True,
                          cwd=str(SAMPLES.parent)).stdout.split()
     return int(out[0]), out[1]
@@ -127,7 +127,11 @@ def _threads_after_numpy(environ: dict) -> tuple:
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs /proc")
 def test_the_command_line_keeps_numpy_s_blas_to_one_thread_unless_told_otherwise():
     """OpenBLAS's threads busy-wait after each call and take CPU from the kernels and other
-    workers; the command line starts it with one (counted in /proc), and a user's setting wins."""
-    environ = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    workers; the command line starts it with one (counted in /proc), and a user's setting wins
+    (OpenBLAS itself caps its threads at the CPUs there are)."""
+    names = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+    environ = {k: v for k, v in os.environ.items() if k not in names}
     assert _threads_after_numpy(environ) == (1, "1")
-    assert _threads_after_numpy({**environ, "OPENBLAS_NUM_THREADS": "2"}) == (2, "2")
+    two = min(2, len(os.sched_getaffinity(0)))
+    assert _threads_after_numpy({**environ, "OPENBLAS_NUM_THREADS": "2"}) == (two, "2")
+    assert _threads_after_numpy({**environ, "OMP_NUM_THREADS": "2"}) == (two, "-")

@@ -444,9 +444,11 @@ def test_gif_round_trip_and_nothing_left_on_error(tmp_path):
 
 def test_gif_frames_stream_to_disk_and_read_back_exactly(tmp_path):
     """Each frame's image block is on disk as it is appended (the file grows frame by frame,
-    nothing is held), and Pillow and imageio read back every frame as its quantised image, the
+    nothing is held), and Pillow and ffmpeg read back every frame as its quantised image, the
     delays in whole centiseconds and an endless loop."""
-    import imageio.v3 as iio
+    import subprocess
+
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     from PIL import Image, ImageSequence
 
     rng = np.random.default_rng(3)
@@ -477,10 +479,15 @@ def test_gif_frames_stream_to_disk_and_read_back_exactly(tmp_path):
     assert [d for d, _ in read] == [20, 30, 30, 20, 20, 30, 30, 20, 20, 30]
     for (_, frame), want in zip(read, expected):
         np.testing.assert_array_equal(frame, want)
-    decoded = iio.imread(path, index=None)
-    assert decoded.shape[:3] == (len(images), 37, 53)
+    ffmpeg = [imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", str(path), "-fps_mode", "passthrough",
+              "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]            # a second decoder: ffmpeg's
+    raw = subprocess.run(ffmpeg, capture_output=True, check=True).stdout
+    decoded = np.frombuffer(raw, np.uint8).reshape(-1, 37, 53, 3)
+    assert len(decoded) == len(images)
     for frame, want in zip(decoded, expected):
         np.testing.assert_array_equal(frame[..., :3], want)
+    with pytest.raises(MocapskinError, match="at least 0.001526 fps"):
+        video.VideoWriter(tmp_path / "slow.gif", fps=0.001)
 
 
 def test_bad_input_is_a_mocapskin_error(gl, body):

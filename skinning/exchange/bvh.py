@@ -91,8 +91,8 @@ class BvhSink(FileSink):
         if self.fd is None:
             return Summary(label=self.label, frames=self.frames, skipped=1)
         with removed_on_error(self.tmp, self.path):
-            os.close(self.fd)
-            self.fd = None
+            fd, self.fd = self.fd, None              # (closed even when close fails: never closed twice)
+            os.close(fd)
             replace(self.tmp, self.path)
         return Summary(label=self.label, frames=self.frames, files=1, bytes=self.written)
 

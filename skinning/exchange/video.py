@@ -215,6 +215,8 @@ class _Mp4:
 #: The fastest a GIF plays: its delays are whole centiseconds, and players show delays under
 #: 2 cs as 10 cs, so frames are kept at least 20 ms.
 GIF_MAX_FPS = 50
+#: The longest a GIF frame shows: its delay is a 16-bit count of centiseconds.
+GIF_MAX_DELAY_CS = 65535
 
 
 class _Gif:
@@ -228,6 +230,9 @@ class _Gif:
     def __init__(self, path: str, fps: float, size=None):
         self.path = path
         self.fps = min(float(fps), GIF_MAX_FPS)
+        if 100.0 / self.fps > GIF_MAX_DELAY_CS:
+            raise MocapskinError(f"{path}: a GIF frame shows at most {GIF_MAX_DELAY_CS / 100:g} s, so at least "
+                                 f"{100.0 / GIF_MAX_DELAY_CS:.4g} fps; got {fps:g}")
         self.fd = self.tmp = None
         self.count = 0
         self.previous = None             # (H, W, 3) the last frame as shown: the next one's block is its change
@@ -236,8 +241,12 @@ class _Gif:
         """Whole-centisecond delays of ``n`` frames whose running sum keeps to the frame rate
         (at 40 fps, 2.5 cs a frame: 20, 30, 30, 20 ... ms, the running ends rounded half to even),
         each at least 20 ms."""
-        ends = np.round(np.arange(1, n + 1) * 100.0 / self.fps) * 10
-        return np.diff(ends, prepend=0.0).astype(int).tolist()
+        return [10 * self.delay_cs(k) for k in range(n)]
+
+    def delay_cs(self, k: int) -> int:
+        """Frame k's delay in centiseconds: the rounded end of frame k + 1 less that of frame k."""
+        ends = np.round(np.array([k, k + 1]) * 100.0 / self.fps)
+        return int(ends[1] - ends[0])
 
     def _write(self, data: bytes) -> None:
         with removed_on_error(self.tmp, self.path):
@@ -249,6 +258,8 @@ class _Gif:
         from PIL import Image
 
         height, width = image.shape[:2]
+        if max(width, height) > 65535:
+            raise MocapskinError(f"{self.path}: a GIF is at most 65535 pixels wide and high, got {width}x{height}")
         if self.fd is None:
             try:
                 os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
@@ -266,12 +277,10 @@ class _Gif:
             left, top = (int(columns[0]), int(rows[0])) if rows.size else (0, 0)
             right, bottom = (int(columns[-1]) + 1, int(rows[-1]) + 1) if rows.size else (1, 1)
             frame = frame.crop((left, top, right, bottom))
-        self.previous = shown
         table, flags, data = gif_image_block(frame)
-        ends = np.round(np.array([self.count, self.count + 1]) * 100.0 / self.fps)
-        delay = int(ends[1] - ends[0])                                          # centiseconds
-        self._write(b"\x21\xf9\x04" + struct.pack("<BHBB", 1 << 2, delay, 0, 0)      # keep, no transparency
+        self._write(b"\x21\xf9\x04" + struct.pack("<BHBB", 1 << 2, self.delay_cs(self.count), 0, 0)  # keep
                     + b"\x2c" + struct.pack("<HHHHB", left, top, frame.width, frame.height, flags) + table + data)
+        self.previous = shown            # (only once written: the next box is against what a reader shows)
         self.count += 1
 
     def finish(self, path: str) -> None:
@@ -279,8 +288,8 @@ class _Gif:
             raise MocapskinError(f"{path}: no frames to write")
         self._write(b"\x3b")
         with removed_on_error(self.tmp, self.path):
-            os.close(self.fd)
-            self.fd = None
+            fd, self.fd = self.fd, None              # (closed even when close fails: never closed twice)
+            os.close(fd)
             replace(self.tmp, self.path)
         self.tmp = None
 
