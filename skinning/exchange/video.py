@@ -237,14 +237,10 @@ class _Gif:
         self.count = 0
         self.previous = None             # (H, W, 3) the last frame as shown: the next one's block is its change
 
-    def delays_ms(self, n: int) -> list:
-        """Whole-centisecond delays of ``n`` frames whose running sum keeps to the frame rate
-        (at 40 fps, 2.5 cs a frame: 20, 30, 30, 20 ... ms, the running ends rounded half to even),
-        each at least 20 ms."""
-        return [10 * self.delay_cs(k) for k in range(n)]
-
     def delay_cs(self, k: int) -> int:
-        """Frame k's delay in centiseconds: the rounded end of frame k + 1 less that of frame k."""
+        """Frame k's delay in whole centiseconds: the rounded end of frame k + 1 less that of frame
+        k, so that the running sum keeps to the frame rate (at 40 fps, 2.5 cs a frame: 2, 3, 3, 2
+        ... cs, the ends rounded half to even); at least 2 cs (:data:`GIF_MAX_FPS`)."""
         ends = np.round(np.array([k, k + 1]) * 100.0 / self.fps)
         return int(ends[1] - ends[0])
 
