@@ -182,6 +182,16 @@ def discard(fd: int | None, tmp: str | None) -> None:
         remove(tmp)
 
 
+def write_all(fd: int, data) -> int:
+    """Write all of ``data`` (bytes-like) at ``fd``'s position (``write`` may write less than
+    asked); returns the bytes written."""
+    view = memoryview(data).cast("B")
+    total = view.nbytes
+    while view.nbytes:
+        view = view[os.write(fd, view[:1 << 30]):]
+    return total
+
+
 def write_at(fd: int, data, position: int) -> int:
     """Write all of ``data`` (bytes-like) at ``position`` of open file ``fd`` (``pwrite``, which
     may write less than asked); returns the position after it."""

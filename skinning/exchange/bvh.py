@@ -16,7 +16,7 @@ import numpy as np
 
 from skinning.bvh import UNITS, format_frames, format_header, moved_joints
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale
+from skinning.exchange.atomic import create_temporary, discard, removed_on_error, replace, sweep_stale, write_all
 from skinning.exchange.formats import Format, register
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.kinematics import forward_kinematics
@@ -73,9 +73,7 @@ class BvhSink(FileSink):
 
     def _write(self, data: bytes) -> None:
         with removed_on_error(self.tmp, self.path):
-            view = memoryview(data)
-            while view.nbytes:
-                view = view[os.write(self.fd, view):]
+            write_all(self.fd, data)
         self.written += len(data)
 
     def write(self, chunk) -> None:

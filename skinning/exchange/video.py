@@ -30,7 +30,15 @@ import threading
 import numpy as np
 
 from skinning.errors import MocapskinError
-from skinning.exchange.atomic import atomic_open, create_temporary, discard, remove, removed_on_error, replace
+from skinning.exchange.atomic import (
+    atomic_open,
+    create_temporary,
+    discard,
+    remove,
+    removed_on_error,
+    replace,
+    write_all,
+)
 
 #: zlib level of PNG stills: 1 is ~4x faster than Pillow's default 6 on renders and ~15% larger.
 PNG_COMPRESS_LEVEL = 1
@@ -246,9 +254,7 @@ class _Gif:
 
     def _write(self, data: bytes) -> None:
         with removed_on_error(self.tmp, self.path):
-            view = memoryview(data)
-            while view.nbytes:
-                view = view[os.write(self.fd, view):]
+            write_all(self.fd, data)
 
     def append(self, image: np.ndarray) -> None:
         from PIL import Image
