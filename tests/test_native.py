@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from skinning import _native
+from skinning.errors import MocapskinError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
@@ -43,6 +44,18 @@ def test_a_build_is_complete_under_its_final_name(tmp_path, monkeypatch):
     import ctypes
 
     assert ctypes.CDLL(str(target)).lbs
+
+
+def test_a_failed_compile_is_one_line_even_when_the_linker_removed_its_output(tmp_path, monkeypatch):
+    """A source the compiler cannot build is a MocapskinError naming the failure, and no temporary
+    is left; here a file the compiler takes for a linker script, so the linker fails and deletes
+    the output file itself."""
+    bad = tmp_path / "broken.src"
+    bad.write_text("this is not C\n")
+    monkeypatch.setattr(_native, "SOURCE", str(bad))
+    with pytest.raises(MocapskinError, match="compiling .*broken.src failed"):
+        _native._build(str(tmp_path / "kernels-x-y.so"))
+    assert [p.name for p in tmp_path.iterdir()] == ["broken.src"]
 
 
 def test_a_build_removes_the_builds_of_other_sources_in_its_own_folder(tmp_path, monkeypatch):

@@ -116,6 +116,13 @@ def _sweep(path: str) -> None:
                 os.unlink(os.path.join(folder, other))
 
 
+def _remove(path: str) -> None:
+    import contextlib
+
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
+
+
 def _build(path: str) -> None:
     fd, temporary = tempfile.mkstemp(prefix=".kernels.", suffix=".so", dir=os.path.dirname(path))
     os.close(fd)
@@ -123,11 +130,11 @@ def _build(path: str) -> None:
     try:
         result = subprocess.run(command, capture_output=True, text=True)
     except OSError as error:
-        os.unlink(temporary)
+        _remove(temporary)
         raise MocapskinError(f"the compiled kernels need a C compiler ({command[0]}: {error.strerror}); "
                              "`make setup` installs gcc") from None
     if result.returncode != 0:
-        os.unlink(temporary)
+        _remove(temporary)                           # (a failed link may have removed it already)
         detail = (result.stderr.strip().splitlines() or ["no message"])[-1]
         raise MocapskinError(f"compiling {SOURCE} failed: {detail}")
     os.replace(temporary, path)

@@ -94,33 +94,36 @@ static void scratch_store(const Scratch *s, float *R out, float *R out_n, i64 V,
     if (s->nbuf) store(out_n, s->nbuf, V, F, b0, b1);
 }
 
-/* One skinning call: the inputs every method shares (centres only for CoR; normals optional). */
+/* One skinning call: the inputs every method shares (centres only for CoR; normals optional;
+ * running_sum: Blender's per-vertex sign rule, for a method that blends for itself). */
 typedef struct {
     const float *rest, *rnorm, *centres;
     const int32_t *joints;
     const float *weights, *table;
     i64 V, K, F;
+    int running_sum;
 } Job;
 
 /* The per-vertex part of a method: from the blend in acc (rows x F), the vertex's points into o
  * and, when normals are skinned, its normals into n; o and n step by BLOCK * 3 per frame. */
 typedef void (*VertexFn)(const Job *job, i64 v, float *R acc, float *R o, float *R n);
 
-/* The loop every method shares: per thread its scratch, vertices [v0, v1) in blocks of BLOCK, the
- * blend of C table rows per vertex (rows q0.. signed by the running sum when running_sum, with
- * row C as scratch), the method's per-vertex part, each block copied out. Inlined with the
- * method's function, so each method is one straight loop. */
+/* The loop every method shares: per thread its scratch (`rows` rows of F), vertices [v0, v1) in
+ * blocks of BLOCK, the blend of C table rows per vertex (rows q0.. signed by the running sum when
+ * running_sum, with row C as scratch; C = 0: the method blends for itself), the method's
+ * per-vertex part, each block copied out. Inlined with the method's function, so each method is
+ * one straight loop. */
 static inline __attribute__((always_inline)) int run_blocks(const Job *job, i64 C, i64 q0, int running_sum,
-                                                            VertexFn vertex, float *R out, float *R out_n, i64 v0,
-                                                            i64 v1) {
+                                                            i64 rows, VertexFn vertex, float *R out,
+                                                            float *R out_n, i64 v0, i64 v1) {
     Scratch sc;
     const i64 F = job->F;
-    if (scratch_open(&sc, C + 1, F, job->rnorm != NULL)) return scratch_close(&sc, -1);
+    if (scratch_open(&sc, rows, F, job->rnorm != NULL)) return scratch_close(&sc, -1);
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
-            if (running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, q0, F, sc.acc, C);
-            else blend_plain(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc);
+            if (C && running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, q0, F, sc.acc, C);
+            else if (C) blend_plain(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc);
             vertex(job, v, sc.acc, sc.buf + (v - b0) * 3, sc.nbuf ? sc.nbuf + (v - b0) * 3 : NULL);
         }
         scratch_store(&sc, out, out_n, job->V, F, b0, b1);
@@ -204,22 +207,50 @@ static inline void dqbs_vertex(const Job *job, i64 v, float *R acc, float *R o, 
         oz = z + s_ * (qw * tz_ + qx * ty_ - qy * tx_);                                                  \
     } while (0)
 
-/* CoR: v' = R (v - p*) + M~ [p*, 1], R from the blended quaternion (rows 12..15), M~ the LBS blend
- * (rows 0..11); normals by R. */
+/* CoR: v' = R (v - p*) + sum_k w_k T_k [p*, 1], R from the blended quaternion; normals by R. It
+ * blends for itself: per influence the centre's transform T_k p* (rows 0..2: three rows where
+ * the 3x4 blend needs twelve) and the quaternion (rows 3..6, signed by the running sum when
+ * job->running_sum, row 7 the signed weights). */
 static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R n) {
-    const i64 F = job->F;
-    const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
-                *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
-                *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
-    const float *R q0 = acc + 12 * F, *R q1 = acc + 13 * F, *R q2 = acc + 14 * F, *R q3 = acc + 15 * F;
+    const i64 F = job->F, K = job->K;
+    float *R u0 = acc, *R u1 = acc + F, *R u2 = acc + 2 * F;
+    float *R q0 = acc + 3 * F, *R q1 = acc + 4 * F, *R q2 = acc + 5 * F, *R q3 = acc + 6 * F, *R s = acc + 7 * F;
     const float *c = job->centres + 3 * v, *p = job->rest + 3 * v;
     const float cx = c[0], cy = c[1], cz = c[2], dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
+    for (i64 i = 0; i < 7 * F; i++) acc[i] = 0.0f;      /* (0 + x is x: the sums are those of the blend) */
+    for (i64 k = 0; k < K; k++) {
+        const float w = job->weights[v * K + k];
+        if (k > 0 && w == 0.0f) continue;
+        const float *R t = job->table + (i64)job->joints[v * K + k] * 16 * F;
+        const float *R m0 = t, *R m1 = t + F, *R m2 = t + 2 * F, *R m3 = t + 3 * F, *R m4 = t + 4 * F,
+                    *R m5 = t + 5 * F, *R m6 = t + 6 * F, *R m7 = t + 7 * F, *R m8 = t + 8 * F,
+                    *R m9 = t + 9 * F, *R m10 = t + 10 * F, *R m11 = t + 11 * F;
+        const float *R t0 = t + 12 * F, *R t1 = t + 13 * F, *R t2 = t + 14 * F, *R t3 = t + 15 * F;
+        for (i64 f = 0; f < F; f++) {
+            u0[f] += w * (m0[f] * cx + m1[f] * cy + m2[f] * cz + m3[f]);
+            u1[f] += w * (m4[f] * cx + m5[f] * cy + m6[f] * cz + m7[f]);
+            u2[f] += w * (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
+        }
+        if (job->running_sum) {
+            for (i64 f = 0; f < F; f++) {
+                float dot = q0[f] * t0[f] + q1[f] * t1[f] + q2[f] * t2[f] + q3[f] * t3[f];
+                s[f] = dot >= 0.0f ? w : -w;
+            }
+            for (i64 f = 0; f < F; f++) {
+                q0[f] += s[f] * t0[f]; q1[f] += s[f] * t1[f]; q2[f] += s[f] * t2[f]; q3[f] += s[f] * t3[f];
+            }
+        } else {
+            for (i64 f = 0; f < F; f++) {
+                q0[f] += w * t0[f]; q1[f] += w * t1[f]; q2[f] += w * t2[f]; q3[f] += w * t3[f];
+            }
+        }
+    }
     for (i64 f = 0; f < F; f++) {
         float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
         COR_ROTATE(qw, qx, qy, qz, dx, dy, dz, rx, ry, rz);
-        o[f * BLOCK * 3] = rx + (m0[f] * cx + m1[f] * cy + m2[f] * cz + m3[f]);
-        o[f * BLOCK * 3 + 1] = ry + (m4[f] * cx + m5[f] * cy + m6[f] * cz + m7[f]);
-        o[f * BLOCK * 3 + 2] = rz + (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
+        o[f * BLOCK * 3] = rx + u0[f];
+        o[f * BLOCK * 3 + 1] = ry + u1[f];
+        o[f * BLOCK * 3 + 2] = rz + u2[f];
     }
     if (!n) return;
     const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
@@ -238,21 +269,21 @@ static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, f
  * per-vertex sign rule, else the table's signs are used as they are. */
 int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
         const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F};
-    return run_blocks(&job, 12, 0, 0, lbs_vertex, out, out_n, v0, v1);
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
+    return run_blocks(&job, 12, 0, 0, 13, lbs_vertex, out, out_n, v0, v1);
 }
 
 int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
          const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F};
-    return run_blocks(&job, 8, 0, running_sum, dqbs_vertex, out, out_n, v0, v1);
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
+    return run_blocks(&job, 8, 0, running_sum, 9, dqbs_vertex, out, out_n, v0, v1);
 }
 
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
         const float *R weights, i64 V, i64 K, const float *R table, i64 F, float *R out, float *R out_n,
         int running_sum, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F};
-    return run_blocks(&job, 16, 12, running_sum, cor_vertex, out, out_n, v0, v1);
+    const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F, running_sum};
+    return run_blocks(&job, 0, 0, 0, 8, cor_vertex, out, out_n, v0, v1);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
