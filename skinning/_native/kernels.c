@@ -40,11 +40,20 @@ static inline void blend_plain(const float *R table, const int32_t *R joints, co
     }
 }
 
-/* Rows q0..C-1 of acc get the weighted sum of table rows q0..C-1, each influence's flipped by the
- * sign that puts its quaternion (rows q0..q0+3) in the hemisphere of the running sum's (Blender's
- * rule); row `scratch` holds the signed weights. Rows below q0 get the plain blend. */
+/* s[f] = w where the quaternion rows t[0..3] (stride F) lie in the hemisphere of a[0..3]'s, else
+ * -w (Blender's rule: each influence's quaternion against the running sum's). */
+static inline void hemisphere_signs(float *R s, const float *R a, const float *R t, float w, i64 F) {
+    for (i64 f = 0; f < F; f++) {
+        float dot = a[f] * t[f] + a[F + f] * t[F + f] + a[2 * F + f] * t[2 * F + f] + a[3 * F + f] * t[3 * F + f];
+        s[f] = dot >= 0.0f ? w : -w;
+    }
+}
+
+/* acc gets the weighted sum of the C table rows, each influence's flipped by the sign that puts
+ * its quaternion (rows 0..3) in the hemisphere of the running sum's; row `scratch` holds the
+ * signed weights. */
 static inline void blend_running(const float *R table, const int32_t *R joints, const float *R weights, i64 K,
-                                 i64 v, i64 C, i64 q0, i64 F, float *R acc, i64 scratch) {
+                                 i64 v, i64 C, i64 F, float *R acc, i64 scratch) {
     const float *t = table + (i64)joints[v * K] * C * F;
     float w = weights[v * K];
     for (i64 i = 0; i < C * F; i++) acc[i] = w * t[i];
@@ -53,14 +62,8 @@ static inline void blend_running(const float *R table, const int32_t *R joints, 
         w = weights[v * K + k];
         if (w == 0.0f) continue;
         t = table + (i64)joints[v * K + k] * C * F;
-        for (i64 i = 0; i < q0 * F; i++) acc[i] += w * t[i];
-        const float *R a0 = acc + q0 * F, *R a1 = a0 + F, *R a2 = a1 + F, *R a3 = a2 + F;
-        const float *R t0 = t + q0 * F, *R t1 = t0 + F, *R t2 = t1 + F, *R t3 = t2 + F;
-        for (i64 f = 0; f < F; f++) {
-            float dot = a0[f] * t0[f] + a1[f] * t1[f] + a2[f] * t2[f] + a3[f] * t3[f];
-            s[f] = dot >= 0.0f ? w : -w;
-        }
-        for (i64 c = q0; c < C; c++) {
+        hemisphere_signs(s, acc, t, w, F);
+        for (i64 c = 0; c < C; c++) {
             float *a = acc + c * F;
             const float *tc = t + c * F;
             for (i64 f = 0; f < F; f++) a[f] += s[f] * tc[f];
@@ -109,20 +112,20 @@ typedef struct {
 typedef void (*VertexFn)(const Job *job, i64 v, float *R acc, float *R o, float *R n);
 
 /* The loop every method shares: per thread its scratch (`rows` rows of F), vertices [v0, v1) in
- * blocks of BLOCK, the blend of C table rows per vertex (rows q0.. signed by the running sum when
+ * blocks of BLOCK, the blend of C table rows per vertex (signed by the running sum when
  * running_sum, with row C as scratch; C = 0: the method blends for itself), the method's
  * per-vertex part, each block copied out. Inlined with the method's function, so each method is
  * one straight loop. */
-static inline __attribute__((always_inline)) int run_blocks(const Job *job, i64 C, i64 q0, int running_sum,
-                                                            i64 rows, VertexFn vertex, float *R out,
-                                                            float *R out_n, i64 v0, i64 v1) {
+static inline __attribute__((always_inline)) int run_blocks(const Job *job, i64 C, int running_sum, i64 rows,
+                                                            VertexFn vertex, float *R out, float *R out_n,
+                                                            i64 v0, i64 v1) {
     Scratch sc;
     const i64 F = job->F;
     if (scratch_open(&sc, rows, F, job->rnorm != NULL)) return scratch_close(&sc, -1);
     for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
-            if (C && running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, q0, F, sc.acc, C);
+            if (C && running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc, C);
             else if (C) blend_plain(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc);
             vertex(job, v, sc.acc, sc.buf + (v - b0) * 3, sc.nbuf ? sc.nbuf + (v - b0) * 3 : NULL);
         }
@@ -232,10 +235,7 @@ static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, f
             u2[f] += w * (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
         }
         if (job->running_sum) {
-            for (i64 f = 0; f < F; f++) {
-                float dot = q0[f] * t0[f] + q1[f] * t1[f] + q2[f] * t2[f] + q3[f] * t3[f];
-                s[f] = dot >= 0.0f ? w : -w;
-            }
+            hemisphere_signs(s, q0, t0, w, F);
             for (i64 f = 0; f < F; f++) {
                 q0[f] += s[f] * t0[f]; q1[f] += s[f] * t1[f]; q2[f] += s[f] * t2[f]; q3[f] += s[f] * t3[f];
             }
@@ -270,20 +270,20 @@ static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, f
 int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
         const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
-    return run_blocks(&job, 12, 0, 0, 13, lbs_vertex, out, out_n, v0, v1);
+    return run_blocks(&job, 12, 0, 13, lbs_vertex, out, out_n, v0, v1);
 }
 
 int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
          const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
-    return run_blocks(&job, 8, 0, running_sum, 9, dqbs_vertex, out, out_n, v0, v1);
+    return run_blocks(&job, 8, running_sum, 9, dqbs_vertex, out, out_n, v0, v1);
 }
 
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
         const float *R weights, i64 V, i64 K, const float *R table, i64 F, float *R out, float *R out_n,
         int running_sum, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F, running_sum};
-    return run_blocks(&job, 0, 0, 0, 8, cor_vertex, out, out_n, v0, v1);
+    return run_blocks(&job, 0, 0, 8, cor_vertex, out, out_n, v0, v1);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
