@@ -2,13 +2,17 @@
 
 Layout, chosen by measurement on the 2-core AVX-512 development machine (50k vertices, K = 4,
 200 frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the
-work is vectorised **over frames**. The per-frame joint tables are passed frames-last, (J, C, F)
-(C = 12 for 3x4 matrices, 8 for dual quaternions), so for a vertex's k-th joint the F values of
-each component are contiguous and the blend of a whole chunk of frames is a few straight SIMD
-loops, with no gathers. Results go to a block buffer (F, BLOCK, 3) copied out frame by frame as
-contiguous runs. Earlier layouts measured: vertex-outer with frames inside and strided writes
-47 M vertex-frames/s (LBS); frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar
-code, since LLVM does not vectorise the per-vertex gathers; this layout about 105 M for DQBS.
+work is vectorised **over frames**. The per-frame joint tables are passed frames-last, (J, C, S)
+(C = 12 for 3x4 matrices, 8 for dual quaternions, 16 for CoR's matrix and quaternion; S = the
+frames rounded up to 16, each row 64-byte aligned), so for a vertex's k-th joint the values of
+each component are contiguous. A method holds the blend of one vector of frames (8 with AVX2, 16
+with AVX-512) in registers over all the vertex's influences and finishes those frames there.
+Results go to a block buffer (F, BLOCK, 3) copied out frame by frame as contiguous runs. Earlier
+layouts measured: vertex-outer with frames inside and strided writes 47 M vertex-frames/s (LBS);
+frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar code, since LLVM does not
+vectorise the per-vertex gathers; frames-last with the blend of a whole chunk accumulated in
+memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102 M (CoR, per-bone signs) on the
+2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M.
 
 All arrays are float32 / int32 and C-contiguous; :mod:`skinning.deform` prepares them. Its numpy
 functions are the reference these must agree with (tests compare them to 1e-5).
@@ -21,7 +25,7 @@ in windows of one clip, on AVX2 and AVX-512 machines alike), and a resumed expor
 an uninterrupted one in the last bit. The kernels are
 built with plain IEEE arithmetic (no fast-math, no contraction; :data:`skinning._native.FLAGS`),
 so every lane rounds alike, on any vector width. Loops whose vectorisation needed reassociation
-are plain per-frame loops (the hemisphere signs go to a scratch row), which keeps the speed
+are written without it (the hemisphere signs are a lane-wise select), which keeps the speed
 (bench/bench_skin.py).
 
 Each function here checks nothing: :mod:`skinning.deform` passes C-contiguous float32 / int32
@@ -46,7 +50,7 @@ def lbs_points_normals(rest, rest_normals, joints, weights, table, out, out_norm
     """LBS of points, and of normals (if given) by the cofactor (det x inverse transpose) of the blend."""
     V, K = joints.shape
     parallel(library().lbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), table.shape[2], address(out), address(out_normals), align=BLOCK)
+             address(table), out.shape[0], table.shape[2], address(out), address(out_normals), align=BLOCK)
 
 
 def dqbs_points(rest, joints, weights, table, out, running_sum):
@@ -59,7 +63,8 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
     """DQBS of points, and of normals (if given) by the blended rotation only."""
     V, K = joints.shape
     parallel(library().dqbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), table.shape[2], address(out), address(out_normals), int(bool(running_sum)), align=BLOCK)
+             address(table), out.shape[0], table.shape[2], address(out), address(out_normals), int(bool(running_sum)),
+             align=BLOCK)
 
 
 def cor_points(rest, centres, joints, weights, table, out, running_sum):
@@ -72,7 +77,7 @@ def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out,
     """CoR skinning of points, and of normals (if given) by the blended rotation R."""
     V, K = joints.shape
     parallel(library().cor, V, address(rest), address(centres), address(rest_normals), address(joints),
-             address(weights), V, K, address(table), table.shape[2], address(out), address(out_normals),
+             address(weights), V, K, address(table), out.shape[0], table.shape[2], address(out), address(out_normals),
              int(bool(running_sum)), align=BLOCK)
 
 

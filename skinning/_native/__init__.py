@@ -50,9 +50,9 @@ _I = ctypes.c_int64
 _C = ctypes.c_int
 #: Argument types of every exported function (pointers are passed as addresses).
 SIGNATURES = {
-    "lbs": (_C, [_P, _P, _P, _P, _I, _I, _P, _I, _P, _P, _I, _I]),
-    "dqbs": (_C, [_P, _P, _P, _P, _I, _I, _P, _I, _P, _P, _C, _I, _I]),
-    "cor": (_C, [_P, _P, _P, _P, _P, _I, _I, _P, _I, _P, _P, _C, _I, _I]),
+    "lbs": (_C, [_P, _P, _P, _P, _I, _I, _P, _I, _I, _P, _P, _I, _I]),
+    "dqbs": (_C, [_P, _P, _P, _P, _I, _I, _P, _I, _I, _P, _P, _C, _I, _I]),
+    "cor": (_C, [_P, _P, _P, _P, _P, _I, _I, _P, _I, _I, _P, _P, _C, _I, _I]),
     "frame_bounds": (_C, [_P, _I, _P, _I, _I]),
     "format_rows": (_I, [_P, _I, _P, _I, _C, _P, _I, _I]),
     "amc_scan": (_C, [_P, _I, _P, _P, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]),

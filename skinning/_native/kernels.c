@@ -10,7 +10,8 @@
  * (omp simd), which is fixed per build and the same for every vertex.
  *
  * Layout of the skinning kernels (measured earlier, see skinning/_kernels.py): per vertex, the
- * work is vectorised over frames; joint tables are frames-last, (J, C, F); results go to a block
+ * work is vectorised over frames, one vector of frames held in registers over all influences;
+ * joint tables are frames-last, (J, C, S), rows padded to whole vectors; results go to a block
  * buffer (F, BLOCK, 3) copied out frame by frame as contiguous runs.
  */
 #include <math.h>
@@ -25,265 +26,223 @@ typedef int64_t i64;
 
 /* ------------------------------------------------------------------------------- skinning */
 
-/* acc[c*F + f] = sum_k w_vk table[j_vk, c, f] over C components; a weight-0 slot after the
- * first adds nothing and is skipped. */
-static inline void blend_plain(const float *R table, const int32_t *R joints, const float *R weights, i64 K,
-                               i64 v, i64 C, i64 F, float *R acc) {
-    const float *t = table + (i64)joints[v * K] * C * F;
-    float w = weights[v * K];
-    for (i64 i = 0; i < C * F; i++) acc[i] = w * t[i];
-    for (i64 k = 1; k < K; k++) {
-        w = weights[v * K + k];
-        if (w == 0.0f) continue;
-        t = table + (i64)joints[v * K + k] * C * F;
-        for (i64 i = 0; i < C * F; i++) acc[i] += w * t[i];
+/* Frames go in vectors of VW (GCC/Clang vector extensions): per vertex, a method holds the blend
+ * of VW frames in registers over all its influences and finishes them there, with no pass over
+ * memory per influence. Arithmetic is lane-wise IEEE, so a frame rounds alike in every lane, in
+ * a full vector and in the last one of a chunk, whose lanes past F are the table's padding. */
+#if defined(__AVX512F__)
+#define VBYTES 64
+#elif defined(__AVX__)
+#define VBYTES 32
+#else
+#define VBYTES 16
+#endif
+#define VW (VBYTES / 4)
+typedef float vf __attribute__((vector_size(VBYTES)));
+typedef int32_t vi __attribute__((vector_size(VBYTES)));
+
+/* The VW floats at p (a table row's, which is padded to whole vectors of up to 16). */
+static inline vf vload(const float *R p) {
+    vf x;
+    memcpy(&x, p, sizeof x);
+    return x;
+}
+
+static inline vf vsplat(float a) { return (vf){0} + a; }
+
+static inline vf vsqrt(vf x) {
+    for (int i = 0; i < VW; i++) x[i] = sqrtf(x[i]);
+    return x;
+}
+
+/* a where mask, else b (mask: a vector comparison). */
+static inline vf vselect(vi mask, vf a, vf b) { return (vf)((mask & (vi)a) | (~mask & (vi)b)); }
+
+/* w where the quaternion t lies in the hemisphere of a (dot >= 0), else -w: Blender's rule, each
+ * influence against the running sum. */
+static inline vf hemisphere_sign(vf w, vf a0, vf a1, vf a2, vf a3, vf t0, vf t1, vf t2, vf t3) {
+    vf dot = a0 * t0 + a1 * t1 + a2 * t2 + a3 * t3;
+    return vselect(dot >= 0.0f, w, -w);
+}
+
+/* Lanes [0, n) of (x, y, z) to frames f0.. of the block buffer o (BLOCK * 3 floats per frame). */
+static inline __attribute__((always_inline)) void store3(float *R o, i64 f0, i64 n, vf x, vf y, vf z) {
+    for (i64 i = 0; i < n; i++) {
+        float *R p = o + (f0 + i) * BLOCK * 3;
+        p[0] = x[i]; p[1] = y[i]; p[2] = z[i];
     }
-}
-
-/* s[f] = w where the quaternion rows t[0..3] (stride F) lie in the hemisphere of a[0..3]'s, else
- * -w (Blender's rule: each influence's quaternion against the running sum's). */
-static inline void hemisphere_signs(float *R s, const float *R a, const float *R t, float w, i64 F) {
-    for (i64 f = 0; f < F; f++) {
-        float dot = a[f] * t[f] + a[F + f] * t[F + f] + a[2 * F + f] * t[2 * F + f] + a[3 * F + f] * t[3 * F + f];
-        s[f] = dot >= 0.0f ? w : -w;
-    }
-}
-
-/* acc gets the weighted sum of the C table rows, each influence's flipped by the sign that puts
- * its quaternion (rows 0..3) in the hemisphere of the running sum's; row `scratch` holds the
- * signed weights. */
-static inline void blend_running(const float *R table, const int32_t *R joints, const float *R weights, i64 K,
-                                 i64 v, i64 C, i64 F, float *R acc, i64 scratch) {
-    const float *t = table + (i64)joints[v * K] * C * F;
-    float w = weights[v * K];
-    for (i64 i = 0; i < C * F; i++) acc[i] = w * t[i];
-    float *R s = acc + scratch * F;
-    for (i64 k = 1; k < K; k++) {
-        w = weights[v * K + k];
-        if (w == 0.0f) continue;
-        t = table + (i64)joints[v * K + k] * C * F;
-        hemisphere_signs(s, acc, t, w, F);
-        for (i64 c = 0; c < C; c++) {
-            float *a = acc + c * F;
-            const float *tc = t + c * F;
-            for (i64 f = 0; f < F; f++) a[f] += s[f] * tc[f];
-        }
-    }
-}
-
-static inline void store(float *R out, const float *R buf, i64 V, i64 F, i64 v0, i64 v1) {
-    for (i64 f = 0; f < F; f++) memcpy(out + (f * V + v0) * 3, buf + f * BLOCK * 3, (size_t)(v1 - v0) * 3 * sizeof(float));
-}
-
-/* The per-thread buffers of a skinning kernel: the blend (rows x F) and the block buffers of
- * points and (when normals are skinned) normals, (F, BLOCK, 3) each. */
-typedef struct { float *acc, *buf, *nbuf; } Scratch;
-
-static int scratch_open(Scratch *s, i64 rows, i64 F, int normals) {
-    s->acc = malloc(sizeof(float) * rows * F);
-    s->buf = malloc(sizeof(float) * F * BLOCK * 3);
-    s->nbuf = normals ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
-    return s->acc && s->buf && (!normals || s->nbuf) ? 0 : -1;
-}
-
-static int scratch_close(Scratch *s, int code) {
-    free(s->acc); free(s->buf); free(s->nbuf);
-    return code;
-}
-
-/* Copy the block [b0, b1) of points (and normals) out, frame by frame as contiguous runs. */
-static void scratch_store(const Scratch *s, float *R out, float *R out_n, i64 V, i64 F, i64 b0, i64 b1) {
-    store(out, s->buf, V, F, b0, b1);
-    if (s->nbuf) store(out_n, s->nbuf, V, F, b0, b1);
 }
 
 /* One skinning call: the inputs every method shares (centres only for CoR; normals optional;
- * running_sum: Blender's per-vertex sign rule, for a method that blends for itself). */
+ * running_sum: Blender's per-vertex sign rule, for DQBS and CoR). */
 typedef struct {
     const float *rest, *rnorm, *centres;
     const int32_t *joints;
     const float *weights, *table;
-    i64 V, K, F;
+    i64 V, K, F, S;     /* S: the table's row stride, F rounded up to whole vectors */
     int running_sum;
 } Job;
 
-/* The per-vertex part of a method: from the blend in acc (rows x F), the vertex's points into o
- * and, when normals are skinned, its normals into n; o and n step by BLOCK * 3 per frame. */
-typedef void (*VertexFn)(const Job *job, i64 v, float *R acc, float *R o, float *R n);
+/* Vertex v's k-th influence: its weight in *w and its C table rows from frame f0 (stride S);
+ * NULL for a weight-0 slot after the first, which adds nothing. */
+static inline const float *influence(const Job *job, i64 v, i64 k, i64 C, i64 f0, float *w) {
+    *w = job->weights[v * job->K + k];
+    if (k > 0 && *w == 0.0f) return NULL;
+    return job->table + (i64)job->joints[v * job->K + k] * C * job->S + f0;
+}
 
-/* The loop every method shares: per thread its scratch (`rows` rows of F), vertices [v0, v1) in
- * blocks of BLOCK, the blend of C table rows per vertex (signed by the running sum when
- * running_sum, with row C as scratch; C = 0: the method blends for itself), the method's
- * per-vertex part, each block copied out. Inlined with the method's function, so each method is
- * one straight loop. */
-static inline __attribute__((always_inline)) int run_blocks(const Job *job, i64 C, int running_sum, i64 rows,
-                                                            VertexFn vertex, float *R out, float *R out_n,
-                                                            i64 v0, i64 v1) {
-    Scratch sc;
-    const i64 F = job->F;
-    if (scratch_open(&sc, rows, F, job->rnorm != NULL)) return scratch_close(&sc, -1);
-    for (i64 b0 = v0; b0 < v1; b0 += BLOCK) {
+/* A method's frames [f0, f0 + VW) of vertex v: points into the block buffer o and, when normals
+ * are skinned, normals into nb, of the first n <= VW (the others are the table's padding). */
+typedef void (*FramesFn)(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o, float *R nb);
+
+/* All F frames of vertex v, VW at a time. */
+static inline __attribute__((always_inline)) void vertex_frames(const Job *job, i64 v, FramesFn frames,
+                                                                int running_sum, float *R o, float *R nb) {
+    for (i64 f0 = 0; f0 < job->F; f0 += VW)
+        frames(job, v, f0, job->F - f0 < VW ? job->F - f0 : VW, running_sum, o, nb);
+}
+
+/* The loop every method shares: per thread the block buffers of points and (when normals are
+ * skinned) normals, (F, BLOCK, 3) each; vertices [v0, v1) in blocks of BLOCK, each block copied
+ * out frame by frame as contiguous runs. Inlined with the method's function (and the sign rule
+ * fixed per branch), so each method is one straight loop. */
+static inline __attribute__((always_inline)) int run_blocks(const Job *job, FramesFn frames, float *R out,
+                                                            float *R out_n, i64 v0, i64 v1) {
+    const i64 F = job->F, V = job->V;
+    float *buf = malloc(sizeof(float) * F * BLOCK * 3);
+    float *nbuf = job->rnorm ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
+    int code = buf && (!job->rnorm || nbuf) ? 0 : -1;
+    for (i64 b0 = v0; b0 < v1 && code == 0; b0 += BLOCK) {
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
-            if (C && running_sum) blend_running(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc, C);
-            else if (C) blend_plain(job->table, job->joints, job->weights, job->K, v, C, F, sc.acc);
-            vertex(job, v, sc.acc, sc.buf + (v - b0) * 3, sc.nbuf ? sc.nbuf + (v - b0) * 3 : NULL);
+            float *o = buf + (v - b0) * 3, *nb = nbuf ? nbuf + (v - b0) * 3 : NULL;
+            if (job->running_sum) vertex_frames(job, v, frames, 1, o, nb);
+            else vertex_frames(job, v, frames, 0, o, nb);
         }
-        scratch_store(&sc, out, out_n, job->V, F, b0, b1);
+        for (i64 f = 0; f < F; f++) {
+            memcpy(out + (f * V + b0) * 3, buf + f * BLOCK * 3, (size_t)(b1 - b0) * 3 * sizeof(float));
+            if (nbuf) memcpy(out_n + (f * V + b0) * 3, nbuf + f * BLOCK * 3, (size_t)(b1 - b0) * 3 * sizeof(float));
+        }
     }
-    return scratch_close(&sc, 0);
+    free(buf); free(nbuf);
+    return code;
 }
 
 /* LBS: the blended row-major 3x4 applied to [rest_v, 1]; normals by the cofactor of the blended
  * 3x3, normalised. */
-static inline void lbs_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R q) {
-    const i64 F = job->F;
+static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
+                              float *R nb) {
+    (void)running_sum;
+    vf m[12];
+    float w;
+    const float *R t = influence(job, v, 0, 12, f0, &w);
+    for (int r = 0; r < 12; r++) m[r] = vsplat(w) * vload(t + r * job->S);
+    for (i64 k = 1; k < job->K; k++) {
+        if (!(t = influence(job, v, k, 12, f0, &w))) continue;
+        for (int r = 0; r < 12; r++) m[r] += vsplat(w) * vload(t + r * job->S);
+    }
     const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
-    const float *R m0 = acc, *R m1 = acc + F, *R m2 = acc + 2 * F, *R m3 = acc + 3 * F,
-                *R m4 = acc + 4 * F, *R m5 = acc + 5 * F, *R m6 = acc + 6 * F, *R m7 = acc + 7 * F,
-                *R m8 = acc + 8 * F, *R m9 = acc + 9 * F, *R m10 = acc + 10 * F, *R m11 = acc + 11 * F;
-    for (i64 f = 0; f < F; f++) {
-        o[f * BLOCK * 3] = m0[f] * x + m1[f] * y + m2[f] * z + m3[f];
-        o[f * BLOCK * 3 + 1] = m4[f] * x + m5[f] * y + m6[f] * z + m7[f];
-        o[f * BLOCK * 3 + 2] = m8[f] * x + m9[f] * y + m10[f] * z + m11[f];
-    }
-    if (!q) return;
+    store3(o, f0, n, m[0] * x + m[1] * y + m[2] * z + m[3], m[4] * x + m[5] * y + m[6] * z + m[7],
+           m[8] * x + m[9] * y + m[10] * z + m[11]);
+    if (!nb) return;
     const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
-    for (i64 f = 0; f < F; f++) {
-        /* columns c0 = (m0, m4, m8), c1, c2: cof(M) n = n0 c1 x c2 + n1 c2 x c0 + n2 c0 x c1 */
-        float ox = nx * (m5[f] * m10[f] - m9[f] * m6[f]) + ny * (m6[f] * m8[f] - m10[f] * m4[f])
-                   + nz * (m4[f] * m9[f] - m8[f] * m5[f]);
-        float oy = nx * (m9[f] * m2[f] - m1[f] * m10[f]) + ny * (m10[f] * m0[f] - m2[f] * m8[f])
-                   + nz * (m8[f] * m1[f] - m0[f] * m9[f]);
-        float oz = nx * (m1[f] * m6[f] - m5[f] * m2[f]) + ny * (m2[f] * m4[f] - m6[f] * m0[f])
-                   + nz * (m0[f] * m5[f] - m4[f] * m1[f]);
-        float len = sqrtf(ox * ox + oy * oy + oz * oz);
-        float inv = 1.0f / (len > 1e-30f ? len : 1e-30f);
-        q[f * BLOCK * 3] = ox * inv;
-        q[f * BLOCK * 3 + 1] = oy * inv;
-        q[f * BLOCK * 3 + 2] = oz * inv;
-    }
+    /* columns c0 = (m0, m4, m8), c1, c2: cof(M) n = n0 c1 x c2 + n1 c2 x c0 + n2 c0 x c1 */
+    vf ox = nx * (m[5] * m[10] - m[9] * m[6]) + ny * (m[6] * m[8] - m[10] * m[4]) + nz * (m[4] * m[9] - m[8] * m[5]);
+    vf oy = nx * (m[9] * m[2] - m[1] * m[10]) + ny * (m[10] * m[0] - m[2] * m[8]) + nz * (m[8] * m[1] - m[0] * m[9]);
+    vf oz = nx * (m[1] * m[6] - m[5] * m[2]) + ny * (m[2] * m[4] - m[6] * m[0]) + nz * (m[0] * m[5] - m[4] * m[1]);
+    vf len = vsqrt(ox * ox + oy * oy + oz * oz);
+    vf inv = 1.0f / vselect(len > 1e-30f, len, vsplat(1e-30f));
+    store3(nb, f0, n, ox * inv, oy * inv, oz * inv);
 }
 
 /* DQBS: the blend divided by its real part's norm; the point by
  * p' = p + 2 u x (u x p + w p) + 2 (w_r v_d - w_d v_r + v_r x v_d), the normal by the rotation. */
-static inline void dqbs_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R q) {
-    const i64 F = job->F;
-    float *R inv = acc + 8 * F;                 /* row 8: 1 / |real part| */
-    for (i64 f = 0; f < F; f++)
-        inv[f] = 1.0f / sqrtf(acc[f] * acc[f] + acc[F + f] * acc[F + f] + acc[2 * F + f] * acc[2 * F + f]
-                              + acc[3 * F + f] * acc[3 * F + f]);
-    for (i64 c = 0; c < 8; c++) {
-        float *R a = acc + c * F;
-        for (i64 f = 0; f < F; f++) a[f] *= inv[f];
+static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
+                               float *R nb) {
+    vf a[8];
+    float w;
+    const float *R t = influence(job, v, 0, 8, f0, &w);
+    for (int r = 0; r < 8; r++) a[r] = vsplat(w) * vload(t + r * job->S);
+    for (i64 k = 1; k < job->K; k++) {
+        if (!(t = influence(job, v, k, 8, f0, &w))) continue;
+        vf b[8];
+        for (int r = 0; r < 8; r++) b[r] = vload(t + r * job->S);
+        vf s = running_sum ? hemisphere_sign(vsplat(w), a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]) : vsplat(w);
+        for (int r = 0; r < 8; r++) a[r] += s * b[r];
     }
-    const float *R a0 = acc, *R a1 = acc + F, *R a2 = acc + 2 * F, *R a3 = acc + 3 * F,
-                *R a4 = acc + 4 * F, *R a5 = acc + 5 * F, *R a6 = acc + 6 * F, *R a7 = acc + 7 * F;
+    const vf inv = 1.0f / vsqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]);
+    const vf rw = a[0] * inv, rx = a[1] * inv, ry = a[2] * inv, rz = a[3] * inv;
+    const vf dw = a[4] * inv, dx = a[5] * inv, dy = a[6] * inv, dz = a[7] * inv;
     const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
-    for (i64 f = 0; f < F; f++) {
-        float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
-        float dw = a4[f], dx = a5[f], dy = a6[f], dz = a7[f];
-        float cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
-        o[f * BLOCK * 3] = x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy);
-        o[f * BLOCK * 3 + 1] = y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz);
-        o[f * BLOCK * 3 + 2] = z + 2.0f * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx);
-    }
-    if (!q) return;
+    const vf cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
+    store3(o, f0, n, x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy),
+           y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz),
+           z + 2.0f * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx));
+    if (!nb) return;
     const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
-    for (i64 f = 0; f < F; f++) {
-        float rw = a0[f], rx = a1[f], ry = a2[f], rz = a3[f];
-        float cx = ry * nz - rz * ny + rw * nx, cy = rz * nx - rx * nz + rw * ny, cz = rx * ny - ry * nx + rw * nz;
-        q[f * BLOCK * 3] = nx + 2.0f * (ry * cz - rz * cy);
-        q[f * BLOCK * 3 + 1] = ny + 2.0f * (rz * cx - rx * cz);
-        q[f * BLOCK * 3 + 2] = nz + 2.0f * (rx * cy - ry * cx);
-    }
+    const vf ex = ry * nz - rz * ny + rw * nx, ey = rz * nx - rx * nz + rw * ny, ez = rx * ny - ry * nx + rw * nz;
+    store3(nb, f0, n, nx + 2.0f * (ry * ez - rz * ey), ny + 2.0f * (rz * ex - rx * ez), nz + 2.0f * (rx * ey - ry * ex));
 }
 
-/* (x, y, z) turned by the quaternion (qw, qx, qy, qz), not normalised:
+/* CoR: v' = R (v - p*) + sum_k w_k T_k [p*, 1], R from the blended quaternion; normals by R. Per
+ * influence the centre's transform T_k [p*, 1] (three accumulators where the 3x4 blend needs
+ * twelve) and the quaternion (signed by the running sum when running_sum); the sums start at 0
+ * (0 + x is x; the first influence's sign is then +w). R turns (x, y, z) without normalising q:
  * v + 2 / |q|^2 (w t + u x t), t = u x v. */
-#define COR_ROTATE(qw, qx, qy, qz, x, y, z, ox, oy, oz)                                                   \
-    do {                                                                                                \
-        float s_ = 2.0f / (qw * qw + qx * qx + qy * qy + qz * qz);                                      \
-        float tx_ = qy * z - qz * y, ty_ = qz * x - qx * z, tz_ = qx * y - qy * x;                       \
-        ox = x + s_ * (qw * tx_ + qy * tz_ - qz * ty_);                                                  \
-        oy = y + s_ * (qw * ty_ + qz * tx_ - qx * tz_);                                                  \
-        oz = z + s_ * (qw * tz_ + qx * ty_ - qy * tx_);                                                  \
-    } while (0)
-
-/* CoR: v' = R (v - p*) + sum_k w_k T_k [p*, 1], R from the blended quaternion; normals by R. It
- * blends for itself: per influence the centre's transform T_k p* (rows 0..2: three rows where
- * the 3x4 blend needs twelve) and the quaternion (rows 3..6, signed by the running sum when
- * job->running_sum, row 7 the signed weights). */
-static inline void cor_vertex(const Job *job, i64 v, float *R acc, float *R o, float *R n) {
-    const i64 F = job->F, K = job->K;
-    float *R u0 = acc, *R u1 = acc + F, *R u2 = acc + 2 * F;
-    float *R q0 = acc + 3 * F, *R q1 = acc + 4 * F, *R q2 = acc + 5 * F, *R q3 = acc + 6 * F, *R s = acc + 7 * F;
+static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
+                              float *R nb) {
     const float *c = job->centres + 3 * v, *p = job->rest + 3 * v;
-    const float cx = c[0], cy = c[1], cz = c[2], dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
-    for (i64 i = 0; i < 7 * F; i++) acc[i] = 0.0f;      /* (0 + x is x: the sums are those of the blend) */
-    for (i64 k = 0; k < K; k++) {
-        const float w = job->weights[v * K + k];
-        if (k > 0 && w == 0.0f) continue;
-        const float *R t = job->table + (i64)job->joints[v * K + k] * 16 * F;
-        const float *R m0 = t, *R m1 = t + F, *R m2 = t + 2 * F, *R m3 = t + 3 * F, *R m4 = t + 4 * F,
-                    *R m5 = t + 5 * F, *R m6 = t + 6 * F, *R m7 = t + 7 * F, *R m8 = t + 8 * F,
-                    *R m9 = t + 9 * F, *R m10 = t + 10 * F, *R m11 = t + 11 * F;
-        const float *R t0 = t + 12 * F, *R t1 = t + 13 * F, *R t2 = t + 14 * F, *R t3 = t + 15 * F;
-        for (i64 f = 0; f < F; f++) {
-            u0[f] += w * (m0[f] * cx + m1[f] * cy + m2[f] * cz + m3[f]);
-            u1[f] += w * (m4[f] * cx + m5[f] * cy + m6[f] * cz + m7[f]);
-            u2[f] += w * (m8[f] * cx + m9[f] * cy + m10[f] * cz + m11[f]);
-        }
-        if (job->running_sum) {
-            hemisphere_signs(s, q0, t0, w, F);
-            for (i64 f = 0; f < F; f++) {
-                q0[f] += s[f] * t0[f]; q1[f] += s[f] * t1[f]; q2[f] += s[f] * t2[f]; q3[f] += s[f] * t3[f];
-            }
-        } else {
-            for (i64 f = 0; f < F; f++) {
-                q0[f] += w * t0[f]; q1[f] += w * t1[f]; q2[f] += w * t2[f]; q3[f] += w * t3[f];
-            }
-        }
+    const float cx = c[0], cy = c[1], cz = c[2];
+    vf u0 = {0}, u1 = {0}, u2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};
+    float w;
+    const float *R t;
+    for (i64 k = 0; k < job->K; k++) {
+        if (!(t = influence(job, v, k, 16, f0, &w))) continue;
+        const i64 S = job->S;
+        const vf vw = vsplat(w);
+#define L(r) vload(t + (r) * S)
+        u0 += vw * (L(0) * cx + L(1) * cy + L(2) * cz + L(3));
+        u1 += vw * (L(4) * cx + L(5) * cy + L(6) * cz + L(7));
+        u2 += vw * (L(8) * cx + L(9) * cy + L(10) * cz + L(11));
+        const vf t0 = L(12), t1 = L(13), t2 = L(14), t3 = L(15);
+#undef L
+        const vf s = running_sum ? hemisphere_sign(vw, q0, q1, q2, q3, t0, t1, t2, t3) : vw;
+        q0 += s * t0; q1 += s * t1; q2 += s * t2; q3 += s * t3;
     }
-    for (i64 f = 0; f < F; f++) {
-        float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
-        COR_ROTATE(qw, qx, qy, qz, dx, dy, dz, rx, ry, rz);
-        o[f * BLOCK * 3] = rx + u0[f];
-        o[f * BLOCK * 3 + 1] = ry + u1[f];
-        o[f * BLOCK * 3 + 2] = rz + u2[f];
-    }
-    if (!n) return;
+    const vf s2 = 2.0f / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3);
+    const float dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
+    const vf tx = q2 * dz - q3 * dy, ty = q3 * dx - q1 * dz, tz = q1 * dy - q2 * dx;
+    store3(o, f0, n, dx + s2 * (q0 * tx + q2 * tz - q3 * ty) + u0, dy + s2 * (q0 * ty + q3 * tx - q1 * tz) + u1,
+           dz + s2 * (q0 * tz + q1 * ty - q2 * tx) + u2);
+    if (!nb) return;
     const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
-    for (i64 f = 0; f < F; f++) {
-        float qw = q0[f], qx = q1[f], qy = q2[f], qz = q3[f], rx, ry, rz;
-        COR_ROTATE(qw, qx, qy, qz, nx, ny, nz, rx, ry, rz);
-        n[f * BLOCK * 3] = rx;
-        n[f * BLOCK * 3 + 1] = ry;
-        n[f * BLOCK * 3 + 2] = rz;
-    }
+    const vf mx = q2 * nz - q3 * ny, my = q3 * nx - q1 * nz, mz = q1 * ny - q2 * nx;
+    store3(nb, f0, n, nx + s2 * (q0 * mx + q2 * mz - q3 * my), ny + s2 * (q0 * my + q3 * mx - q1 * mz),
+           nz + s2 * (q0 * mz + q1 * my - q2 * mx));
 }
 
 /* The exported kernels (vertices [v0, v1); out and out_n (F, V, 3); rnorm and out_n may be NULL).
- * LBS: table (J, 12, F) row-major 3x4. DQBS: table (J, 8, F) = (real wxyz, dual wxyz). CoR: table
- * (J, 16, F) = (row-major 3x4, quaternion wxyz), centres (V, 3). running_sum: Blender's
+ * LBS: table (J, 12, S) row-major 3x4. DQBS: table (J, 8, S) = (real wxyz, dual wxyz). CoR: table
+ * (J, 16, S) = (row-major 3x4, quaternion wxyz), centres (V, 3). The table's first F of each row
+ * of S are used (S >= F: rows padded to whole aligned vectors). running_sum: Blender's
  * per-vertex sign rule, else the table's signs are used as they are. */
 int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
-        const float *R table, i64 F, float *R out, float *R out_n, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
-    return run_blocks(&job, 12, 0, 13, lbs_vertex, out, out_n, v0, v1);
+        const float *R table, i64 F, i64 S, float *R out, float *R out_n, i64 v0, i64 v1) {
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, S, 0};
+    return run_blocks(&job, lbs_frames, out, out_n, v0, v1);
 }
 
 int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
-         const float *R table, i64 F, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, 0};
-    return run_blocks(&job, 8, running_sum, 9, dqbs_vertex, out, out_n, v0, v1);
+         const float *R table, i64 F, i64 S, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
+    const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, S, running_sum};
+    return run_blocks(&job, dqbs_frames, out, out_n, v0, v1);
 }
 
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
-        const float *R weights, i64 V, i64 K, const float *R table, i64 F, float *R out, float *R out_n,
-        int running_sum, i64 v0, i64 v1) {
-    const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F, running_sum};
-    return run_blocks(&job, 0, 0, 8, cor_vertex, out, out_n, v0, v1);
+        const float *R weights, i64 V, i64 K, const float *R table, i64 F, i64 S, float *R out,
+        float *R out_n, int running_sum, i64 v0, i64 v1) {
+    const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F, S, running_sum};
+    return run_blocks(&job, cor_frames, out, out_n, v0, v1);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
