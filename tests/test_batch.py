@@ -385,13 +385,13 @@ def _ply_batch(out, *extra):
 
 
 @pytest.mark.slow
-def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold(monkeypatch):
+def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(monkeypatch):
     """Dask's nannies set MALLOC_TRIM_THRESHOLD_ before starting a worker, which fixes glibc's
     mmap threshold (every block over 128 KiB faults its pages in again); --scheduler local's
     workers go without it and keep Dask's other settings (OMP_NUM_THREADS=1). Asked of a real
     worker process."""
     pytest.importorskip("distributed")
-    from skinning.batch.executors import DaskPool
+    from skinning.batch.executors import LOCAL_CLUSTER_SETTINGS, DaskPool
 
     for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # (an earlier cluster
         monkeypatch.delenv(name, raising=False)                                       # here sets them)
@@ -400,11 +400,20 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold(monkeypatch):
         trim = client.submit(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset", pure=False).result(timeout=120)
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
+        settings = client.submit(_dask_settings, list(LOCAL_CLUSTER_SETTINGS), pure=False).result(timeout=120)
     finally:
         client.close()
         cluster.close()
     assert pid != os.getpid()                                      # a worker process, not this one
     assert (trim, omp) == ("unset", "1")                           # Dask's OMP_NUM_THREADS: its other setting
+    # The quieter periodic work reaches the workers (Dask's defaults: True, 500ms, 20ms, 100ms).
+    assert settings == [False, "5s", "1s", "1s"]
+
+
+def _dask_settings(keys):
+    import dask
+
+    return [dask.config.get(key) for key in keys]
 
 
 @pytest.mark.slow

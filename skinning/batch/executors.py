@@ -148,7 +148,7 @@ class DaskPool:
             import dask
 
             env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": local_worker_environ()}):
+            with dask.config.set(local_cluster_config()):
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR, env=env,
                                        preload=[__name__])             # dask_setup: Ctrl-C is the batch's
@@ -212,6 +212,26 @@ class DaskPool:
             if cluster is not None:
                 cluster.close()
         return not interrupted
+
+
+#: Dask settings of the LocalCluster a batch starts (its nannies pass them to their workers).
+#: Its periodic work, measured on an idle 2-worker cluster here: 9-10 % of a core with Dask's
+#: defaults, 1.4 % with these (each alone: 7-8 %). None of them serves a batch: the profiler
+#: (every 10 ms per worker thread) and the system monitor feed a dashboard the batch does not
+#: start; the tick (every 20 ms) only warns of a blocked event loop; a clip's memory is flat (one
+#: chunk per method), so the memory limit is looked at every second instead of every 0.1 s.
+LOCAL_CLUSTER_SETTINGS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+def local_cluster_config() -> dict:
+    """The Dask configuration a batch's LocalCluster is built under: :data:`LOCAL_CLUSTER_SETTINGS`
+    and :func:`local_worker_environ`."""
+    return {**LOCAL_CLUSTER_SETTINGS, "distributed.nanny.pre-spawn-environ": local_worker_environ()}
 
 
 def local_worker_environ() -> dict:
