@@ -352,12 +352,18 @@ def test_a_broken_clip_fails_alone_and_the_summary_names_it(tmp_path):
 
 
 def _children(pid: int) -> list:
-    """Worker processes (multiprocessing spawn) under process ``pid``."""
+    """Worker processes under process ``pid``: spawned (the local pool's) or forked by
+    multiprocessing's fork server (a LocalCluster's), not the server itself."""
     import psutil
 
+    def worker(p):
+        line = " ".join(p.cmdline())
+        if "resource_tracker" in line:
+            return False
+        return "spawn_main" in line or ("forkserver" in line and "forkserver" in " ".join(p.parent().cmdline()))
+
     try:
-        return [p for p in psutil.Process(pid).children(recursive=True)
-                if "spawn_main" in " ".join(p.cmdline()) and "resource_tracker" not in " ".join(p.cmdline())]
+        return [p for p in psutil.Process(pid).children(recursive=True) if worker(p)]
     except psutil.Error:
         return []
 
@@ -388,9 +394,12 @@ def _ply_batch(out, *extra):
 def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(monkeypatch):
     """Dask's nannies set MALLOC_TRIM_THRESHOLD_ before starting a worker, which fixes glibc's
     mmap threshold (every block over 128 KiB faults its pages in again); --scheduler local's
-    workers go without it and keep Dask's other settings (OMP_NUM_THREADS=1). Asked of a real
-    worker process."""
+    workers go without it and keep Dask's other settings (OMP_NUM_THREADS=1), run without the
+    profiler and with slower monitors, and are forked from a one-thread fork server. Asked of a
+    real worker process."""
     pytest.importorskip("distributed")
+    import psutil
+
     from skinning.batch.executors import LOCAL_CLUSTER_SETTINGS, DaskPool
 
     for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # (an earlier cluster
@@ -401,6 +410,8 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
         settings = client.submit(_dask_settings, list(LOCAL_CLUSTER_SETTINGS), pure=False).result(timeout=120)
+        parent = psutil.Process(client.submit(os.getppid, pure=False).result(timeout=120))
+        server = (" ".join(parent.cmdline()), parent.num_threads())
     finally:
         client.close()
         cluster.close()
@@ -408,6 +419,8 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
     assert (trim, omp) == ("unset", "1")                           # Dask's OMP_NUM_THREADS: its other setting
     # The quieter periodic work reaches the workers (Dask's defaults: True, 500ms, 20ms, 100ms).
     assert settings == [False, "5s", "1s", "1s"]
+    # Forked from multiprocessing's fork server (not from this process), which runs one thread.
+    assert "forkserver" in server[0] and server[1] == 1, server
 
 
 def _dask_settings(keys):

@@ -10,7 +10,8 @@ hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
   sink removes its temporaries.
 * :class:`DaskPool` -- ``--scheduler ADDRESS`` (a running Dask distributed scheduler) or
   ``--scheduler local`` (a ``distributed.LocalCluster`` of N worker processes, one thread
-  each). Dask re-runs the clip of a worker that died on another worker (up to its
+  each, forked from a fork server started before this process imports distributed:
+  :func:`start_forkserver`). Dask re-runs the clip of a worker that died on another worker (up to its
   ``distributed.scheduler.allowed-failures``). Ctrl-C creates the batch's stop flag, a file in
   the cache directory that every clip watches (:attr:`.job.ClipTask.stop_flag`; workers share
   the filesystem): running clips stop at their next safe point and remove their temporaries,
@@ -138,17 +139,22 @@ class DaskPool:
         self.address, self.workers, self.threads = address, max(1, int(workers)), threads
 
     def _client(self):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise MocapskinError("--scheduler needs Dask distributed: pip install 'dask[distributed]'") from None
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            raise MocapskinError("--scheduler needs Dask distributed: pip install 'dask[distributed]'")
+        forked = self.address == "local" and start_forkserver()   # (before this process imports distributed)
         import logging
+
+        from distributed import Client, LocalCluster
 
         if self.address == "local":
             import dask
 
             env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
-            with dask.config.set(local_cluster_config()):
+            settings = {**local_cluster_config(), **({"distributed.worker.multiprocessing-method": "forkserver"}
+                                                      if forked else {})}
+            with dask.config.set(settings):
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR, env=env,
                                        preload=[__name__])             # dask_setup: Ctrl-C is the batch's
@@ -232,6 +238,38 @@ def local_cluster_config() -> dict:
     """The Dask configuration a batch's LocalCluster is built under: :data:`LOCAL_CLUSTER_SETTINGS`
     and :func:`local_worker_environ`."""
     return {**LOCAL_CLUSTER_SETTINGS, "distributed.nanny.pre-spawn-environ": local_worker_environ()}
+
+
+#: What the fork server imports before it forks a LocalCluster's workers.
+FORKSERVER_PRELOAD = ("distributed", "skinning.batch.job", "skinning.batch.executors")
+
+
+def start_forkserver() -> bool:
+    """Start multiprocessing's fork server for the LocalCluster's workers, with
+    :data:`FORKSERVER_PRELOAD` imported, under :func:`local_worker_environ`'s variables; False
+    where this platform has none (the workers are then spawned).
+
+    Spawned, each worker imported distributed itself after this process had (0.6 s each, on
+    the same two cores): the cluster took 0.83-0.86 s to start and 0.16 s to close. The fork
+    server is a fresh interpreter started now, which imports distributed while this process
+    does; its workers are forked from it ready. Measured: start 0.17-0.20 s, close 0.03 s, the
+    whole of import, start and close 0.95 s against 1.56-1.62 s. Unlike forking this process (an
+    event loop, threads), forking the server is safe: it runs one thread (numpy's BLAS held to
+    one thread by those variables) and nothing else. A server already running is used as it is."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    saved = dict(os.environ)
+    os.environ.update({k: str(v) for k, v in local_worker_environ().items()})   # the server's: its workers'
+    try:
+        forkserver.set_forkserver_preload(list(FORKSERVER_PRELOAD))
+        forkserver.ensure_running()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return True
 
 
 def local_worker_environ() -> dict:
