@@ -9,6 +9,7 @@ errors (options, stage order) exit with 2.
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
@@ -124,6 +125,30 @@ def run_stages(stages, quiet, progress):
         click.echo("Error: out of memory (skin --chunk-frames N with a smaller N holds fewer frames at once); "
                    "no partial file is left under a final name", err=True)
         raise click.exceptions.Exit(1) from None
+    except (click.exceptions.ClickException, click.exceptions.Exit):
+        raise
+    except Exception as error:  # noqa: BLE001  a fault of mocapskin's own: one line, not a traceback
+        if os.environ.get("MOCAPSKIN_TRACEBACK"):
+            raise
+        click.echo(f"Error: internal error, please report it: {_where(error)}: {type(error).__name__}: {error} "
+                   "(MOCAPSKIN_TRACEBACK=1 shows the traceback); no partial file is left under a final name",
+                   err=True)
+        raise click.exceptions.Exit(1) from None
+
+
+def _where(error: BaseException) -> str:
+    """file:line of the innermost frame of ``error``'s traceback, relative to the working folder."""
+    import traceback
+
+    frames = traceback.extract_tb(error.__traceback__)
+    if not frames:
+        return "?"
+    last = frames[-1]
+    try:
+        name = os.path.relpath(last.filename)
+    except ValueError:          # pragma: no cover  (another drive)
+        name = last.filename
+    return f"{name}:{last.lineno}"
 
 
 class _CleanInterrupt:

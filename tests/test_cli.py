@@ -93,6 +93,29 @@ def test_errors_are_one_line_with_exit_1(tmp_path, args, message):
     assert not list(tmp_path.glob("*.npz")) and not list(tmp_path.glob(".*part"))
 
 
+def test_a_fault_of_mocapskin_s_own_is_one_line_not_a_traceback(tmp_path, monkeypatch):
+    """A bug (here a TypeError in the middle of the pass) still ends as one line with exit
+    status 1 naming where it happened, and leaves no partial file; MOCAPSKIN_TRACEBACK=1 lets
+    the traceback through for a bug report."""
+    import skinning.stream
+
+    def broken(*args, **kwargs):
+        raise TypeError("str expected, not int")
+
+    monkeypatch.setattr(skinning.stream, "frames", broken)
+    monkeypatch.delenv("MOCAPSKIN_TRACEBACK", raising=False)
+    args = ["parse", ASF, WALK, "export", "npz", str(tmp_path / "out.npz")]
+    result = CliRunner().invoke(cli, args)
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert result.exit_code == 1 and len(lines) == 1, result.output
+    assert lines[0].startswith("Error: internal error") and "TypeError: str expected, not int" in lines[0]
+    assert "test_cli.py:" in lines[0] and "Traceback" not in result.output
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setenv("MOCAPSKIN_TRACEBACK", "1")
+    result = CliRunner().invoke(cli, args)
+    assert isinstance(result.exception, TypeError)
+
+
 @pytest.mark.parametrize("frames", ["a:b", "1:2:0", "1:2:3:4"])
 def test_bad_frames_option_is_a_usage_error(frames):
     result = CliRunner().invoke(cli, ["parse", ASF, WALK, "--frames", frames])
