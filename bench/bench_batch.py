@@ -71,16 +71,50 @@ def timed_shell(script: str) -> tuple:
     return time.perf_counter() - started, _cpu() - cpu
 
 
+def _read(path: str) -> str:
+    try:
+        with open(path) as handle:
+            return handle.read()
+    except OSError:
+        return ""
+
+
+def _children_of(pid: int) -> list:
+    return [int(c) for c in _read(f"/proc/{pid}/task/{pid}/children").split()]
+
+
+def _unreaped(pid: int, seen: dict) -> None:
+    """Sample the CPU seconds of the processes under ``pid`` that it never waits for, into
+    ``seen`` (pid -> last sample): multiprocessing's fork server (a LocalCluster's) and the
+    workers forked from it, which RUSAGE_CHILDREN does not count. Reads a few /proc files."""
+    tick = os.sysconf("SC_CLK_TCK")
+    for server in _children_of(pid):
+        if b"forkserver" not in _read(f"/proc/{server}/cmdline").encode():
+            continue
+        for p in [server, *_children_of(server)]:
+            fields = _read(f"/proc/{p}/stat").rsplit(")", 1)[-1].split()
+            if len(fields) > 13:
+                seen[p] = (int(fields[11]) + int(fields[12])) / tick      # utime, stime
+
+
 def timed_batch(args: list) -> tuple:
-    """(seconds, frames, peak RSS MB per worker, CPU seconds) of one ``mocapskin -q batch ...``."""
+    """(seconds, frames, peak RSS MB per worker, CPU seconds) of one ``mocapskin -q batch ...``.
+    CPU: every process's, the fork server's and its workers' sampled every 0.1 s (each loses at
+    most its last 0.1 s)."""
     _clean()
     summary = os.path.join(OUT, "summary.json")
     cpu, started = _cpu(), time.perf_counter()
-    process = subprocess.run([*_command(), "-q", "batch", *args[0], "--summary", summary, *args[1]], cwd=ROOT,
-                             capture_output=True, text=True)
-    seconds, cpu = time.perf_counter() - started, _cpu() - cpu
+    process = subprocess.Popen([*_command(), "-q", "batch", *args[0], "--summary", summary, *args[1]], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sampled: dict = {}
+    while process.poll() is None:
+        _unreaped(process.pid, sampled)
+        time.sleep(0.1)
+    stderr = process.stderr.read()
+    process.wait()
+    seconds, cpu = time.perf_counter() - started, _cpu() - cpu + sum(sampled.values())
     if process.returncode != 0:
-        raise SystemExit(f"failed: batch {' '.join(args[0])}: {process.stderr}")
+        raise SystemExit(f"failed: batch {' '.join(args[0])}: {stderr}")
     with open(summary) as handle:
         rows = json.load(handle)
     peaks: dict = {}
