@@ -273,6 +273,29 @@ def test_force_sweeps_only_the_temporaries_of_dead_writers(tmp_path):
         sleeper.wait()
 
 
+def test_a_plain_run_sweeps_the_temporaries_a_killed_run_left_too(tmp_path):
+    """Run again after a kill -9 without --resume (the outputs were never finished, so nothing
+    is refused): each sink removes its own outputs' temporaries of dead writers, and leaves a
+    live writer's and another name's alone."""
+    out = tmp_path / "out"
+    out.mkdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                                  text=True).stdout)
+        stale = [out / f".run.npz.{dead}.0a1b.part", out / f".run_lbs.pc2.{dead}.0a1b.part",
+                 out / f".walk_lbs_00001.ply.{dead}.0a1b.part"]
+        kept = [out / f".run.npz.{sleeper.pid}.0a1b.part", out / f".other.npz.{dead}.0a1b.part"]
+        for path in stale + kept:
+            path.write_bytes(b"partial")
+        ok(*SKIN, "export", "npz", out / "run.npz", "export", "pc2", out / "run.pc2",
+           "export", "ply", out)
+        assert [p.name for p in stale if p.exists()] == [] and all(p.exists() for p in kept)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="zombies are read from /proc")
 def test_a_killed_writer_not_yet_reaped_counts_as_dead(tmp_path):
     """A worker killed a moment ago is a zombie until its parent reaps it, and signal 0 still

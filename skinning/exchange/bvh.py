@@ -65,8 +65,7 @@ class BvhSink(FileSink):
         step = int(numbers[1] - numbers[0]) if len(numbers) > 1 else 1
         per_frame = self.motion.frame_time if self.motion.frame_time else 1.0 / job.fps
         ensure_directory(os.path.dirname(os.path.abspath(path)))
-        if self.options.resume or self.options.force:
-            sweep_stale([path])
+        sweep_stale([path])                 # a dead writer's temporaries (live ones are kept)
         self.fd, self.tmp = create_temporary(path)
         self._write(format_header(self.skeleton, len(numbers), per_frame * step, self.unit,
                                   self.moved).encode())

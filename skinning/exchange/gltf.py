@@ -164,8 +164,7 @@ class GltfSink(FileSink):
             self.wanted = np.zeros(self.frames, dtype=bool)
             return
         ensure_directory(os.path.dirname(os.path.abspath(self.path)))
-        if self.options.resume or self.options.force:
-            sweep_stale([self.path])
+        sweep_stale([self.path])            # a dead writer's temporaries (live ones are kept)
         self.context = context
         self.rig = binding.rig(context.skeleton)
         self.parents = np.asarray(self.rig.parents, dtype=np.int64)

@@ -218,8 +218,7 @@ class NpzSink(FileSink):
             self.wanted = np.zeros(F, dtype=bool)
             return
         ensure_directory(os.path.dirname(os.path.abspath(path)))
-        if self.options.resume or self.options.force:
-            sweep_stale([path])
+        sweep_stale([path])                 # a dead writer's temporaries (live ones are kept)
         rig = context.skeleton if binding is None else binding.rig(context.skeleton)
         if binding is None:
             from skinning.kinematics import bind_pose

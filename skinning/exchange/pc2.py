@@ -119,8 +119,7 @@ class Pc2Sink(Sink):
         todo = {m: p for m, p in self.paths.items() if p not in self.skip}
         for path in todo.values():
             ensure_directory(os.path.dirname(os.path.abspath(path)))
-        if self.options.resume or self.options.force:
-            sweep_stale(todo.values())
+        sweep_stale(todo.values())          # dead writers' temporaries (live ones are kept)
         rate = float(numbers[1] - numbers[0]) if len(numbers) > 1 else 1.0
         n = context.binding.mesh.n_vertices
         self.frames = len(numbers)

@@ -197,12 +197,11 @@ class FrameFiles:
         self._lock = threading.Lock()
 
     def prepare(self) -> None:
-        """Create the folders; with resume/force, remove stale temporaries."""
+        """Create the folders and remove the stale temporaries of their names (dead writers')."""
         for folder in sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory}):
             ensure_directory(folder)
             refuse_linked_folders(self.directory, folder)
-        if self.resume or self.force:
-            sweep_stale(self.names.values())
+        sweep_stale(self.names.values())    # dead writers' temporaries (live ones are kept)
 
     def wanted(self, method: str, frame: int) -> bool:
         """False when the file is already complete and being resumed."""

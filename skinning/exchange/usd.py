@@ -101,8 +101,7 @@ class UsdSink(FileSink):
             self.wanted = np.zeros(self.frames, dtype=bool)
             return
         ensure_directory(os.path.dirname(os.path.abspath(self.path)))
-        if self.options.resume or self.options.force:
-            sweep_stale([self.path])
+        sweep_stale([self.path])            # a dead writer's temporaries (live ones are kept)
         ext = os.path.splitext(self.path)[1].lower()
         self.streamed = ext != ".usda"
         fd, self.tmp = create_temporary(self.path, suffix=PART + ext)

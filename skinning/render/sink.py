@@ -222,8 +222,7 @@ class RenderSink(Sink):
                 self._skipped = 1
             else:
                 missing = rendered.copy()
-            if self.resume or self.force:
-                sweep_stale([self.path])
+            sweep_stale([self.path])        # a dead writer's temporaries (live ones are kept)
         else:
             self.files.prepare()
             missing = rendered.copy()
