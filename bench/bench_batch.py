@@ -80,7 +80,18 @@ def _read(path: str) -> str:
 
 
 def _children_of(pid: int) -> list:
-    return [int(c) for c in _read(f"/proc/{pid}/task/{pid}/children").split()]
+    """The child processes of ``pid``: the kernel's list where it keeps one
+    (CONFIG_PROC_CHILDREN), else every process's parent read from /proc."""
+    listed = f"/proc/{pid}/task/{pid}/children"
+    if os.path.exists(listed):
+        return [int(c) for c in _read(listed).split()]
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            fields = _read(f"/proc/{entry}/stat").rsplit(")", 1)[-1].split()
+            if len(fields) > 1 and fields[1] == str(pid):
+                found.append(int(entry))
+    return found
 
 
 def _unreaped(pid: int, seen: dict) -> None:
@@ -104,14 +115,16 @@ def timed_batch(args: list) -> tuple:
     _clean()
     summary = os.path.join(OUT, "summary.json")
     cpu, started = _cpu(), time.perf_counter()
-    process = subprocess.Popen([*_command(), "-q", "batch", *args[0], "--summary", summary, *args[1]], cwd=ROOT,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    sampled: dict = {}
-    while process.poll() is None:
-        _unreaped(process.pid, sampled)
-        time.sleep(0.1)
-    stderr = process.stderr.read()
-    process.wait()
+    errors = os.path.join(OUT, "stderr.txt")         # (a pipe nobody reads while polling could fill up)
+    with open(errors, "w") as handle:
+        process = subprocess.Popen([*_command(), "-q", "batch", *args[0], "--summary", summary, *args[1]],
+                                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=handle)
+        sampled: dict = {}
+        while process.poll() is None:
+            _unreaped(process.pid, sampled)
+            time.sleep(0.1)
+    with open(errors) as handle:
+        stderr = handle.read()
     seconds, cpu = time.perf_counter() - started, _cpu() - cpu + sum(sampled.values())
     if process.returncode != 0:
         raise SystemExit(f"failed: batch {' '.join(args[0])}: {stderr}")

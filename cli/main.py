@@ -125,12 +125,17 @@ def run_stages(stages, quiet, progress):
         click.echo("Error: out of memory (skin --chunk-frames N with a smaller N holds fewer frames at once); "
                    "no partial file is left under a final name", err=True)
         raise click.exceptions.Exit(1) from None
-    except (click.exceptions.ClickException, click.exceptions.Exit):
+    except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
         raise
     except Exception as error:  # noqa: BLE001  a fault of mocapskin's own: one line, not a traceback
-        if os.environ.get("MOCAPSKIN_TRACEBACK"):
+        import errno
+
+        if isinstance(error, OSError) and error.errno == errno.EPIPE:
+            raise                    # stdout closed by the reader (| head): click ends quietly
+        if os.environ.get("MOCAPSKIN_TRACEBACK", "").strip() not in ("", "0"):
             raise
-        click.echo(f"Error: internal error, please report it: {_where(error)}: {type(error).__name__}: {error} "
+        text = " ".join(str(error).split())
+        click.echo(f"Error: internal error, please report it: {_where(error)}: {type(error).__name__}: {text} "
                    "(MOCAPSKIN_TRACEBACK=1 shows the traceback); no partial file is left under a final name",
                    err=True)
         raise click.exceptions.Exit(1) from None

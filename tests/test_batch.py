@@ -404,17 +404,20 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
 
     for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # (an earlier cluster
         monkeypatch.delenv(name, raising=False)                                       # here sets them)
-    client, cluster = DaskPool("local", 1)._client()
-    try:
+    import dask
+
+    with DaskPool("local", 1).session() as (client, cluster):
         trim = client.submit(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset", pure=False).result(timeout=120)
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
         settings = client.submit(_dask_settings, list(LOCAL_CLUSTER_SETTINGS), pure=False).result(timeout=120)
         parent = psutil.Process(client.submit(os.getppid, pure=False).result(timeout=120))
         server = (" ".join(parent.cmdline()), parent.num_threads())
-    finally:
-        client.close()
-        cluster.close()
+        method = dask.config.get("distributed.worker.multiprocessing-method")   # (a restarted worker's too)
+    # Leaving the session restores Dask's own configuration, distributed's defaults included.
+    assert dask.config.get("distributed.worker.multiprocessing-method") == "spawn"
+    assert dask.config.get("distributed.worker.profile.enabled") is True
+    assert method == "forkserver"
     assert pid != os.getpid()                                      # a worker process, not this one
     assert (trim, omp) == ("unset", "1")                           # Dask's OMP_NUM_THREADS: its other setting
     # The quieter periodic work reaches the workers (Dask's defaults: True, 500ms, 20ms, 100ms).

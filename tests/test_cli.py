@@ -111,9 +111,23 @@ def test_a_fault_of_mocapskin_s_own_is_one_line_not_a_traceback(tmp_path, monkey
     assert lines[0].startswith("Error: internal error") and "TypeError: str expected, not int" in lines[0]
     assert "test_cli.py:" in lines[0] and "Traceback" not in result.output
     assert list(tmp_path.iterdir()) == []
+    monkeypatch.setenv("MOCAPSKIN_TRACEBACK", "0")                    # (0: off, as unset)
+    assert CliRunner().invoke(cli, args).exit_code == 1
     monkeypatch.setenv("MOCAPSKIN_TRACEBACK", "1")
     result = CliRunner().invoke(cli, args)
     assert isinstance(result.exception, TypeError)
+
+
+def test_a_reader_that_closes_the_pipe_is_not_an_internal_error():
+    """``mocapskin info ... | true``: the reader is gone before the summary is written; the
+    write into the closed pipe ends the command the way click ends it, quietly with status 1
+    (no "internal error" line, no traceback)."""
+    process = subprocess.run([sys.executable, "-m", "cli.main", "info", ASF, WALK], capture_output=True, text=True,
+                             cwd=str(SAMPLES.parent), timeout=120)
+    assert process.returncode == 0 and len(process.stdout) > 1000                          # (it does print)
+    closed = subprocess.run(f"{sys.executable} -m cli.main info {ASF} {WALK} | true", shell=True,
+                            capture_output=True, text=True, cwd=str(SAMPLES.parent), timeout=120)
+    assert closed.stderr == "", closed.stderr
 
 
 @pytest.mark.parametrize("frames", ["a:b", "1:2:0", "1:2:3:4"])

@@ -21,6 +21,7 @@ hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -138,43 +139,61 @@ class DaskPool:
     def __init__(self, address: str, workers: int, threads: int | None = None):
         self.address, self.workers, self.threads = address, max(1, int(workers)), threads
 
-    def _client(self):
+    @contextlib.contextmanager
+    def session(self):
+        """Yield (client, cluster or None), closed on leaving. For ``"local"``: the fork server
+        started first (:func:`start_forkserver`) and :func:`local_cluster_config` in force for
+        the cluster's whole life, so that a worker its nanny starts again is made alike."""
         import importlib.util
 
         if importlib.util.find_spec("distributed") is None:
             raise MocapskinError("--scheduler needs Dask distributed: pip install 'dask[distributed]'")
-        forked = self.address == "local" and start_forkserver()   # (before this process imports distributed)
-        import logging
+        import dask
 
-        from distributed import Client, LocalCluster
-
+        settings = {}
         if self.address == "local":
-            import dask
+            register_distributed_defaults()
+            settings = local_cluster_config()
+            if start_forkserver(settings["distributed.nanny.pre-spawn-environ"]):
+                settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        with dask.config.set(settings):
+            import logging
 
-            env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
-            settings = {**local_cluster_config(), **({"distributed.worker.multiprocessing-method": "forkserver"}
-                                                      if forked else {})}
-            with dask.config.set(settings):
+            from distributed import Client, LocalCluster
+
+            if self.address == "local":
+                env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=logging.ERROR, env=env,
                                        preload=[__name__])             # dask_setup: Ctrl-C is the batch's
-            return Client(cluster), cluster
-        try:
-            return Client(self.address, timeout="15s"), None
-        except (OSError, TimeoutError) as error:
-            raise MocapskinError(f"cannot reach the Dask scheduler at {self.address}: {error}") from None
+                client = Client(cluster)
+            else:
+                cluster = None
+                try:
+                    client = Client(self.address, timeout="15s")
+                except (OSError, TimeoutError) as error:
+                    raise MocapskinError(f"cannot reach the Dask scheduler at {self.address}: {error}") from None
+            try:
+                yield client, cluster
+            finally:
+                client.close()
+                if cluster is not None:
+                    cluster.close()
 
     def run(self, tasks, on_result, cancelled) -> bool:
+        token = f"{os.getpid()}-{time.time_ns()}"
+        flag = os.path.join(tasks[0].cache or os.getcwd(), "stop", token) if tasks else None
+        if flag is not None:
+            _sweep_flags(os.path.dirname(flag))
+        with self.session() as (client, cluster):
+            return self._run(client, tasks, flag, token, on_result, cancelled)
+
+    def _run(self, client, tasks, flag, token, on_result, cancelled) -> bool:
         from dataclasses import replace
 
         from distributed import wait
         from distributed.scheduler import KilledWorker
 
-        token = f"{os.getpid()}-{time.time_ns()}"
-        flag = os.path.join(tasks[0].cache or os.getcwd(), "stop", token) if tasks else None
-        if flag is not None:
-            _sweep_flags(os.path.dirname(flag))
-        client, cluster = self._client()
         interrupted, drained, gave_up = False, False, False
         try:
             # Dask runs higher priorities first: the tasks' order (longest first).
@@ -214,9 +233,6 @@ class DaskPool:
         finally:
             if drained and flag is not None:          # (a second Ctrl-C, a timeout: it stays, for the workers)
                 _lower_flag(flag)
-            client.close()
-            if cluster is not None:
-                cluster.close()
         return not interrupted
 
 
@@ -235,8 +251,8 @@ LOCAL_CLUSTER_SETTINGS = {
 
 
 def local_cluster_config() -> dict:
-    """The Dask configuration a batch's LocalCluster is built under: :data:`LOCAL_CLUSTER_SETTINGS`
-    and :func:`local_worker_environ`."""
+    """The Dask configuration a batch's LocalCluster runs under: :data:`LOCAL_CLUSTER_SETTINGS`
+    and :func:`local_worker_environ` (distributed's defaults registered first)."""
     return {**LOCAL_CLUSTER_SETTINGS, "distributed.nanny.pre-spawn-environ": local_worker_environ()}
 
 
@@ -244,32 +260,58 @@ def local_cluster_config() -> dict:
 FORKSERVER_PRELOAD = ("distributed", "skinning.batch.job", "skinning.batch.executors")
 
 
-def start_forkserver() -> bool:
+def start_forkserver(environ: dict) -> bool:
     """Start multiprocessing's fork server for the LocalCluster's workers, with
-    :data:`FORKSERVER_PRELOAD` imported, under :func:`local_worker_environ`'s variables; False
-    where this platform has none (the workers are then spawned).
+    :data:`FORKSERVER_PRELOAD` imported, under ``environ`` (the nannies' pre-spawn variables:
+    those this process does not set itself, as Dask gives the environment precedence; None
+    values unset nothing); False where this platform has none (the workers are then spawned).
 
     Spawned, each worker imported distributed itself after this process had (0.6 s each, on
     the same two cores): the cluster took 0.83-0.86 s to start and 0.16 s to close. The fork
-    server is a fresh interpreter started now, which imports distributed while this process
-    does; its workers are forked from it ready. Measured: start 0.17-0.20 s, close 0.03 s, the
-    whole of import, start and close 0.95 s against 1.56-1.62 s. Unlike forking this process (an
-    event loop, threads), forking the server is safe: it runs one thread (numpy's BLAS held to
-    one thread by those variables) and nothing else. A server already running is used as it is."""
+    server is a fresh interpreter started before this process imports distributed, which it
+    imports meanwhile; its workers are forked from it ready. Measured: start 0.17-0.20 s, close
+    0.03 s, the whole of import, start and close 0.95 s against 1.56-1.62 s. Unlike forking this
+    process (an event loop, threads), forking the server is safe: it runs one thread (numpy's
+    BLAS held to one thread by those variables) and nothing else. It is started with SIGINT
+    ignored (inherited through exec, and by the workers it forks): Ctrl-C is the batch's. A
+    server already running is used as it is. (With this method distributed's first worker
+    start imports numpy, pandas and lz4 in this process where they are installed.)"""
     import multiprocessing
+    import signal
+    import threading
     from multiprocessing import forkserver
 
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
-    saved = dict(os.environ)
-    os.environ.update({k: str(v) for k, v in local_worker_environ().items()})   # the server's: its workers'
+    added = {k: str(v) for k, v in environ.items() if v is not None and k not in os.environ}
+    main = threading.current_thread() is threading.main_thread()
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    os.environ.update(added)                          # the server's environment is its workers'
     try:
         forkserver.set_forkserver_preload(list(FORKSERVER_PRELOAD))
         forkserver.ensure_running()
     finally:
-        os.environ.clear()
-        os.environ.update(saved)
+        for name in added:
+            os.environ.pop(name, None)
+        if main:
+            signal.signal(signal.SIGINT, handler)
     return True
+
+
+def register_distributed_defaults() -> None:
+    """Add distributed's default configuration to Dask's, as ``import distributed`` does, without
+    importing it (0.6 s, which the fork server's own import is to overlap): the settings set
+    around the cluster then replace defaults instead of inserting keys that leaving the setting
+    would delete again."""
+    import importlib.util
+
+    import dask
+    import yaml
+
+    spec = importlib.util.find_spec("distributed")
+    path = os.path.join(os.path.dirname(spec.origin), "distributed.yaml")
+    with open(path) as handle:
+        dask.config.update_defaults(yaml.safe_load(handle))
 
 
 def local_worker_environ() -> dict:
