@@ -128,19 +128,32 @@ static inline __attribute__((always_inline)) int run_blocks(const Job *job, Fram
     return code;
 }
 
+/* The weighted sum of the C table rows of vertex v's influences, frames [f0, f0 + VW),
+ * into a: the first influence's rows times its weight, then each further one's, its weight
+ * signed by the running sum when running_sum (rows 0..3: the quaternion whose hemisphere is
+ * chosen). */
+static inline __attribute__((always_inline)) void blend_rows(const Job *job, i64 v, i64 f0, int C, int running_sum,
+                                                             vf *R a) {
+    float w;
+    const float *R t = influence(job, v, 0, C, f0, &w);
+    for (int r = 0; r < C; r++) a[r] = vsplat(w) * vload(t + r * job->S);
+    for (i64 k = 1; k < job->K; k++) {
+        if (!(t = influence(job, v, k, C, f0, &w))) continue;
+        const i64 S = job->S;
+        vf s = vsplat(w);
+        if (running_sum) s = hemisphere_sign(s, a[0], a[1], a[2], a[3], vload(t), vload(t + S), vload(t + 2 * S),
+                                             vload(t + 3 * S));
+        for (int r = 0; r < C; r++) a[r] += s * vload(t + r * S);
+    }
+}
+
 /* LBS: the blended row-major 3x4 applied to [rest_v, 1]; normals by the cofactor of the blended
  * 3x3, normalised. */
-static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
-                              float *R nb) {
+static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
+                                                             float *R o, float *R nb) {
     (void)running_sum;
     vf m[12];
-    float w;
-    const float *R t = influence(job, v, 0, 12, f0, &w);
-    for (int r = 0; r < 12; r++) m[r] = vsplat(w) * vload(t + r * job->S);
-    for (i64 k = 1; k < job->K; k++) {
-        if (!(t = influence(job, v, k, 12, f0, &w))) continue;
-        for (int r = 0; r < 12; r++) m[r] += vsplat(w) * vload(t + r * job->S);
-    }
+    blend_rows(job, v, f0, 12, 0, m);
     const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
     store3(o, f0, n, m[0] * x + m[1] * y + m[2] * z + m[3], m[4] * x + m[5] * y + m[6] * z + m[7],
            m[8] * x + m[9] * y + m[10] * z + m[11]);
@@ -157,19 +170,10 @@ static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64
 
 /* DQBS: the blend divided by its real part's norm; the point by
  * p' = p + 2 u x (u x p + w p) + 2 (w_r v_d - w_d v_r + v_r x v_d), the normal by the rotation. */
-static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
-                               float *R nb) {
+static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
+                                                              float *R o, float *R nb) {
     vf a[8];
-    float w;
-    const float *R t = influence(job, v, 0, 8, f0, &w);
-    for (int r = 0; r < 8; r++) a[r] = vsplat(w) * vload(t + r * job->S);
-    for (i64 k = 1; k < job->K; k++) {
-        if (!(t = influence(job, v, k, 8, f0, &w))) continue;
-        vf b[8];
-        for (int r = 0; r < 8; r++) b[r] = vload(t + r * job->S);
-        vf s = running_sum ? hemisphere_sign(vsplat(w), a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3]) : vsplat(w);
-        for (int r = 0; r < 8; r++) a[r] += s * b[r];
-    }
+    blend_rows(job, v, f0, 8, running_sum, a);
     const vf inv = 1.0f / vsqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]);
     const vf rw = a[0] * inv, rx = a[1] * inv, ry = a[2] * inv, rz = a[3] * inv;
     const vf dw = a[4] * inv, dx = a[5] * inv, dy = a[6] * inv, dz = a[7] * inv;
@@ -189,8 +193,8 @@ static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i6
  * twelve) and the quaternion (signed by the running sum when running_sum); the sums start at 0
  * (0 + x is x; the first influence's sign is then +w). R turns (x, y, z) without normalising q:
  * v + 2 / |q|^2 (w t + u x t), t = u x v. */
-static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o,
-                              float *R nb) {
+static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
+                                                             float *R o, float *R nb) {
     const float *c = job->centres + 3 * v, *p = job->rest + 3 * v;
     const float cx = c[0], cy = c[1], cz = c[2];
     vf u0 = {0}, u1 = {0}, u2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};
