@@ -42,7 +42,8 @@ BLOCK = 128
 
 
 def lbs_points(rest, joints, weights, table, out):
-    """out[f, v] = (sum_k w_vk M_f[j_vk]) @ [rest_v, 1]; table (J, 12, F): row-major 3x4."""
+    """out[f, v] = (sum_k w_vk M_f[j_vk]) @ [rest_v, 1]; table (J, 12, S): row-major 3x4 (S: the frames
+    padded, deform._frames_last)."""
     lbs_points_normals(rest, None, joints, weights, table, out, None)
 
 
@@ -54,7 +55,7 @@ def lbs_points_normals(rest, rest_normals, joints, weights, table, out, out_norm
 
 
 def dqbs_points(rest, joints, weights, table, out, running_sum):
-    """Dual quaternion blend skinning of points; table (J, 8, F) = (real wxyz, dual wxyz);
+    """Dual quaternion blend skinning of points; table (J, 8, S) = (real wxyz, dual wxyz);
     ``running_sum``: Blender's per-vertex sign rule (else the table's signs are used as they are)."""
     dqbs_points_normals(rest, None, joints, weights, table, out, None, running_sum)
 
@@ -69,7 +70,7 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
 
 def cor_points(rest, centres, joints, weights, table, out, running_sum):
     """Centre-of-rotation skinning of points: v' = R (v - p*) + M~ [p*, 1], R from the blended
-    quaternion, M~ the LBS blend; table (J, 16, F) = (row-major 3x4, quaternion wxyz)."""
+    quaternion, M~ the LBS blend; table (J, 16, S) = (row-major 3x4, quaternion wxyz)."""
     cor_points_normals(rest, centres, None, joints, weights, table, out, None, running_sum)
 
 

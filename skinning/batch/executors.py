@@ -338,8 +338,6 @@ def _raise_flag(path: str) -> None:
 
 
 def _lower_flag(path: str) -> None:
-    import contextlib
-
     with contextlib.suppress(OSError):
         os.remove(path)
     with contextlib.suppress(OSError):
@@ -352,8 +350,6 @@ FLAG_AGE = 24 * 3600.0
 
 def _sweep_flags(folder: str) -> None:
     """Remove stop flags older than :data:`FLAG_AGE` (their batch and its clips are long gone)."""
-    import contextlib
-
     try:
         names = os.listdir(folder)
     except OSError:
