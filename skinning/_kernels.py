@@ -1,18 +1,20 @@
 """Compiled skinning kernels (C, :mod:`skinning._native`), the fast path of :mod:`skinning.deform`.
 
-Layout, chosen by measurement on the 2-core AVX-512 development machine (50k vertices, K = 4,
-200 frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the
-work is vectorised **over frames**. The per-frame joint tables are passed frames-last, (J, C, S)
-(C = 12 for 3x4 matrices, 8 for dual quaternions, 16 for CoR's matrix and quaternion; S = the
-frames rounded up to 16, each row 64-byte aligned), so for a vertex's k-th joint the values of
-each component are contiguous. A method holds the blend of one vector of frames (8 with AVX2, 16
-with AVX-512) in registers over all the vertex's influences and finishes those frames there.
-Results go to a block buffer (F, BLOCK, 3) copied out frame by frame as contiguous runs. Earlier
-layouts measured: vertex-outer with frames inside and strided writes 47 M vertex-frames/s (LBS);
-frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar code, since LLVM does not
-vectorise the per-vertex gathers; frames-last with the blend of a whole chunk accumulated in
-memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102 M (CoR, per-bone signs) on the
-2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M.
+Layout, chosen by measurement on the 2-core AVX-512 development machine (50k vertices, K = 4, 200
+frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the work is
+vectorised **over frames**. The per-frame joint tables are passed in groups of 16 frames, (J, G, C,
+16) (C = 12 for 3x4 matrices, 8 for dual quaternions, 16 for CoR's matrix and quaternion; G = the
+frames / 16 rounded up; 64-byte aligned), so for a vertex's k-th joint a group's C rows are one
+contiguous run (rows a whole chunk apart, as before, made C separate streams per influence; see
+deform._frames_last for what grouping gained). A method holds the blend of one vector of
+frames (8 with AVX2, 16 with AVX-512) in registers over all the vertex's influences and finishes
+those frames there. Results go to a block buffer (F, BLOCK, 3) copied out frame by frame as
+contiguous runs. Earlier layouts measured: vertex-outer with frames inside and strided writes 47 M
+vertex-frames/s (LBS); frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar code, since
+LLVM does not vectorise the per-vertex gathers; frames-last with the blend of a whole chunk
+accumulated in memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102 M (CoR, per-bone
+signs) on the 2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M; grouped (and DQBS's
+normalisation saved) +0-4 % (LBS), +14-16 % (DQBS), +6-11 % (CoR) in bench_skin.py.
 
 All arrays are float32 / int32 and C-contiguous; :mod:`skinning.deform` prepares them. Its numpy
 functions are the reference these must agree with (tests compare them to 1e-5).
@@ -42,8 +44,8 @@ BLOCK = 128
 
 
 def lbs_points(rest, joints, weights, table, out):
-    """out[f, v] = (sum_k w_vk M_f[j_vk]) @ [rest_v, 1]; table (J, 12, S): row-major 3x4 (S: the frames
-    padded, deform._frames_last)."""
+    """out[f, v] = (sum_k w_vk M_f[j_vk]) @ [rest_v, 1]; table (J, G, 12, 16): row-major 3x4 (frames
+    in groups of 16, deform._frames_last)."""
     lbs_points_normals(rest, None, joints, weights, table, out, None)
 
 
@@ -51,11 +53,11 @@ def lbs_points_normals(rest, rest_normals, joints, weights, table, out, out_norm
     """LBS of points, and of normals (if given) by the cofactor (det x inverse transpose) of the blend."""
     V, K = joints.shape
     parallel(library().lbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), out.shape[0], table.shape[2], address(out), address(out_normals), align=BLOCK)
+             address(table), out.shape[0], 16 * table.shape[1], address(out), address(out_normals), align=BLOCK)
 
 
 def dqbs_points(rest, joints, weights, table, out, running_sum):
-    """Dual quaternion blend skinning of points; table (J, 8, S) = (real wxyz, dual wxyz);
+    """Dual quaternion blend skinning of points; table (J, G, 8, 16) = (real wxyz, dual wxyz);
     ``running_sum``: Blender's per-vertex sign rule (else the table's signs are used as they are)."""
     dqbs_points_normals(rest, None, joints, weights, table, out, None, running_sum)
 
@@ -64,13 +66,13 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
     """DQBS of points, and of normals (if given) by the blended rotation only."""
     V, K = joints.shape
     parallel(library().dqbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), out.shape[0], table.shape[2], address(out), address(out_normals), int(bool(running_sum)),
-             align=BLOCK)
+             address(table), out.shape[0], 16 * table.shape[1], address(out), address(out_normals),
+             int(bool(running_sum)), align=BLOCK)
 
 
 def cor_points(rest, centres, joints, weights, table, out, running_sum):
     """Centre-of-rotation skinning of points: v' = R (v - p*) + M~ [p*, 1], R from the blended
-    quaternion, M~ the LBS blend; table (J, 16, S) = (row-major 3x4, quaternion wxyz)."""
+    quaternion, M~ the LBS blend; table (J, G, 16, 16) = (row-major 3x4, quaternion wxyz)."""
     cor_points_normals(rest, centres, None, joints, weights, table, out, None, running_sum)
 
 
@@ -78,8 +80,8 @@ def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out,
     """CoR skinning of points, and of normals (if given) by the blended rotation R."""
     V, K = joints.shape
     parallel(library().cor, V, address(rest), address(centres), address(rest_normals), address(joints),
-             address(weights), V, K, address(table), out.shape[0], table.shape[2], address(out), address(out_normals),
-             int(bool(running_sum)), align=BLOCK)
+             address(weights), V, K, address(table), out.shape[0], 16 * table.shape[1], address(out),
+             address(out_normals), int(bool(running_sum)), align=BLOCK)
 
 
 def frame_bounds(points, out):

@@ -283,15 +283,21 @@ def _buffer(out, F, V):
 
 
 def _frames_last(table):
-    """(F, J, C) per-frame joint table -> (J, C, S) float32, the kernels' layout: frames last,
-    each row padded to S = F rounded up to 16 frames and starting on a 64-byte boundary, so the
-    kernels' vector loads are aligned (+8 % at 111-frame chunks, measured); padding is 0."""
+    """(F, J, C) per-frame joint table -> (J, G, C, 16) float32, the kernels' layout: frames in
+    groups of 16 (G = F / 16 rounded up, the last group padded with 0), each group's C rows of 16
+    frames contiguous and 64-byte aligned. A vertex's influence then reads one contiguous run per
+    group of frames, where rows a chunk apart made C streams per influence: the kernels alone,
+    with DQBS's normalisation saved as well, +6 % LBS, +4 % CoR, +30 % DQBS on one thread and
+    +10 %, +15 %, +38 % on two (measured on the 2-core AVX2 machine); the 64-byte alignment
+    alone gave +8 % at 111-frame chunks."""
     F, J, C = table.shape
-    S = -(-F // 16) * 16                        # (the kernels load whole vectors of up to 16)
-    flat = np.zeros(J * C * S + 16, dtype=np.float32)
+    G = -(-F // 16)
+    flat = np.zeros(J * G * C * 16 + 16, dtype=np.float32)
     start = (-flat.ctypes.data % 64) // 4
-    out = flat[start:start + J * C * S].reshape(J, C, S)
-    out[..., :F] = np.transpose(table, (1, 2, 0))
+    out = flat[start:start + J * G * C * 16].reshape(J, G, C, 16)
+    padded = np.zeros((G * 16, J, C), dtype=np.float32)
+    padded[:F] = table
+    out[...] = padded.reshape(G, 16, J, C).transpose(2, 0, 3, 1)
     return out
 
 

@@ -173,6 +173,34 @@ def test_compiled_kernels_agree_with_numpy_reference(method):
     np.testing.assert_allclose(an, bn, atol=1e-5)
 
 
+@pytest.mark.parametrize("method", ["dqbs", "cor"])
+@pytest.mark.parametrize("dq_signs", ["blender", "hierarchy"])
+def test_kernels_agree_with_numpy_whatever_the_order_of_the_weights(method, dq_signs):
+    """DQBS and CoR's rotation blend with the weights divided by the first where it is the
+    heaviest (skipping its multiply); rows sorted, unsorted, one-hot, with a first weight of 0 or
+    one tied with another all give the reference's result."""
+    rng = np.random.default_rng(14)
+    V, J = 1200, 8
+    q = np.concatenate([np.ones((5, J, 1)), 0.5 * rng.normal(size=(5, J, 3))], axis=-1)
+    T = np.zeros((5, J, 4, 4))
+    T[..., :3, :3] = matrices_from_quats(q)
+    T[..., :3, 3] = rng.normal(size=(5, J, 3))
+    T[..., 3, 3] = 1.0
+    rest, normals = rng.normal(size=(V, 3)), rng.normal(size=(V, 3))
+    joints, weights = random_weights(rng, V, J, 4)
+    kinds = np.arange(V) % 5
+    weights[kinds == 1] = weights[kinds == 1][:, ::-1]                 # first the lightest
+    weights[kinds == 2] = [1.0, 0.0, 0.0, 0.0]                          # one-hot
+    weights[kinds == 3] = [0.0, 0.5, 0.3, 0.2]                          # first 0
+    weights[kinds == 4] = [0.4, 0.4, 0.2, 0.0]                          # tied
+    options = {"dq_signs": dq_signs, "parents": np.r_[-1, np.arange(J - 1) // 2],
+               "centres": rest + 0.1 * rng.normal(size=rest.shape)}
+    a, an = skin(method, rest, joints, weights, T, normals=normals, backend="numpy", **options)
+    b, bn = skin(method, rest, joints, weights, T, normals=normals, backend="compiled", **options)
+    np.testing.assert_allclose(b, a, atol=1e-5)
+    np.testing.assert_allclose(bn, an, atol=1e-5)
+
+
 # ------------------------------------------------------------- independent per-vertex loops
 
 

@@ -11,7 +11,8 @@
  *
  * Layout of the skinning kernels (measured earlier, see skinning/_kernels.py): per vertex, the
  * work is vectorised over frames, one vector of frames held in registers over all influences;
- * joint tables are frames-last, (J, C, S), rows padded to whole vectors; results go to a block
+ * joint tables are (J, S / 16, C, 16): frames in groups of 16, a group's C rows contiguous, so a
+ * vertex's influence is one contiguous run per group of frames; results go to a block
  * buffer (F, BLOCK, 3) copied out frame by frame as contiguous runs.
  */
 #include <math.h>
@@ -20,6 +21,7 @@
 #include <string.h>
 
 #define BLOCK 128
+#define GROUP 16   /* frames per group of the joint tables, (J, S / GROUP, C, GROUP) */
 #define R restrict
 
 typedef int64_t i64;
@@ -41,7 +43,7 @@ typedef int64_t i64;
 typedef float vf __attribute__((vector_size(VBYTES)));
 typedef int32_t vi __attribute__((vector_size(VBYTES)));
 
-/* The VW floats at p (a table row's, which is padded to whole vectors of up to 16). */
+/* The VW floats at p (a table row's group, which is padded to whole vectors of up to 16). */
 static inline vf vload(const float *R p) {
     vf x;
     memcpy(&x, p, sizeof x);
@@ -79,36 +81,51 @@ typedef struct {
     const float *rest, *rnorm, *centres;
     const int32_t *joints;
     const float *weights, *table;
-    i64 V, K, F, S;     /* S: the table's row stride, F rounded up to whole vectors */
+    i64 V, K, F, S;     /* S: the table's frames, F rounded up to whole groups of GROUP */
     int running_sum;
 } Job;
 
-/* Vertex v's k-th influence: its weight in *w and its C table rows from frame f0 (stride S);
- * NULL for a weight-0 slot after the first, which adds nothing. */
-static inline const float *influence(const Job *job, i64 v, i64 k, i64 C, i64 f0, float *w) {
-    *w = job->weights[v * job->K + k];
-    if (k > 0 && *w == 0.0f) return NULL;
-    return job->table + (i64)job->joints[v * job->K + k] * C * job->S + f0;
+/* Vertex v's k-th influence: its C table rows from frame f0 (row r at + r * GROUP). */
+static inline const float *influence(const Job *job, i64 v, i64 k, i64 C, i64 f0) {
+    const i64 j = job->joints[v * job->K + k];
+    return job->table + ((j * (job->S / GROUP) + f0 / GROUP) * C) * GROUP + f0 % GROUP;
+}
+
+/* Vertex v's weights divided by its first where that is the heaviest and > 0 (the first is then
+ * exactly 1), else as they are, into rel (K floats). DQBS's result and CoR's rotation do not
+ * change under a positive factor of a vertex's weights (the blend is normalised; the hemisphere
+ * rule compares signs), so they blend with these and skip the first influence's multiply. */
+static inline const float *relative_weights(const Job *job, i64 v, float *R rel) {
+    const float *R w = job->weights + v * job->K;
+    int scaled = w[0] > 0.0f;
+    for (i64 k = 1; k < job->K; k++) scaled &= w[k] <= w[0];
+    for (i64 k = 0; k < job->K; k++) rel[k] = scaled ? w[k] / w[0] : w[k];
+    return rel;
 }
 
 /* A method's frames [f0, f0 + VW) of vertex v: points into the block buffer o and, when normals
- * are skinned, normals into nb, of the first n <= VW (the others are the table's padding). */
-typedef void (*FramesFn)(const Job *job, i64 v, i64 f0, i64 n, int running_sum, float *R o, float *R nb);
+ * are skinned, normals into nb, of the first n <= VW (the others are the table's padding); wv:
+ * the vertex's weights, relative (relative_weights) for the methods that take them. */
+typedef void (*FramesFn)(const Job *job, i64 v, const float *R wv, i64 f0, i64 n, int running_sum, float *R o,
+                         float *R nb);
 
-/* All F frames of vertex v, VW at a time. */
-static inline __attribute__((always_inline)) void vertex_frames(const Job *job, i64 v, FramesFn frames,
+/* All F frames of vertex v, VW at a time; the weights relative when relative. */
+static inline __attribute__((always_inline)) void vertex_frames(const Job *job, i64 v, FramesFn frames, int relative,
                                                                 int running_sum, float *R o, float *R nb) {
+    float rel[job->K];
+    const float *R wv = relative ? relative_weights(job, v, rel) : job->weights + v * job->K;
     for (i64 f0 = 0; f0 < job->F; f0 += VW)
-        frames(job, v, f0, job->F - f0 < VW ? job->F - f0 : VW, running_sum, o, nb);
+        frames(job, v, wv, f0, job->F - f0 < VW ? job->F - f0 : VW, running_sum, o, nb);
 }
 
 /* The loop every method shares: per thread the block buffers of points and (when normals are
  * skinned) normals, (F, BLOCK, 3) each; vertices [v0, v1) in blocks of BLOCK, each block copied
  * out frame by frame as contiguous runs. Inlined with the method's function (and the sign rule
  * fixed per branch), so each method is one straight loop. */
-static inline __attribute__((always_inline)) int run_blocks(const Job *job, FramesFn frames, float *R out,
-                                                            float *R out_n, i64 v0, i64 v1) {
+static inline __attribute__((always_inline)) int run_blocks(const Job *job, FramesFn frames, int relative,
+                                                            float *R out, float *R out_n, i64 v0, i64 v1) {
     const i64 F = job->F, V = job->V;
+    if (job->K < 1) return -1;
     float *buf = malloc(sizeof(float) * F * BLOCK * 3);
     float *nbuf = job->rnorm ? malloc(sizeof(float) * F * BLOCK * 3) : NULL;
     int code = buf && (!job->rnorm || nbuf) ? 0 : -1;
@@ -116,8 +133,8 @@ static inline __attribute__((always_inline)) int run_blocks(const Job *job, Fram
         i64 b1 = b0 + BLOCK < v1 ? b0 + BLOCK : v1;
         for (i64 v = b0; v < b1; v++) {
             float *o = buf + (v - b0) * 3, *nb = nbuf ? nbuf + (v - b0) * 3 : NULL;
-            if (job->running_sum) vertex_frames(job, v, frames, 1, o, nb);
-            else vertex_frames(job, v, frames, 0, o, nb);
+            if (job->running_sum) vertex_frames(job, v, frames, relative, 1, o, nb);
+            else vertex_frames(job, v, frames, relative, 0, o, nb);
         }
         for (i64 f = 0; f < F; f++) {
             memcpy(out + (f * V + b0) * 3, buf + f * BLOCK * 3, (size_t)(b1 - b0) * 3 * sizeof(float));
@@ -128,19 +145,24 @@ static inline __attribute__((always_inline)) int run_blocks(const Job *job, Fram
     return code;
 }
 
-/* The weighted sum of the C table rows of vertex v's influences, frames [f0, f0 + VW),
- * into a: the first influence's rows times its weight, then each further one's, its weight
- * signed by the running sum when running_sum (rows 0..3: the quaternion whose hemisphere is
- * chosen). */
-static inline __attribute__((always_inline)) void blend_rows(const Job *job, i64 v, i64 f0, int C, int running_sum,
-                                                             vf *R a) {
-    float w;
-    const float *R t = influence(job, v, 0, C, f0, &w);
-    for (int r = 0; r < C; r++) a[r] = vsplat(w) * vload(t + r * job->S);
+/* The weighted sum (weights wv) of the C table rows of vertex v's influences, frames
+ * [f0, f0 + VW), into a: the first influence's rows times its weight (when unit_first, no
+ * multiply where that is 1, which is exact: the relative weights), then each further one's
+ * unless its weight is 0, signed by the running sum when running_sum (rows 0..3: the quaternion
+ * whose hemisphere is chosen). LBS leaves unit_first off: on the bench's weights, none 1, the
+ * test alone cost it 6-12 % (measured). */
+static inline __attribute__((always_inline)) void blend_rows(const Job *job, i64 v, const float *R wv, i64 f0, int C,
+                                                             int running_sum, int unit_first, vf *R a) {
+    const i64 S = GROUP;       /* row stride within a group */
+    const float *R t = influence(job, v, 0, C, f0);
+    if (unit_first && wv[0] == 1.0f)
+        for (int r = 0; r < C; r++) a[r] = vload(t + r * S);
+    else
+        for (int r = 0; r < C; r++) a[r] = vsplat(wv[0]) * vload(t + r * S);
     for (i64 k = 1; k < job->K; k++) {
-        if (!(t = influence(job, v, k, C, f0, &w))) continue;
-        const i64 S = job->S;
-        vf s = vsplat(w);
+        if (wv[k] == 0.0f) continue;
+        t = influence(job, v, k, C, f0);
+        vf s = vsplat(wv[k]);
         if (running_sum) s = hemisphere_sign(s, a[0], a[1], a[2], a[3], vload(t), vload(t + S), vload(t + 2 * S),
                                              vload(t + 3 * S));
         for (int r = 0; r < C; r++) a[r] += s * vload(t + r * S);
@@ -149,11 +171,11 @@ static inline __attribute__((always_inline)) void blend_rows(const Job *job, i64
 
 /* LBS: the blended row-major 3x4 applied to [rest_v, 1]; normals by the cofactor of the blended
  * 3x3, normalised. */
-static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
-                                                             float *R o, float *R nb) {
+static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64 v, const float *R wv, i64 f0, i64 n,
+                                                             int running_sum, float *R o, float *R nb) {
     (void)running_sum;
     vf m[12];
-    blend_rows(job, v, f0, 12, 0, m);
+    blend_rows(job, v, wv, f0, 12, 0, 0, m);
     const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
     store3(o, f0, n, m[0] * x + m[1] * y + m[2] * z + m[3], m[4] * x + m[5] * y + m[6] * z + m[7],
            m[8] * x + m[9] * y + m[10] * z + m[11]);
@@ -168,51 +190,59 @@ static inline __attribute__((always_inline)) void lbs_frames(const Job *job, i64
     store3(nb, f0, n, ox * inv, oy * inv, oz * inv);
 }
 
-/* DQBS: the blend divided by its real part's norm; the point by
- * p' = p + 2 u x (u x p + w p) + 2 (w_r v_d - w_d v_r + v_r x v_d), the normal by the rotation. */
-static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
-                                                              float *R o, float *R nb) {
+/* DQBS: with the blend (r, d) = ((w_r, v_r), (w_d, v_d)) unnormalised, as the result is
+ * invariant under a positive factor of the weights (it blends with the relative ones): the point by
+ * p' = p + 2 / |r|^2 (v_r x (v_r x p + w_r p) + w_r v_d - w_d v_r + v_r x v_d), the normal by the
+ * rotation alike (both terms are quadratic in the blend, so one division normalises them). */
+static inline __attribute__((always_inline)) void dqbs_frames(const Job *job, i64 v, const float *R wv, i64 f0, i64 n,
+                                                              int running_sum, float *R o, float *R nb) {
     vf a[8];
-    blend_rows(job, v, f0, 8, running_sum, a);
-    const vf inv = 1.0f / vsqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]);
-    const vf rw = a[0] * inv, rx = a[1] * inv, ry = a[2] * inv, rz = a[3] * inv;
-    const vf dw = a[4] * inv, dx = a[5] * inv, dy = a[6] * inv, dz = a[7] * inv;
+    blend_rows(job, v, wv, f0, 8, running_sum, 1, a);
+    const vf rw = a[0], rx = a[1], ry = a[2], rz = a[3], dw = a[4], dx = a[5], dy = a[6], dz = a[7];
+    const vf s2 = 2.0f / (rw * rw + rx * rx + ry * ry + rz * rz);
     const float x = job->rest[3 * v], y = job->rest[3 * v + 1], z = job->rest[3 * v + 2];
     const vf cx = ry * z - rz * y + rw * x, cy = rz * x - rx * z + rw * y, cz = rx * y - ry * x + rw * z;
-    store3(o, f0, n, x + 2.0f * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy),
-           y + 2.0f * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz),
-           z + 2.0f * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx));
+    store3(o, f0, n, x + s2 * (ry * cz - rz * cy + rw * dx - dw * rx + ry * dz - rz * dy),
+           y + s2 * (rz * cx - rx * cz + rw * dy - dw * ry + rz * dx - rx * dz),
+           z + s2 * (rx * cy - ry * cx + rw * dz - dw * rz + rx * dy - ry * dx));
     if (!nb) return;
     const float nx = job->rnorm[3 * v], ny = job->rnorm[3 * v + 1], nz = job->rnorm[3 * v + 2];
     const vf ex = ry * nz - rz * ny + rw * nx, ey = rz * nx - rx * nz + rw * ny, ez = rx * ny - ry * nx + rw * nz;
-    store3(nb, f0, n, nx + 2.0f * (ry * ez - rz * ey), ny + 2.0f * (rz * ex - rx * ez), nz + 2.0f * (rx * ey - ry * ex));
+    store3(nb, f0, n, nx + s2 * (ry * ez - rz * ey), ny + s2 * (rz * ex - rx * ez), nz + s2 * (rx * ey - ry * ex));
 }
 
 /* CoR: v' = R (v - p*) + sum_k w_k T_k [p*, 1], R from the blended quaternion; normals by R. Per
  * influence the centre's transform T_k [p*, 1] (three accumulators where the 3x4 blend needs
- * twelve) and the quaternion (signed by the running sum when running_sum); the sums start at 0
- * (0 + x is x; the first influence's sign is then +w). R turns (x, y, z) without normalising q:
- * v + 2 / |q|^2 (w t + u x t), t = u x v. */
-static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64 v, i64 f0, i64 n, int running_sum,
-                                                             float *R o, float *R nb) {
-    const float *c = job->centres + 3 * v, *p = job->rest + 3 * v;
+ * twelve), and the quaternion, blended with the relative weights qw (R does not depend on q's
+ * scale; the first's multiply is saved where it is 1) and signed by the running sum when
+ * running_sum. R turns (x, y, z) without normalising q: v + 2 / |q|^2 (w t + u x t), t = u x v. */
+static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64 v, const float *R qw, i64 f0, i64 n,
+                                                             int running_sum, float *R o, float *R nb) {
+    const float *R c = job->centres + 3 * v, *R p = job->rest + 3 * v, *R w = job->weights + v * job->K;
     const float cx = c[0], cy = c[1], cz = c[2];
-    vf u0 = {0}, u1 = {0}, u2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};
-    float w;
-    const float *R t;
-    for (i64 k = 0; k < job->K; k++) {
-        if (!(t = influence(job, v, k, 16, f0, &w))) continue;
-        const i64 S = job->S;
-        const vf vw = vsplat(w);
+    const i64 S = GROUP;       /* row stride within a group */
+    const float *R t = influence(job, v, 0, 16, f0);
 #define L(r) vload(t + (r) * S)
+    vf vw = vsplat(w[0]);
+    vf u0 = vw * (L(0) * cx + L(1) * cy + L(2) * cz + L(3)), u1 = vw * (L(4) * cx + L(5) * cy + L(6) * cz + L(7)),
+       u2 = vw * (L(8) * cx + L(9) * cy + L(10) * cz + L(11));
+    vf q0 = L(12), q1 = L(13), q2 = L(14), q3 = L(15);
+    if (qw[0] != 1.0f) {
+        const vf s = vsplat(qw[0]);
+        q0 *= s; q1 *= s; q2 *= s; q3 *= s;
+    }
+    for (i64 k = 1; k < job->K; k++) {
+        if (w[k] == 0.0f) continue;
+        t = influence(job, v, k, 16, f0);
+        vw = vsplat(w[k]);
         u0 += vw * (L(0) * cx + L(1) * cy + L(2) * cz + L(3));
         u1 += vw * (L(4) * cx + L(5) * cy + L(6) * cz + L(7));
         u2 += vw * (L(8) * cx + L(9) * cy + L(10) * cz + L(11));
         const vf t0 = L(12), t1 = L(13), t2 = L(14), t3 = L(15);
-#undef L
-        const vf s = running_sum ? hemisphere_sign(vw, q0, q1, q2, q3, t0, t1, t2, t3) : vw;
+        const vf s = running_sum ? hemisphere_sign(vsplat(qw[k]), q0, q1, q2, q3, t0, t1, t2, t3) : vsplat(qw[k]);
         q0 += s * t0; q1 += s * t1; q2 += s * t2; q3 += s * t3;
     }
+#undef L
     const vf s2 = 2.0f / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3);
     const float dx = p[0] - cx, dy = p[1] - cy, dz = p[2] - cz;
     const vf tx = q2 * dz - q3 * dy, ty = q3 * dx - q1 * dz, tz = q1 * dy - q2 * dx;
@@ -226,27 +256,27 @@ static inline __attribute__((always_inline)) void cor_frames(const Job *job, i64
 }
 
 /* The exported kernels (vertices [v0, v1); out and out_n (F, V, 3); rnorm and out_n may be NULL).
- * LBS: table (J, 12, S) row-major 3x4. DQBS: table (J, 8, S) = (real wxyz, dual wxyz). CoR: table
- * (J, 16, S) = (row-major 3x4, quaternion wxyz), centres (V, 3). The table's first F of each row
- * of S are used (S >= F: rows padded to whole aligned vectors). running_sum: Blender's
- * per-vertex sign rule, else the table's signs are used as they are. */
+ * Tables (J, S / GROUP, C, GROUP), C rows per frame: LBS 12, a row-major 3x4; DQBS 8, (real wxyz,
+ * dual wxyz); CoR 16, (row-major 3x4, quaternion wxyz), with centres (V, 3). The table's first F
+ * of S frames are used (S >= F: whole groups, 64-byte aligned, padded). running_sum: Blender's
+ * per-vertex sign rule, else the table's signs are used as they are. K >= 1 (else -1). */
 int lbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
         const float *R table, i64 F, i64 S, float *R out, float *R out_n, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, S, 0};
-    return run_blocks(&job, lbs_frames, out, out_n, v0, v1);
+    return run_blocks(&job, lbs_frames, 0, out, out_n, v0, v1);
 }
 
 int dqbs(const float *R rest, const float *R rnorm, const int32_t *R joints, const float *R weights, i64 V, i64 K,
          const float *R table, i64 F, i64 S, float *R out, float *R out_n, int running_sum, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, NULL, joints, weights, table, V, K, F, S, running_sum};
-    return run_blocks(&job, dqbs_frames, out, out_n, v0, v1);
+    return run_blocks(&job, dqbs_frames, 1, out, out_n, v0, v1);
 }
 
 int cor(const float *R rest, const float *R centres, const float *R rnorm, const int32_t *R joints,
         const float *R weights, i64 V, i64 K, const float *R table, i64 F, i64 S, float *R out,
         float *R out_n, int running_sum, i64 v0, i64 v1) {
     const Job job = {rest, rnorm, centres, joints, weights, table, V, K, F, S, running_sum};
-    return run_blocks(&job, cor_frames, out, out_n, v0, v1);
+    return run_blocks(&job, cor_frames, 1, out, out_n, v0, v1);
 }
 
 /* out[f] = (min, max) over the vertices of points[f]; points (F, V, 3), out (F, 2, 3); frames
