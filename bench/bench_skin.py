@@ -7,12 +7,15 @@ and ``-h`` with per-bone signs along a chain, the chain's default) through the c
 kernels, streamed in chunks with reused output buffers (the steady state of a long clip), and
 a cold call that also allocates its output; the plain numpy gather-and-einsum baseline in the
 same run; and the time of CoR's centres of rotation for the sample body subdivided to 50,000 vertices (issue 16).
+The steady rates are a stream's (:func:`skinning.deform.skin_stream`, the chain's path) once its
+buffers and inputs are set up, the methods taking turns for ROUNDS rounds, the best of each.
 Targets: DQBS >= 80 M/s, LBS >= 100 M/s, DQBS cost <= 1.5x LBS; CoR >= 0.7x LBS's rate,
 centres of a 50,000-vertex mesh <= 10 s.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import time
@@ -25,6 +28,8 @@ from skinning.deform import frames_per_chunk, skin, skin_stream  # noqa: E402
 from skinning.rotations import matrices_from_quats  # noqa: E402
 
 V, J, K, F = 50_000, 31, 4, 200
+#: Rounds of the steady rates (each method once per round; the best counts).
+ROUNDS = 20
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: (label, method, options of skin)
 VARIANTS = (("lbs", "lbs", {}), ("dqbs", "dqbs", {}),
@@ -101,28 +106,32 @@ def main(argv=None):
             for _ in skin_stream([method], rest, joints, w, chunks, **options):
                 pass
 
-        # Steady state: one buffer per method, reused chunk after chunk (pages already mapped).
-        held = (np.empty((chunk, V, 3), np.float32), None)
-        held[0].fill(0)
+        # Steady state, as in a long clip: one stream per method kept open, fed the chunks over
+        # and over, so its two buffers (pages mapped) and its prepared inputs are reused; a
+        # round pulls the F frames once more.
+        stream = skin_stream([method], rest, joints, w, itertools.cycle(chunks), **options)
+        for _ in range(2 * len(chunks)):
+            next(stream)
 
-        def steady(method=method, chunks=chunks, held=held, options=options):
-            for c in chunks:
-                skin(method, rest, joints, w, c, out=(held[0][: len(c)], None), **options)
+        def steady(stream=stream, chunks=chunks):
+            for _ in chunks:
+                next(stream)
 
         steadies[label] = steady
         t_stream = best(streamed)
         t_cold = best(lambda method=method, options=options: skin(method, rest, joints, w, T, **options), 2)
         print(f"  {label:6s} stream (allocating per stream) {V * F / t_stream / 1e6:6.1f} M vertex-frames/s   "
               f"one cold call {V * F / t_cold / 1e6:6.1f} M/s")
-    # The steady rates, the methods taking turns (best of 5 rounds): on a shared machine a burst
+    # The steady rates, the methods taking turns (best of 20 rounds): on a shared machine a burst
     # of other work then slows every method alike, so their ratios hold.
     times = {label: np.inf for label in steadies}
-    for _ in range(5):
+    for _ in range(ROUNDS):
         for label, steady in steadies.items():
             times[label] = min(times[label], best(steady, 1))
     for label, t_steady in times.items():
         rates[label] = V * F / t_steady
-        print(f"  {label:6s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s (methods in turn, best of 5)")
+        print(f"  {label:6s} steady {V * F / t_steady / 1e6:7.1f} M vertex-frames/s "
+              f"(methods in turn, best of {ROUNDS})")
     n_base = 10
     t_base = best(lambda: skin("dqbs", rest, joints, w, T[:n_base], backend="numpy"), 1)
     t_base_lbs = best(lambda: skin("lbs", rest, joints, w, T[:n_base], backend="numpy"), 1)

@@ -90,16 +90,26 @@ def skinning_transforms(joint_world: np.ndarray, bind_world: np.ndarray) -> np.n
 
 
 def has_scale(transforms: np.ndarray, tolerance: float = SCALE_TOLERANCE) -> bool:
-    """True when any (..., 4, 4) transform's 3x3 part is not a rotation (scale, shear, mirror)."""
-    A = np.asarray(transforms)[..., :3, :3]
-    gram = np.swapaxes(A, -1, -2) @ A
-    return bool(np.abs(gram - np.eye(3)).max(initial=0.0) > tolerance or (np.linalg.det(A) < 0).any())
+    """True when any (..., 4, 4) transform's 3x3 part A is not a rotation (scale, shear,
+    mirror): ``A A^T`` off the identity by more than ``tolerance``, or ``det A < 0``.
+
+    Written out over the nine entries (each a contiguous row of all the transforms): 1 ms for a
+    111-frame, 31-joint chunk where stacked 3x3 matmuls and ``det`` took 4 ms, paid per chunk."""
+    a = np.asarray(transforms, dtype=np.float64)[..., :3, :3].reshape(-1, 9).T.copy()
+    if a.shape[1] == 0:
+        return False
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    off = max(float(np.abs(x).max()) for x in (
+        a0 * a0 + a1 * a1 + a2 * a2 - 1.0, a3 * a3 + a4 * a4 + a5 * a5 - 1.0, a6 * a6 + a7 * a7 + a8 * a8 - 1.0,
+        a0 * a3 + a1 * a4 + a2 * a5, a0 * a6 + a1 * a7 + a2 * a8, a3 * a6 + a4 * a7 + a5 * a8))
+    det = a0 * (a4 * a8 - a5 * a7) - a1 * (a3 * a8 - a5 * a6) + a2 * (a3 * a7 - a4 * a6)
+    return bool(not off <= tolerance or (det < 0).any())
 
 
 # ------------------------------------------------------------------------- numpy reference
 
 
-def _lbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
+def _lbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None, scaled=None):
     # Blend the 3x4 matrices: F x V x 3 x 4.
     M = np.einsum("vk,fvkij->fvij", weights, transforms[:, joints, :3, :])
     points = np.einsum("fvij,vj->fvi", M[..., :3], rest) + M[..., 3]
@@ -131,8 +141,8 @@ def _signed(table, parents):
     return table if parents is None else hemisphere_along_hierarchy(table, parents)
 
 
-def _dqbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
-    if has_scale(transforms):
+def _dqbs_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None, scaled=None):
+    if _scaled(transforms, scaled):
         rigid, scale = _split_scale(transforms)
         rest, normals = _lbs_numpy(rest, normals, joints, weights, scale)
         return _dqbs_numpy_rigid(rest, normals, joints, weights, rigid, True, parents)
@@ -148,9 +158,9 @@ def _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, per_frame, par
     return points, dual_quat_apply_normals(blended, normals if per_frame else normals[None])
 
 
-def _cor_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None):
-    centres = _centres_or_rest(centres, rest)
-    if has_scale(transforms):
+def _cor_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None, scaled=None):
+    centres = np.asarray(_centres_or_rest(centres, rest), dtype=np.float64)
+    if _scaled(transforms, scaled):
         rigid, scale = _split_scale(transforms)
         rest, normals = _lbs_numpy(rest, normals, joints, weights, scale)
         centres, _ = _lbs_numpy(centres, None, joints, weights, scale)
@@ -174,13 +184,24 @@ def _cor_numpy_rigid(rest, normals, centres, joints, weights, transforms, parent
 
 def _centres_or_rest(centres, rest):
     """(V, 3) centres with a vertex's own rest position where it has none (NaN): the blend of
-    its bones then moves it, i.e. its bone's rigid transform for one influence."""
+    its bones then moves it, i.e. its bone's rigid transform for one influence. Floats keep their
+    type, and centres without NaN are returned as they are (:func:`skin_stream` resolves them
+    once, not per chunk)."""
     if centres is None:
         raise MocapskinError("cor skinning needs the centres of rotation (skinning.cor.centres_of_rotation)")
-    centres = np.asarray(centres, dtype=np.float64)
-    if centres.shape != rest.shape:
-        raise MocapskinError(f"centres of rotation {centres.shape} do not match the {rest.shape} rest positions")
-    return np.where(np.isnan(centres).any(axis=1, keepdims=True), rest, centres)
+    centres = np.asarray(centres)
+    if centres.shape != np.shape(rest):
+        raise MocapskinError(f"centres of rotation {centres.shape} do not match the {np.shape(rest)} rest positions")
+    if not np.issubdtype(centres.dtype, np.floating):
+        centres = centres.astype(np.float64)
+    if not np.isnan(centres).any():                 # (one flat pass: the chain's are resolved)
+        return centres
+    return np.where(np.isnan(centres).any(axis=1, keepdims=True), rest, centres).astype(centres.dtype, copy=False)
+
+
+def _scaled(transforms, scaled):
+    """``scaled`` as the caller found it (:func:`skin` tests once per call), else tested here."""
+    return has_scale(transforms) if scaled is None else scaled
 
 
 def _split_scale(transforms):
@@ -213,7 +234,8 @@ def _run_kernel(points_kernel, normals_kernel, table, rest, normals, joints, wei
     return out, out_n
 
 
-def _lbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _lbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None,
+                  scaled=None):
     from skinning import _kernels
 
     mats = transforms[..., :3, :].reshape(transforms.shape[0], -1, 12)
@@ -221,10 +243,11 @@ def _lbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=No
                        out, out_n)
 
 
-def _dqbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _dqbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None,
+                   scaled=None):
     from skinning import _kernels
 
-    if has_scale(transforms):
+    if _scaled(transforms, scaled):
         # Two-phase: the per-frame scaled rest positions differ per frame, so this path runs
         # frame by frame through the same kernels (rare: CMU transforms are rigid).
         rigid, scale = _split_scale(transforms)
@@ -232,7 +255,7 @@ def _dqbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=N
         for f in range(transforms.shape[0]):
             p, n = _lbs_compiled(rest, normals, joints, weights, scale[f:f + 1])
             p, n = _dqbs_compiled(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
-                               rigid[f:f + 1], parents=parents)
+                                  rigid[f:f + 1], parents=parents, scaled=False)
             points.append(p)
             out_n.append(n)
         return np.concatenate(points), None if normals is None else np.concatenate(out_n)
@@ -241,11 +264,12 @@ def _dqbs_compiled(rest, normals, joints, weights, transforms, out=None, out_n=N
                        out, out_n, running_sum=parents is None)
 
 
-def _cor_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None):
+def _cor_compiled(rest, normals, joints, weights, transforms, out=None, out_n=None, parents=None, centres=None,
+                  scaled=None):
     from skinning import _kernels
 
     centres = _centres_or_rest(centres, rest)
-    if has_scale(transforms):
+    if _scaled(transforms, scaled):
         # Two-phase, frame by frame as DQBS's: the scale factors move the vertex and its centre.
         rigid, scale = _split_scale(transforms)
         points, out_n = [], []
@@ -253,7 +277,7 @@ def _cor_compiled(rest, normals, joints, weights, transforms, out=None, out_n=No
             p, n = _lbs_compiled(rest, normals, joints, weights, scale[f:f + 1])
             c, _ = _lbs_compiled(centres, None, joints, weights, scale[f:f + 1])
             p, n = _cor_compiled(p[0].astype(np.float64), None if n is None else n[0], joints, weights,
-                              rigid[f:f + 1], parents=parents, centres=c[0].astype(np.float64))
+                                 rigid[f:f + 1], parents=parents, centres=c[0].astype(np.float64), scaled=False)
             points.append(p)
             out_n.append(n)
         return np.concatenate(points), None if normals is None else np.concatenate(out_n)
@@ -368,11 +392,18 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
         raise MocapskinError("dq_signs 'hierarchy' needs the skeleton's parents")
     backend = available_backend() if backend == "auto" else backend
     transforms = np.asarray(transforms, dtype=np.float64)
-    rest = np.asarray(rest, dtype=np.float64)
-    args = (rest, None if normals is None else np.asarray(normals, dtype=np.float64),
-            np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
-    options = {"parents": None if dq_signs == "blender" else np.asarray(parents), "centres": centres}
-    if backend == "compiled" and out is not None and not has_scale(transforms):
+    scaled = has_scale(transforms)
+    if backend == "compiled" and not scaled:
+        # The kernels' float32 inputs, converted here unless the caller has (skin_stream does, once).
+        rest32, joints32, weights32 = _kernel_inputs(rest, joints, weights)
+        args = (rest32, None if normals is None else np.ascontiguousarray(normals, dtype=np.float32), joints32,
+                weights32, transforms)
+    else:
+        args = (np.asarray(rest, dtype=np.float64), None if normals is None else np.asarray(normals, dtype=np.float64),
+                np.asarray(joints), np.asarray(weights, dtype=np.float64), transforms)
+    options = {"parents": None if dq_signs == "blender" else np.asarray(parents), "centres": centres,
+               "scaled": scaled}
+    if backend == "compiled" and out is not None and not scaled:
         points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, out=out[0], out_n=out[1], **options)
     else:
         points, out_normals = _IMPLEMENTATIONS[(method, backend)](*args, **options)
@@ -393,6 +424,14 @@ def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, we
     """
     methods = tuple(methods)
     V = len(rest)
+    backend = available_backend() if backend == "auto" else backend
+    if backend == "compiled":
+        # The kernels' inputs once for the stream, not per chunk (and CoR's centres resolved).
+        rest, joints, weights = _kernel_inputs(rest, joints, weights)
+        normals = None if normals is None else np.ascontiguousarray(normals, dtype=np.float32)
+        if "cor" in methods and options.get("centres") is not None:
+            centres = _centres_or_rest(options["centres"], rest)
+            options = dict(options, centres=np.ascontiguousarray(centres, dtype=np.float32))
     buffers: dict = {}
     for n, chunk in enumerate(transform_chunks):
         F = len(chunk)

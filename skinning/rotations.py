@@ -257,14 +257,21 @@ def hemisphere_along_hierarchy(q: np.ndarray, parents: np.ndarray) -> np.ndarray
     parents = np.asarray(parents, dtype=np.int64)
     if parents.shape != (out.shape[-2],):
         raise MocapskinError(f"{len(parents)} parents for {out.shape[-2]} joints")
+    bad = np.flatnonzero(parents >= np.arange(len(parents)))
+    if len(bad):
+        raise MocapskinError(f"joint {bad[0]}'s parent {parents[bad[0]]} does not come before it (parents must be "
+                             "in topological order)")
+    # Joint j turns to its parent's side as flipped: sign s_j = -1 where q_j . (s_p q_p) < 0,
+    # i.e. s_p times the sign of the dot with the parent as given (+1 where that dot is 0).
+    # The dots in one pass; the signs then from the root down, one (...,) product per joint.
+    dots = np.einsum("...ji,...ji->...j", out[..., :4], out[..., np.maximum(parents, 0), :4])
+    edge = np.moveaxis(np.sign(np.nan_to_num(dots, nan=0.0)), -1, 0).copy()   # (J, ...): -1, 0 or +1
+    zero = edge == 0
+    signs = np.ones_like(edge)
     for j, p in enumerate(parents):
-        if p < 0:
-            continue
-        if p >= j:
-            raise MocapskinError(f"joint {j}'s parent {p} does not come before it (parents must be in "
-                                 "topological order)")
-        dot = np.einsum("...i,...i->...", out[..., j, :4], out[..., p, :4])
-        out[..., j, :] *= np.where(dot < 0, -1.0, 1.0)[..., None]
+        if p >= 0:
+            signs[j] = signs[p] * edge[j] + zero[j]                  # (a 0 dot: +1, whatever s_p)
+    out *= np.moveaxis(signs, 0, -1)[..., None]
     return out
 
 

@@ -252,6 +252,25 @@ def test_fast_paths_agree_with_per_vertex_loops(backend):
 # ------------------------------------------------------------------------- scale, streaming
 
 
+def test_has_scale_tells_rotations_from_scale_shear_and_mirrors():
+    """Against scipy's rotations and the polar-free definition A^T A = I, det A = 1."""
+    rng = np.random.default_rng(12)
+    T = np.tile(np.eye(4), (6, 5, 1, 1))
+    T[..., :3, :3] = Rotation.random(30, random_state=rng).as_matrix().reshape(6, 5, 3, 3)
+    T[..., :3, 3] = rng.normal(size=(6, 5, 3))
+    assert not has_scale(T) and not has_scale(T[0, 0]) and not has_scale(np.zeros((0, 5, 4, 4)))
+    for change in (np.diag([1.0, 1.0, 1.0 + 1e-5]), np.array([[1, 1e-5, 0], [0, 1, 0], [0, 0, 1.0]]),
+                   np.diag([1.0, -1.0, 1.0]), np.diag([2.0, 2.0, 2.0])):
+        changed = T.copy()
+        changed[4, 3, :3, :3] = changed[4, 3, :3, :3] @ change
+        A = changed[..., :3, :3]
+        expected = (np.abs(np.swapaxes(A, -1, -2) @ A - np.eye(3)).max() > 1e-6) or (np.linalg.det(A) < 0).any()
+        assert expected and has_scale(changed)
+    nudged = T.copy()
+    nudged[1, 1, :3, :3] *= 1 + 1e-8                               # within the tolerance
+    assert not has_scale(nudged)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_scaled_transforms_take_the_two_phase_path(backend):
     rng = np.random.default_rng(6)
@@ -274,19 +293,27 @@ def test_scaled_transforms_take_the_two_phase_path(backend):
     np.testing.assert_allclose(p, q, atol=1e-5)
 
 
-def test_stream_in_chunks_equals_one_batch():
+@pytest.mark.parametrize("dq_signs", ["blender", "hierarchy"])
+def test_stream_in_chunks_equals_one_batch(dq_signs):
+    """The stream converts its inputs once (and resolves CoR's missing centres once); its chunks
+    equal one call on all frames, bit for bit, normals too."""
     rng = np.random.default_rng(7)
     T = random_rigid(rng, (10, 4))
-    rest = rng.normal(size=(64, 3))
+    rest, normals = rng.normal(size=(64, 3)), rng.normal(size=(64, 3))
     joints, weights = random_weights(rng, 64, 4, 2)
+    centres = rest + 0.1 * rng.normal(size=rest.shape)
+    centres[::3] = np.nan                                    # vertices without a centre
+    options = {"dq_signs": dq_signs, "parents": np.array([-1, 0, 1, 1]), "centres": centres}
     chunks = [T[i:i + 3] for i in range(0, 10, 3)]
-    parts = {m: [] for m in METHODS}
-    for chunk in skin_stream(["lbs", "dqbs"], rest, joints, weights, chunks):
-        for m in METHODS:
-            parts[m].append(chunk[m][0].copy())              # yielded arrays are reused buffers
-    for method in METHODS:
-        whole, _ = skin(method, rest, joints, weights, T)
-        np.testing.assert_array_equal(np.concatenate(parts[method]), whole)
+    methods = ("lbs", "dqbs", "cor")
+    parts = {m: [] for m in methods}
+    for chunk in skin_stream(methods, rest, joints, weights, chunks, normals=normals, **options):
+        for m in methods:
+            parts[m].append((chunk[m][0].copy(), chunk[m][1].copy()))   # yielded arrays are reused buffers
+    for method in methods:
+        whole, whole_n = skin(method, rest, joints, weights, T, normals=normals, **options)
+        np.testing.assert_array_equal(np.concatenate([p for p, _ in parts[method]]), whole)
+        np.testing.assert_array_equal(np.concatenate([n for _, n in parts[method]]), whole_n)
     assert frames_per_chunk(50_000) == 111
 
 

@@ -87,6 +87,24 @@ def test_hemisphere_along_hierarchy_keeps_the_transforms_and_puts_children_besid
             assert (np.einsum("fi,fi->f", signed[:, j, :4], signed[:, p, :4]) >= 0).all()
 
 
+def test_hemisphere_signs_equal_a_joint_by_joint_loop_with_zero_and_nan_dots():
+    """The signs, found in one pass of dots and a product down the tree, are those of flipping
+    joint after joint against its parent as already flipped (a 0 or NaN dot: no flip)."""
+    rng = np.random.default_rng(8)
+    parents = np.array([-1, 0, 1, 2, 0, 4, 1, -1, 7])
+    q = rng.normal(size=(40, 9, 8))
+    q[3, 2, :4] = 0.0                                            # a 0 dot with its parent and child
+    q[5, 1, :4], q[5, 0, :4] = [1, 0, 0, 0], [0, 1, 0, 0]        # orthogonal to its parent
+    q[6, 4, 1] = np.nan
+    expected = q.copy()
+    for f in range(q.shape[0]):
+        for j, p in enumerate(parents):
+            if p >= 0 and float(np.dot(expected[f, j, :4], expected[f, p, :4])) < 0:
+                expected[f, j] = -expected[f, j]
+    np.testing.assert_array_equal(hemisphere_along_hierarchy(q, parents), expected)
+    np.testing.assert_array_equal(hemisphere_along_hierarchy(q[0, :, :4], parents), expected[0, :, :4])
+
+
 def test_hierarchy_needs_parents_in_order():
     rest, joints, weights, T = twisted_chain(5)
     with pytest.raises(MocapskinError, match="parents"):
