@@ -411,6 +411,7 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
         settings = client.submit(_dask_settings, list(LOCAL_CLUSTER_SETTINGS), pure=False).result(timeout=120)
+        logged = client.submit(_worker_logs_what, pure=False).result(timeout=120)
         parent = psutil.Process(client.submit(os.getppid, pure=False).result(timeout=120))
         server = (" ".join(parent.cmdline()), parent.num_threads())
         method = dask.config.get("distributed.worker.multiprocessing-method")   # (a restarted worker's too)
@@ -424,6 +425,18 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
     assert settings == [False, "5s", "1s", "1s"]
     # Forked from multiprocessing's fork server (not from this process), which runs one thread.
     assert "forkserver" in server[0] and server[1] == 1, server
+    # The heartbeat's failure at the cluster's close (a traceback after Ctrl-C) stays off the
+    # terminal; the worker's other errors do not.
+    assert logged == {"Failed to communicate with scheduler during heartbeat.": False, "Some other error": True}
+
+
+def _worker_logs_what():
+    """Whether the worker's distributed.worker logger passes each message (its filters)."""
+    import logging
+
+    logger = logging.getLogger("distributed.worker")
+    return {message: bool(logger.filter(logger.makeRecord(logger.name, logging.ERROR, __file__, 1, message, (), None)))
+            for message in ("Failed to communicate with scheduler during heartbeat.", "Some other error")}
 
 
 def _dask_settings(keys):

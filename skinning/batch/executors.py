@@ -362,12 +362,29 @@ def _sweep_flags(folder: str) -> None:
                 os.remove(path)
 
 
+#: What a batch's LocalCluster workers leave out of the terminal: the heartbeat that fails, with a
+#: traceback at ERROR, when it races the cluster's close (seen after a Ctrl-C). The cluster's
+#: scheduler runs in the batch's own process, so it goes away only when the batch closes it; a
+#: real loss of a worker is the batch's own one-line report.
+SHUTDOWN_NOISE = ("Failed to communicate with scheduler during heartbeat",)
+
+
+def _quiet_at_close(record) -> bool:
+    """logging filter: False for the records of :data:`SHUTDOWN_NOISE`."""
+    return not str(record.msg).startswith(SHUTDOWN_NOISE)
+
+
 def dask_setup(worker) -> None:
     """Dask preload hook (``LocalCluster(preload=["skinning.batch.executors"])``): a worker of a
     LocalCluster shares the terminal's process group, so Ctrl-C would reach it and kill it
-    mid-clip; it ignores SIGINT, and the batch's stop flag stops its clips instead."""
+    mid-clip; it ignores SIGINT, and the batch's stop flag stops its clips instead. Its
+    heartbeat's failure at the cluster's close stays off the terminal (:data:`SHUTDOWN_NOISE`)."""
+    import logging
     import signal
     import threading
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logger = logging.getLogger("distributed.worker")
+    if _quiet_at_close not in logger.filters:
+        logger.addFilter(_quiet_at_close)
