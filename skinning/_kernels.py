@@ -13,8 +13,9 @@ contiguous runs. Earlier layouts measured: vertex-outer with frames inside and s
 vertex-frames/s (LBS); frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar code, since
 LLVM does not vectorise the per-vertex gathers; frames-last with the blend of a whole chunk
 accumulated in memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102 M (CoR, per-bone
-signs) on the 2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M; grouped (and DQBS's
-normalisation saved) +0-4 % (LBS), +14-16 % (DQBS), +6-11 % (CoR) in bench_skin.py.
+signs) on the 2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M; grouped, with DQBS's
+square root and the first influence's multiply saved: CoR / LBS 0.71-0.72 -> 0.74-0.75, DQBS's cost
+1.28-1.29 -> 1.14-1.23x LBS's (bench_skin.py, the two builds taking turns; README).
 
 All arrays are float32 / int32 and C-contiguous; :mod:`skinning.deform` prepares them. Its numpy
 functions are the reference these must agree with (tests compare them to 1e-5).
