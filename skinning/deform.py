@@ -390,6 +390,9 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
         raise MocapskinError(f"unknown sign rule {dq_signs!r} (expected one of {', '.join(DQ_SIGNS)})")
     if dq_signs == "hierarchy" and parents is None:
         raise MocapskinError("dq_signs 'hierarchy' needs the skeleton's parents")
+    if np.ndim(joints) != 2 or np.shape(joints) != np.shape(weights) or np.shape(joints)[1] < 1:
+        raise MocapskinError(f"joints {np.shape(joints)} and weights {np.shape(weights)} must both be (V, K) with "
+                             "K >= 1 influences per vertex")
     backend = available_backend() if backend == "auto" else backend
     transforms = np.asarray(transforms, dtype=np.float64)
     scaled = has_scale(transforms)

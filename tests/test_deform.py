@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from skinning.deform import frames_per_chunk, has_scale, skin, skin_stream, skinning_transforms
+from skinning.errors import MocapskinError
 from skinning.rotations import (
     dual_quat_apply_points,
     dual_quat_multiply,
@@ -250,6 +251,18 @@ def test_fast_paths_agree_with_per_vertex_loops(backend):
 
 
 # ------------------------------------------------------------------------- scale, streaming
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_influences_must_be_v_by_k_with_k_at_least_one(backend):
+    T = np.tile(np.eye(4), (1, 2, 1, 1))
+    with pytest.raises(MocapskinError, match="K >= 1"):
+        skin("dqbs", np.zeros((3, 3)), np.zeros((3, 0), int), np.zeros((3, 0)), T, backend=backend)
+    with pytest.raises(MocapskinError, match="must both be"):
+        skin("lbs", np.zeros((3, 3)), np.zeros((3, 2), int), np.ones((3, 1)), T, backend=backend)
+    points, _ = skin("cor", np.zeros((0, 3)), np.zeros((0, 1), int), np.zeros((0, 1)), T, backend=backend,
+                     centres=np.zeros((0, 3)))
+    assert points.shape == (1, 0, 3)
 
 
 def test_has_scale_tells_rotations_from_scale_shear_and_mirrors():
