@@ -91,19 +91,21 @@ def skinning_transforms(joint_world: np.ndarray, bind_world: np.ndarray) -> np.n
 
 def has_scale(transforms: np.ndarray, tolerance: float = SCALE_TOLERANCE) -> bool:
     """True when any (..., 4, 4) transform's 3x3 part A is not a rotation (scale, shear,
-    mirror): ``A A^T`` off the identity by more than ``tolerance``, or ``det A < 0``.
+    mirror): ``A^T A`` off the identity by more than ``tolerance`` in an entry, or ``det A < 0``.
+    Non-finite transforms do not count (they reach the kernels, which give NaN where they act;
+    the two-phase path's decomposition would fail on them).
 
     Written out over the nine entries (each a contiguous row of all the transforms): 1 ms for a
     111-frame, 31-joint chunk where stacked 3x3 matmuls and ``det`` took 4 ms, paid per chunk."""
     a = np.asarray(transforms, dtype=np.float64)[..., :3, :3].reshape(-1, 9).T.copy()
-    if a.shape[1] == 0:
+    if a.shape[1] == 0 or not np.isfinite(a).all():
         return False
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a                         # row-major: columns (a0, a3, a6) ...
     off = max(float(np.abs(x).max()) for x in (
-        a0 * a0 + a1 * a1 + a2 * a2 - 1.0, a3 * a3 + a4 * a4 + a5 * a5 - 1.0, a6 * a6 + a7 * a7 + a8 * a8 - 1.0,
-        a0 * a3 + a1 * a4 + a2 * a5, a0 * a6 + a1 * a7 + a2 * a8, a3 * a6 + a4 * a7 + a5 * a8))
+        a0 * a0 + a3 * a3 + a6 * a6 - 1.0, a1 * a1 + a4 * a4 + a7 * a7 - 1.0, a2 * a2 + a5 * a5 + a8 * a8 - 1.0,
+        a0 * a1 + a3 * a4 + a6 * a7, a0 * a2 + a3 * a5 + a6 * a8, a1 * a2 + a4 * a5 + a7 * a8))
     det = a0 * (a4 * a8 - a5 * a7) - a1 * (a3 * a8 - a5 * a6) + a2 * (a3 * a7 - a4 * a6)
-    return bool(not off <= tolerance or (det < 0).any())
+    return bool(off > tolerance or (det < 0).any())
 
 
 # ------------------------------------------------------------------------- numpy reference
@@ -159,7 +161,7 @@ def _dqbs_numpy_rigid(rest, normals, joints, weights, transforms, per_frame, par
 
 
 def _cor_numpy(rest, normals, joints, weights, transforms, parents=None, centres=None, scaled=None):
-    centres = np.asarray(_centres_or_rest(centres, rest), dtype=np.float64)
+    centres = _centres_or_rest(None if centres is None else np.asarray(centres, dtype=np.float64), rest)
     if _scaled(transforms, scaled):
         rigid, scale = _split_scale(transforms)
         rest, normals = _lbs_numpy(rest, normals, joints, weights, scale)

@@ -177,9 +177,9 @@ def test_compiled_kernels_agree_with_numpy_reference(method):
 @pytest.mark.parametrize("method", ["dqbs", "cor"])
 @pytest.mark.parametrize("dq_signs", ["blender", "hierarchy"])
 def test_kernels_agree_with_numpy_whatever_the_order_of_the_weights(method, dq_signs):
-    """DQBS and CoR's rotation blend with the weights divided by the first where it is the
-    heaviest (skipping its multiply); rows sorted, unsorted, one-hot, with a first weight of 0 or
-    one tied with another all give the reference's result."""
+    """DQBS and CoR's rotation blend with the weights divided by the largest (the first's
+    multiply skipped where that is it); rows sorted, unsorted, one-hot, with a first weight of 0,
+    one tied with another, or all far below 1 give the reference's result."""
     rng = np.random.default_rng(14)
     V, J = 1200, 8
     q = np.concatenate([np.ones((5, J, 1)), 0.5 * rng.normal(size=(5, J, 3))], axis=-1)
@@ -194,6 +194,7 @@ def test_kernels_agree_with_numpy_whatever_the_order_of_the_weights(method, dq_s
     weights[kinds == 2] = [1.0, 0.0, 0.0, 0.0]                          # one-hot
     weights[kinds == 3] = [0.0, 0.5, 0.3, 0.2]                          # first 0
     weights[kinds == 4] = [0.4, 0.4, 0.2, 0.0]                          # tied
+    weights[5::50] = [0.0, 1e-20, 5e-21, 0.0]                           # far below 1 (2 / |r|^2 stays finite)
     options = {"dq_signs": dq_signs, "parents": np.r_[-1, np.arange(J - 1) // 2],
                "centres": rest + 0.1 * rng.normal(size=rest.shape)}
     a, an = skin(method, rest, joints, weights, T, normals=normals, backend="numpy", **options)
@@ -266,7 +267,8 @@ def test_influences_must_be_v_by_k_with_k_at_least_one(backend):
 
 
 def test_has_scale_tells_rotations_from_scale_shear_and_mirrors():
-    """Against scipy's rotations and the polar-free definition A^T A = I, det A = 1."""
+    """Against scipy's rotations and the definition A^T A = I, det A = 1 (non-finite
+    transforms do not count: their decomposition would fail)."""
     rng = np.random.default_rng(12)
     T = np.tile(np.eye(4), (6, 5, 1, 1))
     T[..., :3, :3] = Rotation.random(30, random_state=rng).as_matrix().reshape(6, 5, 3, 3)
@@ -282,6 +284,17 @@ def test_has_scale_tells_rotations_from_scale_shear_and_mirrors():
     nudged = T.copy()
     nudged[1, 1, :3, :3] *= 1 + 1e-8                               # within the tolerance
     assert not has_scale(nudged)
+    # Near the tolerance the columns decide (A^T A), as for A = R S: R S scaled, S R^T not.
+    R = Rotation.from_rotvec([0.3, -0.5, 0.8]).as_matrix()
+    for A in (R @ np.diag([1 + 3e-6, 1, 1]), np.diag([1 + 3e-6, 1, 1]) @ R.T):
+        M = np.eye(4)
+        M[:3, :3] = A
+        assert has_scale(M) == (np.abs(A.T @ A - np.eye(3)).max() > 1e-6)
+    for bad in (np.nan, np.inf):
+        for row in range(3):
+            broken = T.copy()
+            broken[2, 2, row, 1] = bad
+            assert not has_scale(broken)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -91,15 +91,17 @@ static inline const float *influence(const Job *job, i64 v, i64 k, i64 C, i64 f0
     return job->table + ((j * (job->S / GROUP) + f0 / GROUP) * C) * GROUP + f0 % GROUP;
 }
 
-/* Vertex v's weights divided by its first where that is the heaviest and > 0 (the first is then
- * exactly 1), else as they are, into rel (K floats). DQBS's result and CoR's rotation do not
- * change under a positive factor of a vertex's weights (the blend is normalised; the hemisphere
- * rule compares signs), so they blend with these and skip the first influence's multiply. */
+/* Vertex v's weights divided by their largest (exactly 1 where that is the first), or as they
+ * are where none is > 0, into rel (K floats). DQBS's result and CoR's rotation do not change
+ * under a positive factor of a vertex's weights (the blend is normalised; the hemisphere rule
+ * compares signs), so they blend with these: the first influence's multiply is skipped where it
+ * is 1, and the blend's norm stays near 1 whatever the weights' scale (2 / |r|^2 cannot
+ * overflow on weights far below 1). */
 static inline const float *relative_weights(const Job *job, i64 v, float *R rel) {
     const float *R w = job->weights + v * job->K;
-    int scaled = w[0] > 0.0f;
-    for (i64 k = 1; k < job->K; k++) scaled &= w[k] <= w[0];
-    for (i64 k = 0; k < job->K; k++) rel[k] = scaled ? w[k] / w[0] : w[k];
+    float largest = w[0];
+    for (i64 k = 1; k < job->K; k++) largest = w[k] > largest ? w[k] : largest;
+    for (i64 k = 0; k < job->K; k++) rel[k] = largest > 0.0f ? w[k] / largest : w[k];
     return rel;
 }
 
