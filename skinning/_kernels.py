@@ -42,6 +42,13 @@ from skinning._native import address, library, parallel, thread_count  # noqa: F
 
 #: Vertices per block of the kernels' loops (the C file's BLOCK).
 BLOCK = 128
+#: Frames per group of the joint tables, (J, G, C, GROUP) (the C file's GROUP).
+GROUP = 16
+
+
+def _frames(table) -> int:
+    """The frames a (J, G, C, GROUP) table holds, padding included (the kernels' S)."""
+    return GROUP * table.shape[1]
 
 
 def lbs_points(rest, joints, weights, table, out):
@@ -54,7 +61,7 @@ def lbs_points_normals(rest, rest_normals, joints, weights, table, out, out_norm
     """LBS of points, and of normals (if given) by the cofactor (det x inverse transpose) of the blend."""
     V, K = joints.shape
     parallel(library().lbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), out.shape[0], 16 * table.shape[1], address(out), address(out_normals), align=BLOCK)
+             address(table), out.shape[0], _frames(table), address(out), address(out_normals), align=BLOCK)
 
 
 def dqbs_points(rest, joints, weights, table, out, running_sum):
@@ -67,7 +74,7 @@ def dqbs_points_normals(rest, rest_normals, joints, weights, table, out, out_nor
     """DQBS of points, and of normals (if given) by the blended rotation only."""
     V, K = joints.shape
     parallel(library().dqbs, V, address(rest), address(rest_normals), address(joints), address(weights), V, K,
-             address(table), out.shape[0], 16 * table.shape[1], address(out), address(out_normals),
+             address(table), out.shape[0], _frames(table), address(out), address(out_normals),
              int(bool(running_sum)), align=BLOCK)
 
 
@@ -81,7 +88,7 @@ def cor_points_normals(rest, centres, rest_normals, joints, weights, table, out,
     """CoR skinning of points, and of normals (if given) by the blended rotation R."""
     V, K = joints.shape
     parallel(library().cor, V, address(rest), address(centres), address(rest_normals), address(joints),
-             address(weights), V, K, address(table), out.shape[0], 16 * table.shape[1], address(out),
+             address(weights), V, K, address(table), out.shape[0], _frames(table), address(out),
              address(out_normals), int(bool(running_sum)), align=BLOCK)
 
 

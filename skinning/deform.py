@@ -316,14 +316,16 @@ def _frames_last(table):
     with DQBS's normalisation saved as well, +6 % LBS, +4 % CoR, +30 % DQBS on one thread and
     +10 %, +15 %, +38 % on two (measured on the 2-core AVX2 machine); the 64-byte alignment
     alone gave +8 % at 111-frame chunks."""
+    from skinning._kernels import GROUP
+
     F, J, C = table.shape
-    G = -(-F // 16)
-    flat = np.zeros(J * G * C * 16 + 16, dtype=np.float32)
+    G = -(-F // GROUP)
+    flat = np.zeros(J * G * C * GROUP + 16, dtype=np.float32)
     start = (-flat.ctypes.data % 64) // 4
-    out = flat[start:start + J * G * C * 16].reshape(J, G, C, 16)
-    padded = np.zeros((G * 16, J, C), dtype=np.float32)
+    out = flat[start:start + J * G * C * GROUP].reshape(J, G, C, GROUP)
+    padded = np.zeros((G * GROUP, J, C), dtype=np.float32)
     padded[:F] = table
-    out[...] = padded.reshape(G, 16, J, C).transpose(2, 0, 3, 1)
+    out[...] = padded.reshape(G, GROUP, J, C).transpose(2, 0, 3, 1)
     return out
 
 

@@ -17,6 +17,18 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXE = os.path.join(os.path.dirname(sys.executable), "mocapskin")
 
 
+def test_the_python_side_s_layout_constants_are_the_c_file_s():
+    """BLOCK (the vertex blocks the threads split on) and GROUP (frames per group of the joint
+    tables, deform._frames_last) must be the kernels' own."""
+    import re
+
+    from skinning import _kernels
+
+    with open(_native.SOURCE) as handle:
+        defines = dict(re.findall(r"^#define (BLOCK|GROUP) (\d+)", handle.read(), re.M))
+    assert defines == {"BLOCK": str(_kernels.BLOCK), "GROUP": str(_kernels.GROUP)}
+
+
 def test_the_library_is_keyed_by_source_flags_and_cpu(monkeypatch):
     path = _native.library_path()
     assert os.path.basename(path).startswith("kernels-") and path.endswith(".so")
