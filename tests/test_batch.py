@@ -247,6 +247,30 @@ def test_the_summary_reads_back_as_csv_and_json(tmp_path):
 # ------------------------------------------------------------------------------- binding cache
 
 
+def test_clips_go_out_first_of_each_binding_group_then_the_rest_each_longest_first(tmp_path):
+    from skinning.batch.discovery import Clip
+    from skinning.batch.job import ClipTask
+    from skinning.batch.runner import dispatch_order
+
+    asf = tmp_path / "07.asf"
+    asf.write_text("")
+    (tmp_path / "link.asf").symlink_to(asf)                  # the same skeleton file by another name
+    sizes = {"07_01.amc": 300, "07_05.amc": 500, "07_11.amc": 400, "09_12.amc": 900, "09_06.amc": 100,
+             "a.bvh": 50, "b.bvh": 700, "07_02.amc": 600}
+    skeletons = {"07_01.amc": asf, "07_05.amc": asf, "07_11.amc": tmp_path / "link.asf",
+                 "09_12.amc": tmp_path / "09.asf", "09_06.amc": tmp_path / "09.asf", "07_02.amc": asf}
+    tasks = [ClipTask(index=i, clip=Clip(motion=str(tmp_path / name), skeleton=(str(skeletons[name])
+                                                                             if name in skeletons else None),
+                                         stem=name.split(".")[0], subject=name.split("_")[0]), recipe=None)
+             for i, name in enumerate(sizes)]
+    order = [os.path.basename(t.clip.motion)
+             for t in dispatch_order(tasks, lambda path: sizes[os.path.basename(path)])]
+    # leaders: the longest clip of 09, the two BVH files (each its own skeleton), the longest of 07
+    assert order == ["09_12.amc", "b.bvh", "07_02.amc", "a.bvh", "07_05.amc", "07_11.amc", "07_01.amc",
+                     "09_06.amc"]
+    assert sorted(t.index for t in dispatch_order(tasks, lambda path: 0)) == list(range(len(tasks)))
+
+
 def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_path, monkeypatch):
     from skinning import asfamc
     from skinning.bind import bind
