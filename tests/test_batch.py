@@ -430,7 +430,19 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
         monkeypatch.delenv(name, raising=False)                                       # here sets them)
     import dask
 
+    from multiprocessing import forkserver
+
+    from cli.main import _scheduler_option
+
+    # The command line gets the fork server ready as soon as it reads --scheduler local; the
+    # session uses that server (a second call starts none).
+    assert _scheduler_option(None, None, "local") == "local"
+    ready = forkserver._forkserver._forkserver_pid
+    assert ready is not None and _scheduler_option(None, None, "local") == "local"
+    assert forkserver._forkserver._forkserver_pid == ready
     with DaskPool("local", 1).session() as (client, cluster):
+        preloaded = client.submit(eval, "[m in __import__('sys').modules for m in ('skinning.sinks', 'skinning.clips')]",
+                                  pure=False).result(timeout=120)
         trim = client.submit(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset", pure=False).result(timeout=120)
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
@@ -449,6 +461,8 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
     assert settings == [False, "5s", "1s", "1s"]
     # Forked from multiprocessing's fork server (not from this process), which runs one thread.
     assert "forkserver" in server[0] and server[1] == 1, server
+    assert parent.pid == ready
+    assert preloaded == [True, True]                               # the chain, imported before the fork
     # The heartbeat's failure at the cluster's close (a traceback after Ctrl-C) stays off the
     # terminal; the worker's other errors do not.
     assert logged == {"Failed to communicate with scheduler during heartbeat.": False, "Some other error": True}
