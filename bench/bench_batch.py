@@ -20,8 +20,10 @@ its worker's peak). On a machine others use too, the CPU seconds are the steadie
 ``--quick``: the first 200 frames of each clip. Each form runs ``--runs`` times (default 3),
 the forms in turn, and the best run of each is reported: on this machine one run's wall time
 moves by up to 30 % (the page cache's writeback of the 2.9 GB competes for the two cores), and
-the best of several is the figure least disturbed by it. Outputs go to out/bench_batch/ and are
-removed after each run.
+the best of several is the figure least disturbed by it. Where the machine's speed drifts over
+minutes (others' work), the bests of two forms can come from runs minutes apart; the ratios of
+the forms within each run (printed too: median and range) pair runs made seconds apart. Outputs
+go to out/bench_batch/ and are removed after each run.
 """
 
 from __future__ import annotations
@@ -170,14 +172,18 @@ def main(argv=None):
         exe = " ".join(_command())
         loop = "; ".join(_clip_command(exe, c, frames, body) for c in clips)
         best: dict = {}
+        rounds = []                 # each run's wall seconds per form: ratios within one run
         for _ in range(runs):
             seconds, cpu = timed_shell(loop)
+            walls = {"loop": seconds}
             if "loop" not in best or seconds < best["loop"][0]:
                 best["loop"] = (seconds, None, [], cpu)
             for name, extra in FORMS:
                 run = timed_batch(([*clips, *frames, *extra], line))
+                walls[name] = run[0]
                 if name not in best or run[0] < best[name][0]:
                     best[name] = run
+            rounds.append(walls)
         loop_s, _, _, loop_cpu = best.pop("loop")
         total_frames = best["workers 2"][1]
         print(f"  shell loop of {len(clips)} commands: {loop_s:.2f} s ({loop_cpu:.1f} CPU s), "
@@ -190,6 +196,12 @@ def main(argv=None):
         print(f"  --workers 2 is {loop_s / w2:.2f} x the loop (target >= 2: {verdict(loop_s >= 2 * w2)}), "
               f"{w1 / w2:.2f} x --workers 1 (target >= 1.5: {verdict(w1 >= 1.5 * w2)}); "
               f"--scheduler local {local / w2:.2f} x --workers 2 (target <= 1.3: {verdict(local <= 1.3 * w2)})")
+        for label, top, bottom in (("--workers 1 / --workers 2", "workers 1", "workers 2"),
+                                   ("--scheduler local / --workers 2", "scheduler local, 2 workers", "workers 2"),
+                                   ("loop / --workers 2", "loop", "workers 2")):
+            ratios = sorted(r[top] / r[bottom] for r in rounds)
+            print(f"  {label} within each run: median {ratios[len(ratios) // 2]:.2f}, "
+                  f"{ratios[0]:.2f}-{ratios[-1]:.2f} over {len(ratios)} runs")
         w1_cpu = best["workers 1"][3]
         print(f"  bound on --workers 2 from --workers 1's CPU time on 2 cores: {w1_cpu / 2:.2f} s, "
               f"at most {2 * w1 / w1_cpu:.2f} x --workers 1")

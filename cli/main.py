@@ -267,18 +267,6 @@ def parse_cmd(files, frames, fps, units, rest, joint_map, extreme_deg):
     return Stage("parse", "parse", stage)
 
 
-def _scheduler_option(ctx, param, value):
-    """``--scheduler local``: the LocalCluster's workers get ready while the rest of the line is
-    read and the clips are planned (:func:`skinning.batch.executors.prepare_local_cluster`)."""
-    import importlib.util
-
-    if value == "local" and importlib.util.find_spec("distributed") is not None:   # (else: the batch says so)
-        from skinning.batch.executors import prepare_local_cluster
-
-        prepare_local_cluster()
-    return value
-
-
 @cli.command("batch", epilog="""\b
 Examples:
   mocapskin batch ../shared/data/cmu/ --workers 2 bind body.obj skin export npz 'out/{stem}.npz'
@@ -303,7 +291,7 @@ summary) or the plan was refused, 2 usage, 130 interrupted (--resume finishes)."
               help="Worker processes (local pool or --scheduler local) [default: the number of cores].")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="Compiled kernel threads per worker [default: cores / workers, at least 1].")
-@click.option("--scheduler", metavar="ADDRESS|local", default=None, callback=_scheduler_option,
+@click.option("--scheduler", metavar="ADDRESS|local", default=None,
               help="Run on Dask distributed: a scheduler's address (tcp://host:8786; workers need the same "
                    "paths) or 'local' (a LocalCluster of --workers processes). Default: a local process pool.")
 @click.option("--summary", type=click.Path(dir_okay=False), default=None,

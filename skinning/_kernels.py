@@ -1,7 +1,7 @@
 """Compiled skinning kernels (C, :mod:`skinning._native`), the fast path of :mod:`skinning.deform`.
 
-Layout, chosen by measurement on the 2-core AVX-512 development machine (50k vertices, K = 4, 200
-frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the work is
+Layout, first chosen by measurement on a 2-core AVX-512 machine and measured again on this
+project's 2-core AVX2 one (50k vertices, K = 4, 200 frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the work is
 vectorised **over frames**. The per-frame joint tables are passed in groups of 16 frames, (J, G, C,
 16) (C = 12 for 3x4 matrices, 8 for dual quaternions, 16 for CoR's matrix and quaternion; G = the
 frames / 16 rounded up; 64-byte aligned), so for a vertex's k-th joint a group's C rows are one

@@ -271,6 +271,29 @@ def test_clips_go_out_first_of_each_binding_group_then_the_rest_each_longest_fir
     assert sorted(t.index for t in dispatch_order(tasks, lambda path: 0)) == list(range(len(tasks)))
 
 
+def test_a_batch_hands_its_clips_to_the_executor_leaders_first(tmp_path, monkeypatch):
+    """The real clips of ../shared/data/cmu through run_batch: the executor receives the first
+    (longest) clip of each ASF, longest first, then the others, longest first (worked out here
+    from the files' sizes)."""
+    from skinning.batch import executors
+    from skinning.batch.runner import BatchOptions, run_batch
+
+    cmu_path("07.asf")
+    received = []
+
+    def run(self, tasks, on_result, cancelled):
+        received.extend(os.path.basename(t.clip.motion) for t in tasks)
+        return True
+
+    monkeypatch.setattr(executors.LocalPool, "run", run)
+    clips = discover([str(CMU)])
+    run_batch(clips, Recipe(), BatchOptions(workers=2, cache=str(tmp_path)))
+    by_size = sorted((p for p in os.listdir(CMU) if p.endswith(".amc")), key=lambda p: -os.path.getsize(CMU / p))
+    leaders = [p for k, p in enumerate(by_size) if p.split("_")[0] not in {q.split("_")[0] for q in by_size[:k]}]
+    assert received == leaders + [p for p in by_size if p not in leaders]
+    assert len(set(p.split("_")[0] for p in received[:len(leaders)])) == len(leaders) >= 2
+
+
 def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_path, monkeypatch):
     from skinning import asfamc
     from skinning.bind import bind
@@ -430,19 +453,9 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
         monkeypatch.delenv(name, raising=False)                                       # here sets them)
     import dask
 
-    from multiprocessing import forkserver
-
-    from cli.main import _scheduler_option
-
-    # The command line gets the fork server ready as soon as it reads --scheduler local; the
-    # session uses that server (a second call starts none).
-    assert _scheduler_option(None, None, "local") == "local"
-    ready = forkserver._forkserver._forkserver_pid
-    assert ready is not None and _scheduler_option(None, None, "local") == "local"
-    assert forkserver._forkserver._forkserver_pid == ready
     with DaskPool("local", 1).session() as (client, cluster):
-        preloaded = client.submit(eval, "[m in __import__('sys').modules for m in ('skinning.sinks', 'skinning.clips')]",
-                                  pure=False).result(timeout=120)
+        preloaded = client.submit(eval, "[m in __import__('sys').modules for m in ('skinning.sinks', 'skinning.clips', "
+                                        "'skinning.batch.cache', 'skinning._native')]", pure=False).result(timeout=120)
         trim = client.submit(os.getenv, "MALLOC_TRIM_THRESHOLD_", "unset", pure=False).result(timeout=120)
         omp = client.submit(os.getenv, "OMP_NUM_THREADS", "unset", pure=False).result(timeout=120)
         pid = client.submit(os.getpid, pure=False).result(timeout=120)
@@ -461,8 +474,8 @@ def test_local_cluster_workers_keep_glibc_s_own_mmap_threshold_and_run_quieter(m
     assert settings == [False, "5s", "1s", "1s"]
     # Forked from multiprocessing's fork server (not from this process), which runs one thread.
     assert "forkserver" in server[0] and server[1] == 1, server
-    assert parent.pid == ready
-    assert preloaded == [True, True]                               # the chain, imported before the fork
+    # The chain imported before the fork (not the compiled kernels: their thread pool is a worker's own).
+    assert preloaded == [True, True, True, False]
     # The heartbeat's failure at the cluster's close (a traceback after Ctrl-C) stays off the
     # terminal; the worker's other errors do not.
     assert logged == {"Failed to communicate with scheduler during heartbeat.": False, "Some other error": True}

@@ -77,6 +77,7 @@ class LocalPool:
         context = multiprocessing.get_context("spawn")
         stop = context.Event()
         queue = list(tasks)[::-1]                 # popped from the end: in order
+        position = {t.index: k for k, t in enumerate(tasks)}
         attempts = {t.index: 0 for t in queue}
         interrupted = False
         while queue and not interrupted:
@@ -110,7 +111,7 @@ class LocalPool:
                     if broken:
                         broken += list(running.values())          # the pool ends them all
                         running.clear()
-                        for task in sorted(broken, key=lambda t: t.index, reverse=True):
+                        for task in sorted(broken, key=lambda t: position[t.index], reverse=True):
                             if attempts[task.index] >= ATTEMPTS:
                                 on_result(_died(task, attempts[task.index], "its worker process died"))
                             else:
@@ -152,7 +153,10 @@ class DaskPool:
 
         settings = {}
         if self.address == "local":
-            settings = prepare_local_cluster()
+            register_distributed_defaults()
+            settings = local_cluster_config()
+            if start_forkserver(settings["distributed.nanny.pre-spawn-environ"]):
+                settings["distributed.worker.multiprocessing-method"] = "forkserver"
         with dask.config.set(settings):
             import logging
 
@@ -193,7 +197,7 @@ class DaskPool:
 
         interrupted, drained, gave_up = False, False, False
         try:
-            # Dask runs higher priorities first: the tasks' order (longest first).
+            # Dask runs higher priorities first: the tasks' order (runner.dispatch_order).
             futures = {client.submit(run_clip, replace(task, stop_flag=flag), pure=False,
                                      key=f"mocapskin-clip-{task.index}-{token}", priority=len(tasks) - k): task
                        for k, task in enumerate(tasks)}
@@ -258,24 +262,6 @@ def local_cluster_config() -> dict:
 #: worker's first clip before it was here).
 FORKSERVER_PRELOAD = ("distributed", "skinning.batch.job", "skinning.batch.executors", "skinning.sinks",
                       "skinning.clips", "skinning.batch.cache")
-
-
-def prepare_local_cluster() -> dict:
-    """Get a LocalCluster ready to start: distributed's defaults registered and the fork server
-    started (:func:`start_forkserver`), as early as the caller can (the command line: as soon
-    as it reads ``--scheduler local``). Returns the Dask settings the cluster is to run under
-    (:func:`local_cluster_config`, with the fork server as the workers' start method where there
-    is one); calling it again starts nothing new.
-
-    The fork server's own imports (distributed and the chain: 1.2 s) are what the cluster's
-    start waits for. Started where the cluster is made, after this process had parsed the
-    command line and planned the clips, the cluster took 0.63-0.79 s to start; with the server
-    ready, 0.27 s."""
-    register_distributed_defaults()
-    settings = local_cluster_config()
-    if start_forkserver(settings["distributed.nanny.pre-spawn-environ"]):
-        settings["distributed.worker.multiprocessing-method"] = "forkserver"
-    return settings
 
 
 def start_forkserver(environ: dict) -> bool:

@@ -73,8 +73,10 @@ def dispatch_order(tasks: list, size=_size) -> list:
     Longest first: the last clips to finish are short ones, so workers end together instead of
     one running a long clip alone. Group leaders first: a clip whose binding another worker is
     still computing waits for it (the cache's lock); with the leaders ahead, a group's other
-    clips start when its binding is (nearly always) done. Measured before this order, on the 11
-    shared clips with ``--workers 2``: one core idle for 0.5-1.1 s a batch in such waits.
+    clips start when its binding is (nearly always) done, where there are at least as many
+    groups as workers (with fewer, a wait cannot be avoided, and costs nothing: there is no
+    other work). Measured before this order, on the 11 shared clips with ``--workers 2``: one
+    core idle for 0.2-1.1 s a batch in such waits; after, 0.01-0.10 s.
     """
     ranked = sorted(tasks, key=lambda t: (-size(t.clip.motion), t.index))
     seen, leaders, others = set(), [], []
