@@ -36,6 +36,7 @@ frames go in a chunk (:func:`frames_per_chunk`).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -55,6 +56,66 @@ from skinning.rotations import (
 #: ``CHUNK_BYTES // (12 V)`` frames, e.g. 111 frames of a 50,000-vertex mesh. Change it here, or
 #: pass ``chunk_frames`` to the functions that take it.
 CHUNK_BYTES = 64 * 2**20
+
+class BufferPool:
+    """The chunk buffers of :func:`skin_stream`, kept for the passes that follow in one process.
+
+    A fresh buffer's pages are zeroed by the kernel when first written: a batch worker that
+    skinned clip after clip into new buffers spent 12 % of its CPU time there (perf: 1.85 GB of
+    huge pages faulted in for the 11 shared clips with ``--workers 1``). A pass borrows its
+    buffers in a :meth:`lease` and gives them all back when the lease ends (when every consumer
+    of the pass is done with them); the next pass takes the same memory. Thread-safe: two
+    leases open at once never share a buffer. Keeps at most ``keep_bytes`` of spare buffers
+    (the largest).
+    """
+
+    def __init__(self, keep_bytes: int = 16 * CHUNK_BYTES):
+        import threading
+
+        self.keep_bytes = int(keep_bytes)
+        self.fresh = 0                     # buffers allocated so far (not taken from the spares)
+        self._spare: list = []             # flat float32 arrays
+        self._lock = threading.Lock()
+
+    def _take(self, size: int) -> np.ndarray:
+        with self._lock:
+            fits = [k for k, a in enumerate(self._spare) if a.size >= size]
+            if fits:
+                return self._spare.pop(min(fits, key=lambda k: self._spare[k].size))
+            self.fresh += 1
+        return np.empty(size, np.float32)
+
+    def _give_back(self, buffers: list) -> None:
+        with self._lock:
+            spare = sorted(self._spare + buffers, key=lambda a: -a.size)
+            kept, total = [], 0
+            for array in spare:
+                if total + array.nbytes <= self.keep_bytes:
+                    kept.append(array)
+                    total += array.nbytes
+            self._spare = kept
+
+    @contextlib.contextmanager
+    def lease(self):
+        """Yield ``take(shape) -> float32 array of that shape`` (C-contiguous, contents
+        undefined) for one pass; every array taken comes back to the pool on leaving."""
+        taken: list = []
+
+        def take(shape) -> np.ndarray:
+            size = int(np.prod(shape))
+            flat = self._take(size)
+            taken.append(flat)
+            return flat[:size].reshape(shape)
+
+        try:
+            yield take
+        finally:
+            self._give_back(taken)
+
+
+def _new_buffer(shape) -> np.ndarray:
+    return np.empty(shape, np.float32)
+
 
 #: Relative deviation of a transform's 3x3 from a rotation above which it counts as scaled.
 SCALE_TOLERANCE = 1e-6
@@ -420,15 +481,18 @@ def skin(method: str, rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
 
 def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, weights: np.ndarray,
                 transform_chunks: Iterable[np.ndarray], normals: np.ndarray | None = None,
-                backend: str = "auto", **options) -> Iterator[dict]:
+                backend: str = "auto", take=None, **options) -> Iterator[dict]:
     """Skin chunk after chunk: for each (F_c, J, 4, 4) chunk of skinning transforms, yield
     ``{method: (points (F_c, V, 3) float32, normals or None)}``. ``options``: :func:`skin`'s
     ``dq_signs``, ``parents``, ``centres``.
 
     Memory holds two chunks per method: the arrays yielded are views of two buffers used in
     turn, so a chunk stays valid while the next one is computed (see :func:`skinning.threads.prefetch`) and is
-    overwritten by the one after; a consumer that keeps them longer must copy.
+    overwritten by the one after; a consumer that keeps them longer must copy. ``take(shape)``
+    makes those buffers (float32; default new arrays; a :meth:`BufferPool.lease` reuses a
+    finished pass's).
     """
+    take = take or _new_buffer
     methods = tuple(methods)
     V = len(rest)
     backend = available_backend() if backend == "auto" else backend
@@ -446,7 +510,7 @@ def skin_stream(methods: Iterable[str], rest: np.ndarray, joints: np.ndarray, we
         for m in methods:
             held = buffers.get((m, n % 2))
             if held is None or held[0].shape[0] < F:
-                held = (np.empty((F, V, 3), np.float32), None if normals is None else np.empty((F, V, 3), np.float32))
+                held = (take((F, V, 3)), None if normals is None else take((F, V, 3)))
                 buffers[(m, n % 2)] = held
             views = (held[0][:F], None if held[1] is None else held[1][:F])
             result[m] = skin(m, rest, joints, weights, chunk, normals=normals, backend=backend, out=views, **options)

@@ -245,12 +245,15 @@ def plan(sinks, job: Job) -> None:
             owner[key] = sink.label
 
 
-def run(sinks, context: Context, chunk_frames: int | None = None, progress=None) -> list:
+def run(sinks, context: Context, chunk_frames: int | None = None, progress=None, buffers=None) -> list:
     """Open every sink, feed them one pass of the frame stream, close them; returns their
     :class:`Summary` in order (``seconds``: the time spent in the sink's own calls; skinning
     overlaps them). On any failure every sink is aborted and the error re-raised.
 
-    ``progress(n_frames)`` is called after each chunk of the pass.
+    ``progress(n_frames)`` is called after each chunk of the pass. ``buffers``: a
+    :class:`skinning.deform.BufferPool` the passes borrow their chunk buffers from (a batch
+    worker's, kept from clip to clip); each pass gives them back when its sinks are done with
+    them (the pre-pass after its loop, the pass after the sinks' close or abort).
     """
     from skinning import stream
     from skinning.threads import prefetch
@@ -267,17 +270,23 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         busy[k] += time.perf_counter() - started
         return result
 
-    with _aborted_on_error(sinks):
+    def lease():
+        return buffers.lease() if buffers is not None else contextlib.nullcontext(None)
+
+    with lease() as take, _aborted_on_error(sinks):
         for k, sink in enumerate(sinks):
             timed(k, sink.open, context)
         normal_sets = _normal_sets(sinks, binding)
         if any(s.needs_prepass for s in sinks):
-            for chunk in prefetch(stream.frames(context.skeleton, context.motion, binding, methods,
-                                                chunk_frames=chunk_frames, dq_signs=job.dq_signs)):
-                check_cancelled()
-                for sink in sinks:
-                    if sink.needs_prepass:
-                        sink.prepass(chunk)
+            # (closing: the chunk computed ahead is finished before the buffers go back)
+            with lease() as first, contextlib.closing(prefetch(stream.frames(
+                    context.skeleton, context.motion, binding, methods, chunk_frames=chunk_frames,
+                    dq_signs=job.dq_signs, take=first))) as chunks:
+                for chunk in chunks:
+                    check_cancelled()
+                    for sink in sinks:
+                        if sink.needs_prepass:
+                            sink.prepass(chunk)
         motion = context.motion
         masks = [s.wanted for s in sinks]
         if all(m is not None for m in masks):
@@ -288,11 +297,13 @@ def run(sinks, context: Context, chunk_frames: int | None = None, progress=None)
         if motion.n_frames:
             with ThreadPoolExecutor(max_workers=max(1, sum(s.concurrent for s in sinks)),
                                     thread_name_prefix="sink") as pool:
-                for chunk in prefetch(stream.frames(context.skeleton, motion, binding, methods, normal_sets,
-                                                    chunk_frames, dq_signs=job.dq_signs)):
-                    check_cancelled()
-                    _write_all(sinks, chunk, pool, timed)
-                    progress(len(chunk.frame_numbers))
+                with contextlib.closing(prefetch(stream.frames(context.skeleton, motion, binding, methods,
+                                                               normal_sets, chunk_frames, dq_signs=job.dq_signs,
+                                                               take=take))) as chunks:
+                    for chunk in chunks:
+                        check_cancelled()
+                        _write_all(sinks, chunk, pool, timed)
+                        progress(len(chunk.frame_numbers))
         summaries = []
         for k, sink in enumerate(sinks):
             summary = timed(k, sink.close)

@@ -42,7 +42,7 @@ class Chunk:
 
 def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, methods: tuple = (),
            normals: dict | None = None, chunk_frames: int | None = None, backend: str = "auto",
-           dq_signs: str = DEFAULT_DQ_SIGNS) -> Iterator[Chunk]:
+           dq_signs: str = DEFAULT_DQ_SIGNS, take=None) -> Iterator[Chunk]:
     """Yield :class:`Chunk` after chunk over the whole motion.
 
     ``normals``: a dict naming the normal sets to skin, each either True (per-vertex normals,
@@ -51,7 +51,8 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
     a normal no corner uses). With a binding, the frames are played on its skeleton
     (:meth:`Binding.rig`: lengths fitted to the mesh). ``dq_signs``: the sign rule of dqbs and
     cor (:data:`skinning.deform.DQ_SIGNS`). ``cor`` uses the binding's centres of rotation
-    (:func:`centres`).
+    (:func:`centres`). ``take``: how the skinned chunks' buffers are made
+    (:func:`skinning.deform.skin_stream`).
     """
     if binding is not None:
         skeleton = binding.rig(skeleton)
@@ -100,10 +101,10 @@ def frames(skeleton: Skeleton, motion: Motion, binding: Binding | None = None, m
         # a file normal turns with its vertex: a centre's R is the rotation of its vertex's blend
         streams[name] = skin_stream(methods, mesh.vertices[index], w.joints[index], w.weights[index], queued(name),
                                     normals=np.asarray(rest, dtype=np.float64), backend=backend, **options,
-                                    centres=None if cor is None else cor[index])
+                                    centres=None if cor is None else cor[index], take=take)
     rest_normals = None if main_normals is None else vertex_normals(mesh)
     for skinned in skin_stream(methods, mesh.vertices, w.joints, w.weights, transform_chunks(), normals=rest_normals,
-                               backend=backend, centres=cor, **options):
+                               backend=backend, centres=cor, take=take, **options):
         sl, world = pending.pop(0)
         turned = {name: {m: arr[1] for m, arr in next(s).items()} for name, s in streams.items()}
         if main_normals is not None:

@@ -294,6 +294,62 @@ def test_a_batch_hands_its_clips_to_the_executor_leaders_first(tmp_path, monkeyp
     assert len(set(p.split("_")[0] for p in received[:len(leaders)])) == len(leaders) >= 2
 
 
+def test_the_buffer_pool_lends_a_finished_pass_s_memory_and_never_one_buffer_twice():
+    from skinning.deform import BufferPool
+
+    pool = BufferPool(keep_bytes=10 * 4 * 100 * 3)            # room for ten 100-vertex frames
+    with pool.lease() as take:
+        a, b = take((4, 100, 3)), take((2, 100, 3))
+        assert a.shape == (4, 100, 3) and a.dtype == np.float32 and a.flags.c_contiguous
+        assert not np.shares_memory(a, b) and pool.fresh == 2
+        with pool.lease() as other:                            # a lease open at the same time
+            c = other((1, 100, 3))
+            assert not np.shares_memory(c, a) and not np.shares_memory(c, b) and pool.fresh == 3
+    with pool.lease() as take:                                  # the next pass: the same memory, no new buffer
+        again = take((3, 50, 3))
+        assert pool.fresh == 3 and any(np.shares_memory(again, x) for x in (a, b, c))
+        big = take((40, 100, 3))                               # larger than any spare: new
+        assert pool.fresh == 4
+    with pool.lease() as take:
+        again = take((40, 100, 3))
+        assert not np.shares_memory(again, big) and pool.fresh == 5    # over keep_bytes: not kept
+        assert big.nbytes > pool.keep_bytes
+
+
+def test_clips_skinned_into_an_earlier_clip_s_buffers_give_the_bytes_of_fresh_buffers(tmp_path):
+    """The batch worker's pool: a clip skinned into the buffers of the clip before it (all three
+    methods, normals, chunks of 7 frames with a partial last one) writes the npz a pass into new
+    buffers writes, and borrows no new buffer."""
+    from skinning import sinks as sinkmod
+    from skinning.bind import bind
+    from skinning.deform import BufferPool
+    from skinning.exchange.meshes import load_mesh
+
+    skeleton, walk = load_clip(WALK, ASF)
+    stress = load_clip(str(SAMPLES / "stress.amc"), ASF)[1].select(np.arange(30))
+    binding = bind(skeleton, load_mesh(BODY))
+    methods = ("lbs", "dqbs", "cor")
+
+    def export(motion, path, buffers):
+        job = sinkmod.Job(stem="x", methods=methods, frame_numbers=motion.frame_numbers, fps=motion.fps, normals=True)
+        sink = export_sink("npz", str(path))
+        sink.check()
+        sink.plan(job)
+        context = sinkmod.Context(job=job, skeleton=binding.rig(skeleton), motion=motion, binding=binding)
+        sinkmod.run([sink], context, chunk_frames=7, buffers=buffers)
+
+    pool = BufferPool()
+    export(stress, tmp_path / "stress.npz", pool)
+    borrowed = pool.fresh
+    assert borrowed == 2 * 2 * len(methods)                     # two chunks per method, points and normals
+    export(walk.select(np.arange(45)), tmp_path / "reused.npz", pool)
+    assert pool.fresh == borrowed
+    export(walk.select(np.arange(45)), tmp_path / "fresh.npz", None)
+    assert (tmp_path / "reused.npz").read_bytes() == (tmp_path / "fresh.npz").read_bytes()
+    with np.load(tmp_path / "reused.npz") as reused, np.load(tmp_path / "stress.npz") as first:
+        assert not np.array_equal(reused["vertices_dqbs"][:30], first["vertices_dqbs"])   # (not the old frames)
+
+
 def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_path, monkeypatch):
     from skinning import asfamc
     from skinning.bind import bind

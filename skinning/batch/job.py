@@ -85,6 +85,19 @@ def set_threads(threads: int | None) -> None:
     set_kernel_threads(int(threads))
 
 
+_BUFFERS: list = []
+
+
+def worker_buffers():
+    """This worker process's :class:`skinning.deform.BufferPool`: each clip skins into the
+    chunk buffers the clip before it used (fresh ones cost their pages' zeroing every clip)."""
+    if not _BUFFERS:
+        from skinning.deform import BufferPool
+
+        _BUFFERS.append(BufferPool())
+    return _BUFFERS[0]
+
+
 def one_line(error: BaseException) -> str:
     """An error as one line (the CLI's form of a MocapskinError; a class name for others)."""
     text = " ".join(str(error).split())
@@ -156,7 +169,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
         return
     rig = binding.rig(skeleton) if binding is not None else skeleton
     context = sinkmod.Context(job=job, skeleton=rig, motion=motion, binding=binding)
-    summaries = sinkmod.run(sinks, context, skin.get("chunk_frames"))
+    summaries = sinkmod.run(sinks, context, skin.get("chunk_frames"), buffers=worker_buffers())
     for summary in summaries:
         result.files += summary.files
         result.bytes += summary.bytes
