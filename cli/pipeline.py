@@ -128,6 +128,7 @@ def run(stages, state: State) -> State:
     if not sinks:
         return state
     from cli.exporting import progress_bar, show_summary
+    from skinning.deform import BufferPool
 
     binding = state.binding
     skeleton = binding.rig(state.skeleton) if binding is not None else state.skeleton
@@ -135,7 +136,9 @@ def run(stages, state: State) -> State:
     label = " + ".join(dict.fromkeys(s.sink.label.split(" ")[0] for s in sinks))
     started = time.perf_counter()
     with progress_bar(state.motion.n_frames, label, state.progress) as bar:
-        summaries = sinkmod.run([s.sink for s in sinks], context, state.chunk_frames, progress=bar.update)
+        # (a pool: a render's framing pre-pass lends its buffers to the pass)
+        summaries = sinkmod.run([s.sink for s in sinks], context, state.chunk_frames, progress=bar.update,
+                                buffers=BufferPool())
     seconds = time.perf_counter() - started
     for summary in summaries:
         show_summary(summary, state.quiet)
