@@ -14,9 +14,10 @@ per-frame rate; npz speed; peak memory of every sink against the clip's length.
    LBS only, to halve the disk traffic): target within 10 %. The stream holds two chunks per
    method (the one written and the next being skinned), so memory grows with the clip only
    until two chunks are full: the runs use chunks of CHUNK frames, so that 500 frames fill them
-   too (the default chunk, about 64 MB per method, is 418 frames of makehuman_body.obj: then
-   500 frames fill one and a sixth of the second, and 5,000 frames use 54 MB more per method,
-   the size of the rest of that buffer, whatever the length beyond).
+   too (with the default chunk of 2026-12-16, about 64 MB per method, 418 frames of
+   makehuman_body.obj, 500 frames filled one and a sixth of the second, and 5,000 frames used
+   54 MB more per method, the size of the rest of that buffer, whatever the length beyond; the
+   default is now about 16 MB, 104 frames of that mesh).
 Every figure is the best of two runs; files go to out/bench/ and are removed afterwards.
 Figures before this change (printed beside): fixed cost 2.2 s, npz 28 MB/s, the three exports
 skinned the clip three times; RSS growth 500 -> 5,000 frames: npz 434 -> 579 MB, render

@@ -441,7 +441,8 @@ Examples:
                    "byte for byte the earlier output).")
 @click.option("--normals/--no-normals", default=False, show_default=True, help="Also skin vertex normals.")
 @click.option("--chunk-frames", type=click.IntRange(min=1), default=None,
-              help="Frames per chunk of the stream (default: about 64 MB of vertices per method).")
+              help="Frames per chunk of the stream (default: about 16 MB of vertices per method, at least "
+                   "64 frames within 64 MB).")
 def skin_cmd(methods, dq_signs, normals, chunk_frames):
     """Deform the bound mesh for every frame: linear blend (lbs), dual quaternion (dqbs) and
     centre-of-rotation (cor) skinning."""

@@ -52,10 +52,23 @@ from skinning.rotations import (
     quats_from_matrices,
 )
 
-#: Output bytes per chunk of frames (positions of one method); the default chunk holds
-#: ``CHUNK_BYTES // (12 V)`` frames, e.g. 111 frames of a 50,000-vertex mesh. Change it here, or
-#: pass ``chunk_frames`` to the functions that take it.
-CHUNK_BYTES = 64 * 2**20
+#: Output bytes per chunk of frames (positions of one method): the default chunk holds
+#: ``CHUNK_BYTES // (12 V)`` frames, but at least :data:`MIN_CHUNK_FRAMES` while those stay
+#: within :data:`MAX_CHUNK_BYTES` (:func:`frames_per_chunk`). Change it here, or pass
+#: ``chunk_frames`` to the functions that take it. Measured (2026-12-17, 2 cores, 8 MB L3): a
+#: batch of the 11 shared clips with makehuman_body.obj (13,380 vertices) to npz took 4.76-5.35 s
+#: with chunks of 128 frames (20 MB) and 5.08-5.31 s with 64 against 5.68-6.17 s with 417 (64 MB,
+#: the default before) and 5.52-6.20 s with 32, three runs each, taking turns (``--workers 2``;
+#: ``--workers 1`` 4-11 % faster at 64); skinning alone, with no writes, runs 3-4 % slower at 104
+#: frames than at 417.
+CHUNK_BYTES = 16 * 2**20
+#: Frames a chunk has at least (while within :data:`MAX_CHUNK_BYTES`): below about 64 the
+#: per-chunk work shows (50,000 vertices: LBS 220 M vertex-frames/s at 64 frames and 111, 188 M
+#: at 27).
+MIN_CHUNK_FRAMES = 64
+#: The most bytes :data:`MIN_CHUNK_FRAMES` may take per method (a mesh of millions of vertices
+#: gets fewer frames).
+MAX_CHUNK_BYTES = 64 * 2**20
 
 class BufferPool:
     """The chunk buffers of :func:`skin_stream`, kept for the passes that follow in one process.
@@ -69,7 +82,7 @@ class BufferPool:
     (the largest).
     """
 
-    def __init__(self, keep_bytes: int = 16 * CHUNK_BYTES):
+    def __init__(self, keep_bytes: int = 2**30):
         import threading
 
         self.keep_bytes = int(keep_bytes)
@@ -131,8 +144,11 @@ DEFAULT_DQ_SIGNS = "hierarchy"
 
 
 def frames_per_chunk(n_vertices: int, chunk_bytes: int = CHUNK_BYTES) -> int:
-    """Frames per chunk so that one method's positions of a chunk take about ``chunk_bytes``."""
-    return max(1, int(chunk_bytes // max(1, 12 * n_vertices)))
+    """Frames per chunk: one method's positions of a chunk take about ``chunk_bytes``, but a
+    chunk has at least :data:`MIN_CHUNK_FRAMES` frames where those take at most
+    :data:`MAX_CHUNK_BYTES`."""
+    frame = max(1, 12 * n_vertices)
+    return max(1, int(chunk_bytes // frame), min(MIN_CHUNK_FRAMES, int(MAX_CHUNK_BYTES // frame)))
 
 
 def skinning_transforms(joint_world: np.ndarray, bind_world: np.ndarray) -> np.ndarray:

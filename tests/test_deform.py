@@ -340,7 +340,10 @@ def test_stream_in_chunks_equals_one_batch(dq_signs):
         whole, whole_n = skin(method, rest, joints, weights, T, normals=normals, **options)
         np.testing.assert_array_equal(np.concatenate([p for p, _ in parts[method]]), whole)
         np.testing.assert_array_equal(np.concatenate([n for _, n in parts[method]]), whole_n)
-    assert frames_per_chunk(50_000) == 111
+    assert frames_per_chunk(13_380) == 16 * 2**20 // (12 * 13_380) == 104    # makehuman_body.obj: about 16 MB
+    assert frames_per_chunk(50_000) == 64                                    # at least 64 frames (38 MB) ...
+    assert frames_per_chunk(1_000_000) == 5                                  # ... unless they pass 64 MB
+    assert frames_per_chunk(100) == 16 * 2**20 // 1200
 
 
 
