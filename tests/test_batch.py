@@ -220,8 +220,16 @@ def test_a_done_record_holds_while_its_outputs_and_inputs_are_unchanged(tmp_path
     output.write_bytes(b"complete")
     record = record_path(str(tmp_path / "cache"), clip, recipe)
     assert not is_complete(record)
+    os.makedirs(os.path.dirname(record), exist_ok=True)
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    folder, name = os.path.split(record)
+    left = os.path.join(folder, f".{name}.{dead}.0a1b.part")    # a worker killed while writing it
+    with open(left, "w") as handle:
+        handle.write("{")
     write_record(record, [str(output)])
     assert is_complete(record) and record == record_path(str(tmp_path / "cache"), clip, recipe)
+    assert not os.path.exists(left)
     output.write_bytes(b"cut")                                   # another size: not the file recorded
     assert not is_complete(record)
     os.utime(clip.motion, ns=(1, 1))                             # an edited clip: another record
@@ -384,6 +392,34 @@ def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_pat
     assert how == "computed" and changed.mesh.vertices[0, 0] == pytest.approx(x + 1e-3)
     entries = sorted(p.name for p in (tmp_path / "bindings").iterdir() if p.name.endswith(".binding.npz"))
     assert len(entries) == 3
+
+
+def test_the_binding_cache_sweeps_the_temporaries_of_a_worker_killed_while_it_wrote_the_entry(tmp_path, monkeypatch):
+    """A worker killed while writing an entry leaves its temporaries (seen in CI: the killed-worker
+    test found one); the next worker that takes the entry's lock removes them, and keeps a live
+    writer's and other entries'."""
+    from skinning import asfamc
+
+    skeleton = asfamc.load_asf(ASF)
+    options = dict(mesh=BODY, align="auto", smooth=1, influences=4, weights="projection")
+    key = bcache.binding_key(skeleton, bcache.load_mesh_once(BODY)[0], options)
+    folder = tmp_path / "bindings"
+    folder.mkdir()
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        stale = [folder / f".{key}.binding.npz.{dead}.0a1b.part", folder / f".{key}.weights.npz.{dead}.0a1b.part"]
+        kept = [folder / f".{key}.binding.npz.{sleeper.pid}.0a1b.part", folder / f".other.binding.npz.{dead}.0a1b.part"]
+        for path in stale + kept:
+            path.write_bytes(b"partial")
+        monkeypatch.setattr(bcache, "_MEMORY", {})
+        assert bcache.cached_binding(skeleton, options, str(tmp_path))[1] == "computed"
+        assert [p.name for p in stale if p.exists()] == [] and all(p.exists() for p in kept)
+        assert (folder / f"{key}.binding.npz").is_file() and (folder / f"{key}.weights.npz").is_file()
+    finally:
+        sleeper.kill()
+        sleeper.wait()
 
 
 def test_the_binding_cache_keeps_the_centres_of_rotation_with_the_weights(tmp_path, monkeypatch):

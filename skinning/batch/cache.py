@@ -195,6 +195,11 @@ def cached_binding(skeleton, options: dict, cache: str | None, centres: bool = F
         except OSError as error:
             raise MocapskinError(f"{folder}: cannot create the binding cache: {error.strerror or error}") from None
         with _Locked(os.path.join(folder, f"{key}.lock")):
+            # A worker killed while it wrote this entry left its temporaries (the entry is written
+            # under this lock, so any other writer of it is gone).
+            from skinning.exchange.atomic import sweep_stale
+
+            sweep_stale([os.path.join(folder, f"{key}.{part}.npz") for part in ("weights", "binding")])
             binding, how = _load(folder, key, skeleton, mesh), "disk"
             if binding is None or (centres and binding.centres is None):
                 computed = binding or compute_binding(skeleton, mesh, options)

@@ -243,9 +243,11 @@ def record_path(cache: str, clip, recipe: Recipe) -> str:
 
 
 def write_record(path: str, outputs: list) -> None:
-    """Record a finished clip: ``outputs`` (paths) with their sizes now (written atomically)."""
-    from skinning.exchange.atomic import atomic_open
+    """Record a finished clip: ``outputs`` (paths) with their sizes now (written atomically; the
+    temporaries a killed writer of the same record left are removed)."""
+    from skinning.exchange.atomic import atomic_open, sweep_stale
 
+    sweep_stale([path])
     sizes = {p: os.path.getsize(p) for p in outputs}
     with atomic_open(path, "w") as handle:
         json.dump({"outputs": sizes}, handle)
