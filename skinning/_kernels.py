@@ -1,21 +1,22 @@
 """Compiled skinning kernels (C, :mod:`skinning._native`), the fast path of :mod:`skinning.deform`.
 
-Layout, first chosen by measurement on a 2-core AVX-512 machine and measured again on this
-project's 2-core AVX2 one (50k vertices, K = 4, 200 frames): the parallel loop runs over blocks of :data:`BLOCK` vertices; for each vertex the work is
-vectorised **over frames**. The per-frame joint tables are passed in groups of 16 frames, (J, G, C,
-16) (C = 12 for 3x4 matrices, 8 for dual quaternions, 16 for CoR's matrix and quaternion; G = the
-frames / 16 rounded up; 64-byte aligned), so for a vertex's k-th joint a group's C rows are one
-contiguous run (rows a whole chunk apart, as before, made C separate streams per influence; see
-deform._frames_last for what grouping gained). A method holds the blend of one vector of
-frames (8 with AVX2, 16 with AVX-512) in registers over all the vertex's influences and finishes
-those frames there. Results go to a block buffer (F, BLOCK, 3) copied out frame by frame as
-contiguous runs. Earlier layouts measured: vertex-outer with frames inside and strided writes 47 M
-vertex-frames/s (LBS); frames outer, vertices inner 73 M (LBS), 70-75 M (DQBS) — scalar code, since
-LLVM does not vectorise the per-vertex gathers; frames-last with the blend of a whole chunk
-accumulated in memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102 M (CoR, per-bone
-signs) on the 2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M; grouped, with DQBS's
-square root and the first influence's multiply saved: CoR / LBS 0.71-0.72 -> 0.74-0.75, DQBS's cost
-1.28-1.29 -> 1.14-1.23x LBS's (bench_skin.py, the two builds taking turns; README).
+Layout, first chosen by measurement on a 2-core AVX-512 machine and measured again on this project's
+2-core AVX2 one (50k vertices, K = 4, 200 frames): the parallel loop runs over blocks of
+:data:`BLOCK` vertices; for each vertex the work is vectorised **over frames**. The per-frame joint
+tables are passed in groups of 16 frames, (J, G, C, 16) (C = 12 for 3x4 matrices, 8 for dual
+quaternions, 16 for CoR's matrix and quaternion; G = the frames / 16 rounded up; 64-byte aligned),
+so for a vertex's k-th joint a group's C rows are one contiguous run (rows a whole chunk apart, as
+before, made C separate streams per influence; see deform._frames_last for what grouping gained). A
+method holds the blend of one vector of frames (8 with AVX2, 16 with AVX-512) in registers over all
+the vertex's influences and finishes those frames there. Results go to a block buffer (F, BLOCK, 3)
+copied out frame by frame as contiguous runs. Earlier layouts measured: vertex-outer with frames
+inside and strided writes 47 M vertex-frames/s (LBS); frames outer, vertices inner 73 M (LBS), 70-75
+M (DQBS) — scalar code, since LLVM does not vectorise the per-vertex gathers; frames-last with the
+blend of a whole chunk accumulated in memory, influence by influence, 160 M (LBS), 98 M (DQBS), 102
+M (CoR, per-bone signs) on the 2-core AVX2 machine; in registers there, 181 M, 125 M and 123 M;
+grouped, with DQBS's square root and the first influence's multiply saved: CoR / LBS 0.71-0.72 ->
+0.74-0.75, DQBS's cost 1.28-1.29 -> 1.14-1.23x LBS's (bench_skin.py, the two builds taking turns;
+README).
 
 All arrays are float32 / int32 and C-contiguous; :mod:`skinning.deform` prepares them. Its numpy
 functions are the reference these must agree with (tests compare them to 1e-5).
