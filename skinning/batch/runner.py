@@ -122,7 +122,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         else:
             tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
                                   threads=threads))
-    tasks = dispatch_order(tasks, _size)
+    tasks = dispatch_order(tasks)
     finished = True
     if tasks:
         if options.scheduler is None:
