@@ -125,7 +125,7 @@ def methods_block(summaries) -> str:
 
     return ("![LBS | DQBS | CoR | distances from CoR: the elbow at 150 deg, the forearm twisted 170 deg]"
             "(docs/paper/fig7_cor.png)\n\n"
-            f"Measured by `make paper` ({len(summaries)} mesh x clip cases; every frame; "
+            f"Measured by `make paper` ({len(summaries)} mesh x weights x clip cases; every frame; "
             "`dqbs` with the per-bone signs, `dqbs-blender` with the running sum; volumes are the local "
             "volume of the joint's region over its rest value, torn edges those stretched beyond 2x their rest "
             "length; per case in `docs/paper/skin_methods.md`):\n\n" + skin_methods.overview(summaries))

@@ -1,8 +1,8 @@
 """Measure LBS, DQBS (both sign rules) and CoR on the bundled stress clip and the shared CMU clips.
 
-    python docs/skin_methods.py [--quick] [--json OUT.json]
+    python docs/skin_methods.py [--quick] [--weights projection,heat] [--json OUT.json]
 
-Per mesh x clip x method (``lbs``, ``dqbs`` with per-bone signs, ``dqbs-blender`` with the
+Per mesh x weights (``projection``, the paper's and the default; ``heat``) x clip x method (``lbs``, ``dqbs`` with per-bone signs, ``dqbs-blender`` with the
 per-vertex running-sum rule, ``cor``):
 
 * volume change at bent elbows and knees (``lradius rradius ltibia rtibia``): the largest loss and
@@ -73,7 +73,7 @@ def cases(quick: bool):
     return [(mesh, asf, amc) for mesh in meshes for asf, amc in clips]
 
 
-def measure_case(mesh_path: str, asf: str, amc: str) -> dict:
+def measure_case(mesh_path: str, asf: str, amc: str, weights: str = "projection") -> dict:
     from skinning import metrics, stream
     from skinning.asfamc import load_amc, load_asf
     from skinning.bind import bind
@@ -81,7 +81,7 @@ def measure_case(mesh_path: str, asf: str, amc: str) -> dict:
 
     skeleton = load_asf(asf)
     motion = load_amc(amc, skeleton)
-    binding = bind(skeleton, load_mesh(mesh_path), centres=True)
+    binding = bind(skeleton, load_mesh(mesh_path), weights=weights, centres=True)
     # the edges the metrics' distortion uses: welded, none shorter than EDGE_SKIP x the median
     # (a pole's sliver edge stretches tenfold in any pose)
     reference = metrics.mesh_reference(binding.mesh.vertices, metrics.welded_triangles(binding.mesh))
@@ -100,7 +100,7 @@ def measure_case(mesh_path: str, asf: str, amc: str) -> dict:
         out[label] = {"rows": np.concatenate(blocks), "torn": np.concatenate(torn),
                       "torn_body": np.concatenate(torn_body)}
     return {"mesh": os.path.basename(mesh_path), "clip": os.path.splitext(os.path.basename(amc))[0],
-            "frames": int(motion.n_frames), "frame_numbers": motion.frame_numbers, "edges": int(len(edges)),
+            "weights": weights, "frames": int(motion.n_frames), "frame_numbers": motion.frame_numbers, "edges": int(len(edges)),
             "variants": out}
 
 
@@ -123,8 +123,8 @@ def _extreme(rows, joints, column, lowest, min_bend=None, min_twist=None):
 
 def summarise(case: dict) -> dict:
     """The figures of one case (JSON-ready)."""
-    summary = {"mesh": case["mesh"], "clip": case["clip"], "frames": case["frames"], "edges": case["edges"],
-               "methods": {}}
+    summary = {"mesh": case["mesh"], "clip": case["clip"], "weights": case["weights"], "frames": case["frames"],
+               "edges": case["edges"], "methods": {}}
     lbs_torn, lbs_body = case["variants"]["lbs"]["torn"], case["variants"]["lbs"]["torn_body"]
     for label, data in case["variants"].items():
         rows, torn, body = data["rows"], data["torn"], data["torn_body"]
@@ -150,6 +150,11 @@ def summarise(case: dict) -> dict:
     return summary
 
 
+def _weights(summary) -> str:
+    """The weights a summary was measured with (an earlier run's JSON has only projection)."""
+    return summary.get("weights", "projection")
+
+
 def _pct(entry) -> str:
     if entry is None:
         return "-"
@@ -158,16 +163,16 @@ def _pct(entry) -> str:
 
 def markdown(summaries) -> str:
     """The README's tables of the measurements."""
-    lines = ["| mesh | clip | method | elbow/knee volume at ≥ 120°: loss / gain | any bend: loss / gain | "
+    lines = ["| mesh | weights | clip | method | elbow/knee volume at ≥ 120°: loss / gain | any bend: loss / gain | "
              "twist collapse, lowest | torn edges (> 2× rest): worst frame, frames with any | DQBS frames with more "
-             "torn edges than LBS |", "|---|---|---|---|---|---|---|---|"]
+             "torn edges than LBS |", "|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         for label, e in s["methods"].items():
             collapse = e["twist_collapse"]
             twist = "-" if collapse is None else (f"{collapse['value']:.3f} ({collapse['joint']} "
                                                  f"{collapse['twist_deg']:.0f}°, f{collapse['frame']})")
             more = e.get("frames_more_torn_than_lbs")
-            lines.append(f"| {s['mesh']} | {s['clip']} | {label} | {_pct(e['bend_loss'])} / {_pct(e['bend_gain'])} | "
+            lines.append(f"| {s['mesh']} | {_weights(s)} | {s['clip']} | {label} | {_pct(e['bend_loss'])} / {_pct(e['bend_gain'])} | "
                          f"{_pct(e['loss_any_bend'])} / {_pct(e['gain_any_bend'])} | {twist} | "
                          f"{e['torn_max']} (f{e['torn_max_frame']}), {e['torn_frames']} | "
                          f"{'-' if more is None else more} |")
@@ -184,12 +189,12 @@ def _worst(entries, key, lowest):
 
 def overview(summaries) -> str:
     """One row per mesh x method over every clip: the README's table."""
-    lines = ["| mesh | method | elbow/knee at ≥ 120°: largest loss | largest gain | forearm collapse at twists "
+    lines = ["| mesh | weights | method | elbow/knee at ≥ 120°: largest loss | largest gain | forearm collapse at twists "
              "≥ 90°, lowest | forearm collapse, any frame | "
              "torn edges, worst frame | DQBS frames with more torn edges than LBS (of all frames) | "
              "the same without the hands' edges |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    meshes = list(dict.fromkeys(s["mesh"] for s in summaries))
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    groups = list(dict.fromkeys((s["mesh"], _weights(s)) for s in summaries))
 
     def cell(entry, percent=True):
         if entry is None:
@@ -198,8 +203,8 @@ def overview(summaries) -> str:
         angle = entry["bend_deg"] if percent else entry["twist_deg"]
         return f"{value} ({entry['clip']} f{entry['frame']}, {entry['joint']} {angle:.0f}°)"
 
-    for mesh in meshes:
-        cases = [s for s in summaries if s["mesh"] == mesh]
+    for mesh, weights in groups:
+        cases = [s for s in summaries if s["mesh"] == mesh and _weights(s) == weights]
         frames = sum(s["frames"] for s in cases)
         for label in cases[0]["methods"]:
             entries = [(s["methods"][label], s["clip"]) for s in cases]
@@ -210,7 +215,7 @@ def overview(summaries) -> str:
             body = sum(e.get("frames_more_torn_than_lbs_body", 0) for e, _ in entries)
             body = (f"{body} (worst frame {worst_body} edges)" if label.startswith("dqbs")
                     else f"- (worst frame {worst_body} edges)")
-            lines.append(f"| {mesh} | {label} | {cell(_worst(entries, 'bend_loss', True))} | "
+            lines.append(f"| {mesh} | {weights} | {label} | {cell(_worst(entries, 'bend_loss', True))} | "
                          f"{cell(_worst(entries, 'bend_gain', False))} | "
                          f"{cell(_worst(entries, 'strong_twist_collapse', True), percent=False)} | "
                          f"{cell(_worst(entries, 'twist_collapse', True), percent=False)} | "
@@ -224,15 +229,18 @@ def main(argv=None) -> list:
     parser.add_argument("--quick", action="store_true", help="the stress clip, 09_06 and 131_04 only")
     parser.add_argument("--json", default=None, help="write the figures here")
     parser.add_argument("--mesh", default=None, help="only meshes whose file name contains this")
+    parser.add_argument("--weights", default="projection,heat",
+                        help="comma-separated weights to bind with (default: projection,heat)")
     args = parser.parse_args(argv)
     summaries = []
-    for mesh, asf, amc in cases(args.quick):
-        if args.mesh and args.mesh not in os.path.basename(mesh):
-            continue
-        started = time.perf_counter()
-        summaries.append(summarise(measure_case(mesh, asf, amc)))
-        print(f"{os.path.basename(mesh)} {os.path.basename(amc)}: {time.perf_counter() - started:.1f} s",
-              file=sys.stderr)
+    for weights in args.weights.split(","):
+        for mesh, asf, amc in cases(args.quick):
+            if args.mesh and args.mesh not in os.path.basename(mesh):
+                continue
+            started = time.perf_counter()
+            summaries.append(summarise(measure_case(mesh, asf, amc, weights)))
+            print(f"{os.path.basename(mesh)} {weights} {os.path.basename(amc)}: "
+                  f"{time.perf_counter() - started:.1f} s", file=sys.stderr)
     if args.json:
         with open(args.json + ".part", "w") as handle:
             json.dump(summaries, handle, indent=1)
