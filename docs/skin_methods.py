@@ -2,7 +2,8 @@
 
     python docs/skin_methods.py [--quick] [--weights projection,heat] [--json OUT.json]
 
-Per mesh x weights (``projection``, the paper's and the default; ``heat``) x clip x method (``lbs``, ``dqbs`` with per-bone signs, ``dqbs-blender`` with the
+Per mesh x weights (``projection``, the paper's and the default; ``heat``) x clip x method
+(``lbs``, ``dqbs`` with per-bone signs, ``dqbs-blender`` with the
 per-vertex running-sum rule, ``cor``):
 
 * volume change at bent elbows and knees (``lradius rradius ltibia rtibia``): the largest loss and
@@ -100,7 +101,8 @@ def measure_case(mesh_path: str, asf: str, amc: str, weights: str = "projection"
         out[label] = {"rows": np.concatenate(blocks), "torn": np.concatenate(torn),
                       "torn_body": np.concatenate(torn_body)}
     return {"mesh": os.path.basename(mesh_path), "clip": os.path.splitext(os.path.basename(amc))[0],
-            "weights": weights, "frames": int(motion.n_frames), "frame_numbers": motion.frame_numbers, "edges": int(len(edges)),
+            "weights": weights, "frames": int(motion.n_frames), "frame_numbers": motion.frame_numbers,
+            "edges": int(len(edges)),
             "variants": out}
 
 
@@ -172,7 +174,8 @@ def markdown(summaries) -> str:
             twist = "-" if collapse is None else (f"{collapse['value']:.3f} ({collapse['joint']} "
                                                  f"{collapse['twist_deg']:.0f}°, f{collapse['frame']})")
             more = e.get("frames_more_torn_than_lbs")
-            lines.append(f"| {s['mesh']} | {_weights(s)} | {s['clip']} | {label} | {_pct(e['bend_loss'])} / {_pct(e['bend_gain'])} | "
+            lines.append(f"| {s['mesh']} | {_weights(s)} | {s['clip']} | {label} | "
+                         f"{_pct(e['bend_loss'])} / {_pct(e['bend_gain'])} | "
                          f"{_pct(e['loss_any_bend'])} / {_pct(e['gain_any_bend'])} | {twist} | "
                          f"{e['torn_max']} (f{e['torn_max_frame']}), {e['torn_frames']} | "
                          f"{'-' if more is None else more} |")
@@ -189,8 +192,8 @@ def _worst(entries, key, lowest):
 
 def overview(summaries) -> str:
     """One row per mesh x method over every clip: the README's table."""
-    lines = ["| mesh | weights | method | elbow/knee at ≥ 120°: largest loss | largest gain | forearm collapse at twists "
-             "≥ 90°, lowest | forearm collapse, any frame | "
+    lines = ["| mesh | weights | method | elbow/knee at ≥ 120°: largest loss | largest gain | "
+             "forearm collapse at twists ≥ 90°, lowest | forearm collapse, any frame | "
              "torn edges, worst frame | DQBS frames with more torn edges than LBS (of all frames) | "
              "the same without the hands' edges |",
              "|---|---|---|---|---|---|---|---|---|---|"]

@@ -483,3 +483,128 @@ def test_rigged_glb_says_it_has_its_own_skin():
     mesh = load_mesh(mesh_path("quaternius_superhero_male.glb"))
     assert mesh.skin_joints == 65
     assert load_mesh(mesh_path("quaternius_superhero_male_body.obj")).skin_joints == 0
+
+
+# --------------------------------------------------------------------------------------- the fast path
+
+
+def _assert_same_mesh(a: Mesh, b: Mesh):
+    for name in ("vertices", "face_offsets", "face_vertices", "uvs", "face_uvs", "normals", "face_normals"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
+    assert a.obj_segments == b.obj_segments
+
+
+@pytest.mark.parametrize("corner", ["{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}"])
+@pytest.mark.parametrize("final_newline", [True, False])
+def test_plain_obj_is_read_without_the_line_loop_and_gives_the_same_mesh(corner, final_newline):
+    from skinning.exchange.obj import _parse_lines, _parse_plain
+
+    lines = ["# plain", "o thing", *(f"v {x} {y} {0.5 * x - 1e-3}" for x, y in ((0, 0), (1, 0), (1, 1), (0, 1))),
+             "vt 0 0", "vt 1 0 0", "vt 1 1", "vt 0 1", "vn 0 0 1", "vn 0\t0  -1", "g g1", "usemtl m",
+             "f " + " ".join(corner.format(v=v, t=v, n=1 + v % 2) for v in (1, 2, 3, 4)),
+             "", "s off", "v 0.5 1.5 0",
+             "f " + " ".join(corner.format(v=v, t=v % 4 + 1, n=1) for v in (4, 3, 5))]
+    text = "\n".join(lines) + ("\n" if final_newline else "")
+    fast = _parse_plain(text, "plain.obj")
+    assert fast is not None
+    _assert_same_mesh(fast, _parse_lines(text, "plain.obj"))
+    assert fast.face_sizes.tolist() == [4, 3] and fast.n_vertices == 5
+    assert [kind for kind, *_ in fast.obj_segments] == ["text", "v", "text", "vn", "text", "v", "text"]
+
+
+_TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
+
+
+@pytest.mark.parametrize("text", [
+    _TRIANGLE + "f 1/1 2 3/1/1\n",                 # forms mixed, the field count as if all were v/vt
+    _TRIANGLE + "f 1 2 3 # a comment\n",
+    _TRIANGLE + "  f 1 2 3\n",
+    _TRIANGLE + "f\t1 2 3\n",
+    _TRIANGLE + "f 1 2 \\\n 3\n",
+    _TRIANGLE + "f -3 -2 -1\n",
+    _TRIANGLE + "f 1 2 +3\n",
+    _TRIANGLE + "# café\nf 1 2 3\n",
+    _TRIANGLE + "\x0cf 1 2 3\n",
+], ids=["mixed-forms", "comment-after-data", "indented", "tab-after-key", "continued", "negative", "plus",
+        "non-ascii", "form-feed"])
+def test_what_the_fast_path_leaves_to_the_line_loop(text):
+    from skinning.exchange.obj import _parse_lines, _parse_plain
+
+    assert _parse_plain(text, "t.obj") is None
+    mesh = parse_obj(text, "t.obj")
+    _assert_same_mesh(mesh, _parse_lines(text, "t.obj"))
+    assert mesh.face_vertices.tolist() == [0, 1, 2]
+
+
+@pytest.mark.parametrize("name", ["makehuman_body.obj", "quaternius_superhero_male_body.obj", "makehuman_base.obj"])
+def test_real_obj_meshes_take_the_fast_path_to_the_same_mesh(name):
+    from skinning.exchange.obj import _parse_lines, _parse_plain
+    from skinning.exchange.text import read_text
+
+    text = read_text(mesh_path(name))
+    fast = _parse_plain(text, name)
+    assert fast is not None
+    _assert_same_mesh(fast, _parse_lines(text, name))
+
+
+_NUMBER = st.one_of(st.floats(-1e3, 1e3, allow_nan=False).map(repr), st.integers(-50, 50).map(str),
+                    st.sampled_from(["1e-3", ".5", "5.", "+2", "-0", "1E2", "-.25e+1"]))
+_SEP = st.sampled_from([" ", " ", " ", "  ", "\t", " \t"])
+
+
+def _mostly(draw, usual, rare, one_in=10):
+    """One of ``rare`` about once in ``one_in`` draws, else one of ``usual`` (a strategy)."""
+    return draw(st.sampled_from(rare)) if draw(st.sampled_from(range(one_in))) == one_in - 1 else draw(usual)
+
+
+@st.composite
+def _obj_texts(draw):
+    """OBJ texts mixing what the fast path reads with what only the line loop reads, or refuses."""
+    n_v, n_t, n_n = draw(st.integers(1, 6)), draw(st.integers(0, 4)), draw(st.integers(0, 3))
+    lines = []
+
+    def numbers(k):
+        sep = draw(_SEP)
+        return sep.join(_mostly(draw, _NUMBER, ["nan", "1e", "1_0", "0x1", "--1", "inf"], 40) for _ in range(k))
+
+    for key, n, usual, rare in (("v", n_v, 3, [4, 6, 2]), ("vt", n_t, 2, [1, 3, 0]), ("vn", n_n, 3, [2, 4])):
+        for _ in range(n):
+            lines.append(f"{key} {numbers(_mostly(draw, st.just(usual), rare))}")
+    forms = ["{v}", "{v}/{t}", "{v}//{n}", "{v}/{t}/{n}"]
+    form = draw(st.sampled_from(forms))
+    for _ in range(draw(st.integers(1, 4))):
+        corners = []
+        for _ in range(_mostly(draw, st.integers(3, 5), [2, 1])):
+            corner = _mostly(draw, st.just(form), forms + ["{v}/", "{v}//", "/{v}"])
+            corners.append(corner.format(v=_mostly(draw, st.integers(1, n_v), [0, -1, -n_v, n_v + 1, "x"], 30),
+                                         t=_mostly(draw, st.integers(1, max(n_t, 1)), [0, -1, n_t + 1], 30),
+                                         n=_mostly(draw, st.integers(1, max(n_n, 1)), [0, -1, n_n + 1], 30)))
+        lines.append("f " + draw(_SEP).join(corners))
+    extras = ["# comment", "o obj", "g a b", "s 1", "usemtl m", "", "vp 1 2", "l 1 2", " v 1 2 3", "v\t1 2 3",
+              "f\t1 2 3", "v", "f", "v 1 2 3 # after", "vt", "fo 1 2", "vtx 1", "v 1 2 3 \\", "\x0c", "# é",
+              "f 1 2 3 # after", "vn 0 0 1"]
+    for _ in range(draw(st.integers(0, 3))):
+        lines.insert(draw(st.integers(0, len(lines))), draw(st.sampled_from(extras)))
+    return "\n".join(lines) + draw(st.sampled_from(["\n", "", "\n\n"]))
+
+
+@settings(max_examples=400, deadline=None, derandomize=True)
+@given(_obj_texts())
+def test_the_fast_path_gives_the_line_loops_mesh_or_leaves_the_file_to_it(text):
+    from skinning.exchange.obj import _parse_lines, _parse_plain
+
+    try:
+        expected = _parse_lines(text, "t.obj")
+    except ParseError as error:
+        assert _parse_plain(text, "t.obj") is None       # the loop names the line
+        with pytest.raises(ParseError) as raised:
+            parse_obj(text, "t.obj")
+        assert str(raised.value) == str(error)
+        return
+    fast = _parse_plain(text, "t.obj")
+    if fast is not None:
+        _assert_same_mesh(fast, expected)
+    _assert_same_mesh(parse_obj(text, "t.obj"), expected)

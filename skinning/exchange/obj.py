@@ -17,10 +17,15 @@ segments       ``("text", str)`` verbatim lines, ``("v", start, stop)`` / ``("vn
                stop)`` runs of consecutive vertex / normal lines (indices start..stop-1)
 =============  ==========================================================================
 
-Parsing is vectorised: one loop over the lines classifies them and collects tokens, then
-numpy converts all numbers of a kind at once; face corners are split on ``/`` in one pass.
-Malformed input raises :class:`ParseError` with the file, the 1-based line and what was
-expected. Newlines are normalised to LF (the segments hold LF text).
+Two readers give the same :class:`Mesh`. The common file (ASCII; every face corner of one form;
+positive indices; no continued, indented or commented data line) is read without a loop over
+its lines (:func:`_parse_plain`): numpy classifies the lines by their first bytes and counts
+their tokens, and converts each kind's numbers in one call (makehuman_body.obj 0.04 s against
+the loop's 0.11 s; 1M vertices and 2M triangles 3 s against 8.5 s). Any other file, and any
+file with an error, is read by the loop (:func:`_parse_lines`): one pass classifies the lines
+and collects tokens, numpy converts the numbers of a kind at once, and face corners are split
+on ``/`` in one pass. Malformed input raises :class:`ParseError` with the file, the 1-based
+line and what was expected. Newlines are normalised to LF (the segments hold LF text).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from skinning.exchange.sequence import FrameSequence
 from skinning.exchange.text import (
     DECIMALS,
     MAX_LINE,
+    NUMBER_CHARS,
     check_line_lengths,
     clip,
     format_rows,
@@ -75,6 +81,148 @@ def parse_obj(text: str, source: str = "<obj>") -> Mesh:
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     check_line_lengths(text, source)
+    mesh = _parse_plain(text, source)
+    return mesh if mesh is not None else _parse_lines(text, source)
+
+
+# The fast path: the common OBJ (ASCII; no continuation, no comment after data, no indented line;
+# one corner form for all faces, positive indices) read with numpy bulk operations on the bytes.
+# It never reports an error: where the file is anything else, or wrong, it returns None and the
+# line loop reads it (and names the line).
+_SPACE, _TAB, _LF = 32, 9, 10
+_RARE_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"                  # str.split() white space besides " \t\n"
+_NUMBER_BYTES = NUMBER_CHARS + b" \t\n"
+_INDEX_BYTES = b"0123456789/ \t\n"
+# (slashes, double slashes) of every corner -> (fields per corner, column of vt, column of vn)
+_CORNER_FORMS = {(0, 0): (1, None, None), (1, 0): (2, 1, None), (2, 1): (2, None, 1), (2, 0): (3, 1, 2)}
+
+
+def _token_starts(chars: np.ndarray) -> np.ndarray:
+    """(n,) bool: where a token (a run of bytes other than space, tab, LF) starts in ``chars``."""
+    space = (chars == _SPACE) | (chars == _TAB) | (chars == _LF)
+    starts = ~space
+    starts[1:] &= space[:-1]
+    return starts
+
+
+def _group(data: bytes, starts: np.ndarray, ends: np.ndarray, rows: np.ndarray, key: bytes) -> bytes:
+    """The lines ``rows`` of ``data`` (lines from ``starts`` to the LF at ``ends``; all starting
+    ``key`` and a space) joined by LF, their keys blanked: one slice where they are consecutive."""
+    first, last = int(rows[0]), int(rows[-1])
+    if last - first + 1 == rows.shape[0]:
+        joined = data[starts[first]:ends[last]]
+    else:
+        joined = b"\n".join([data[a:b] for a, b in zip(starts[rows].tolist(), ends[rows].tolist())])
+    return joined.replace(key + b" ", b" ")
+
+
+def _numbers(payload: bytes, dtype, allowed: bytes, count: int):
+    """The ``count`` numbers of ``payload`` (bytes of ``allowed`` only), or None."""
+    if payload.translate(None, allowed):
+        return None
+    try:
+        values = np.fromstring(payload, dtype=dtype, sep=" ")
+    except ValueError:                                   # "1e", "--1": the line loop says where
+        return None
+    return values if values.shape[0] == count else None
+
+
+def _parse_plain(text: str, source: str) -> Mesh | None:
+    """:func:`parse_obj` of LF ``text`` without a loop over its lines, or None where the text
+    needs the line loop (:func:`_parse_lines`): the same Mesh either way."""
+    if not text or "\\" in text or not text.isascii() or any(c in text for c in _RARE_SPACE):
+        return None
+    final_newline = text.endswith("\n")
+    data = text.encode("ascii") if final_newline else text.encode("ascii") + b"\n"
+    chars = np.frombuffer(data + b"\0\0", dtype=np.uint8)   # two more: c1, c2 of the last line
+    ends = np.flatnonzero(chars == _LF)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    c0, c1, c2 = chars[starts], chars[starts + 1], chars[starts + 2]
+    if np.isin(c0, (_SPACE, _TAB)).any():                 # an indented line may hold data
+        return None
+    vee, eff = c0 == ord("v"), c0 == ord("f")
+    is_v, is_f = vee & (c1 == _SPACE), eff & (c1 == _SPACE)
+    is_vt = vee & (c1 == ord("t")) & (c2 == _SPACE)
+    is_vn = vee & (c1 == ord("n")) & (c2 == _SPACE)
+    if (((vee | eff) & np.isin(c1, (_TAB, _LF)))
+            | (vee & np.isin(c1, (ord("t"), ord("n"))) & np.isin(c2, (_TAB, _LF)))).any():
+        return None                                       # a key then a tab or nothing
+    n_v, n_vt, n_vn = int(is_v.sum()), int(is_vt.sum()), int(is_vn.sum())
+    if n_v == 0 or not is_f.any():
+        return None
+    tokens = np.add.reduceat(_token_starts(chars[:len(data)]), starts, dtype=np.int64) - 1  # after the key
+    tables = []
+    for is_kind, key, width, least in ((is_v, b"v", 3, 3), (is_vt, b"vt", 2, 1), (is_vn, b"vn", 3, 3)):
+        rows = np.flatnonzero(is_kind)
+        if rows.shape[0] == 0:
+            tables.append(None)
+            continue
+        counts = tokens[rows]
+        if counts.min() < least:
+            return None
+        values = _numbers(_group(data, starts, ends, rows, key), np.float64, _NUMBER_BYTES, int(counts.sum()))
+        if values is None:
+            return None
+        table = _table(values, counts, width)
+        if not np.isfinite(table).all():
+            return None
+        tables.append(table)
+    vertices, uvs, normals = tables
+
+    rows = np.flatnonzero(is_f)
+    sizes = tokens[rows]
+    if sizes.min() < 3:
+        return None
+    payload = _group(data, starts, ends, rows, b"f")
+    if payload.translate(None, _INDEX_BYTES):             # "-1" (relative), "#", letters
+        return None
+    chars = np.frombuffer(payload, dtype=np.uint8)
+    corner_starts = np.flatnonzero(_token_starts(chars))
+    n = int(sizes.sum())
+    if corner_starts.shape[0] != n:
+        return None
+    slash = chars == ord("/")
+    slashes = np.add.reduceat(slash, corner_starts, dtype=np.int64)
+    doubles = (np.add.reduceat(np.append(slash[:-1] & slash[1:], False), corner_starts, dtype=np.int64)
+               if b"//" in payload else np.zeros(n, dtype=np.int64))
+    form = _CORNER_FORMS.get((int(slashes[0]), int(doubles[0])))
+    if form is None or (slashes != slashes[0]).any() or (doubles != doubles[0]).any():
+        return None
+    fields, uv_column, normal_column = form
+    indices = _numbers(payload.replace(b"/", b" "), np.int64, _INDEX_BYTES, n * fields)
+    if indices is None:                                   # an empty field: "1/", "1//"
+        return None
+    indices = indices.reshape(n, fields)
+    resolved = []
+    for column, total in ((0, n_v), (uv_column, n_vt), (normal_column, n_vn)):
+        if column is None:
+            resolved.append(np.full(n, -1, dtype=np.int64))
+            continue
+        index = indices[:, column]
+        if index.min() < 1 or index.max() > total:        # out of range: the line loop says where
+            return None
+        resolved.append(index - 1)
+    face_vertices, face_uvs, face_normals = resolved
+    face_offsets = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+    np.cumsum(sizes, out=face_offsets[1:])
+
+    kind = is_v.astype(np.int8) + 2 * is_vn.astype(np.int8)       # 0 text, 1 v, 2 vn
+    first = np.flatnonzero(np.concatenate([[True], kind[1:] != kind[:-1]]))
+    v_before = np.cumsum(is_v) - is_v
+    vn_before = np.cumsum(is_vn) - is_vn
+    names = ("text", "v", "vn")
+    boundaries = [(names[kind[j]], int(j), int(v_before[j]), int(vn_before[j])) for j in first]
+    physical = text.split("\n")
+    if final_newline:
+        physical.pop()
+    segments = _segments(boundaries, physical, final_newline, n_v, n_vn)
+    return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
+                face_uvs=None if uvs is None else face_uvs, normals=normals,
+                face_normals=None if normals is None else face_normals, obj_segments=segments, source=source)
+
+
+def _parse_lines(text: str, source: str) -> Mesh:
+    """The general reader of LF text: one loop over the lines (any OBJ this module reads)."""
     physical = text.split("\n")
     final_newline = physical[-1] == ""
     if final_newline:
@@ -220,20 +368,25 @@ def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what
         values = None
     if values is None or not plain_numbers(tokens):
         _raise_first_non_number(tokens, counts, lines, what, source)
-    counts = np.asarray(counts, dtype=np.int64)
-    n = counts.shape[0]
-    if values.shape[0] == n * width and (counts == width).all():
-        table = values.reshape(n, width)
-    else:
-        starts = np.cumsum(counts) - counts
-        column = np.arange(width)
-        take = np.minimum(column, counts[:, None] - 1)  # (n, width) positions inside each line
-        table = values[starts[:, None] + take]
-        table[column >= counts[:, None]] = 0.0
+    table = _table(values, np.asarray(counts, dtype=np.int64), width)
     finite = np.isfinite(table).all(axis=1)
     if not finite.all():
         row = int(np.flatnonzero(~finite)[0])
         raise ParseError(source, int(lines[row]), f"expected a finite {what}, got {table[row].tolist()}")
+    return table
+
+
+def _table(values: np.ndarray, counts: np.ndarray, width: int) -> np.ndarray:
+    """Flat (sum(counts),) numbers of n lines with (n,) ``counts`` >= 1 each -> (n, width): the
+    first ``width`` numbers of each line, zero-padded."""
+    n = counts.shape[0]
+    if values.shape[0] == n * width and (counts == width).all():
+        return values.reshape(n, width)
+    starts = np.cumsum(counts) - counts
+    column = np.arange(width)
+    take = np.minimum(column, counts[:, None] - 1)  # (n, width) positions inside each line
+    table = values[starts[:, None] + take]
+    table[column >= counts[:, None]] = 0.0
     return table
 
 
