@@ -46,7 +46,7 @@ import warnings
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
-from skinning.exchange.text import check_line_lengths, quote, read_text
+from skinning.exchange.text import check_line_lengths, quote, read_text, token_starts
 from skinning.types import Motion, Skeleton
 
 #: Metres per file unit of the named units.
@@ -247,9 +247,7 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
         return np.zeros((n_frames, 0))
     text = "\n".join(lines[first:])
     data = np.frombuffer(text.encode("ascii", "replace"), dtype=np.uint8)
-    space = _SPACE[data]
-    starts = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))      # first byte of each token
-    del space
+    starts = np.flatnonzero(token_starts(data))                              # first byte of each token
     line_of = np.searchsorted(np.flatnonzero(data == 10), starts)            # 0-based line within text
     counts = np.bincount(line_of, minlength=len(lines) - first)
     used = np.flatnonzero(counts)
@@ -280,10 +278,6 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
                 if not math.isfinite(value) or "_" in token:
                     raise ParseError(source, k + 1, f"expected a finite number on a motion line, got {quote(token)}")
     return flat.reshape(n_frames, n_channels)
-
-
-_SPACE = np.zeros(256, dtype=bool)
-_SPACE[[9, 10, 11, 12, 13, 32]] = True
 
 
 def _main_child(node: _Node, subtree: dict):

@@ -50,6 +50,7 @@ from skinning.exchange.text import (
     plain_numbers,
     quote,
     read_text,
+    token_starts,
 )
 from skinning.types import Mesh
 
@@ -91,18 +92,11 @@ def parse_obj(text: str, source: str = "<obj>") -> Mesh:
 # line loop reads it (and names the line).
 _SPACE, _TAB, _LF = 32, 9, 10
 _RARE_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"                  # str.split() white space besides " \t\n"
+# (token_starts separates tokens at VT and FF too; a file holding one is the loop's.)
 _NUMBER_BYTES = NUMBER_CHARS + b" \t\n"
 _INDEX_BYTES = b"0123456789/ \t\n"
 # (slashes, double slashes) of every corner -> (fields per corner, column of vt, column of vn)
 _CORNER_FORMS = {(0, 0): (1, None, None), (1, 0): (2, 1, None), (2, 1): (2, None, 1), (2, 0): (3, 1, 2)}
-
-
-def _token_starts(chars: np.ndarray) -> np.ndarray:
-    """(n,) bool: where a token (a run of bytes other than space, tab, LF) starts in ``chars``."""
-    space = (chars == _SPACE) | (chars == _TAB) | (chars == _LF)
-    starts = ~space
-    starts[1:] &= space[:-1]
-    return starts
 
 
 def _group(data: bytes, starts: np.ndarray, ends: np.ndarray, rows: np.ndarray, key: bytes) -> bytes:
@@ -150,7 +144,7 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
     n_v, n_vt, n_vn = int(is_v.sum()), int(is_vt.sum()), int(is_vn.sum())
     if n_v == 0 or not is_f.any():
         return None
-    tokens = np.add.reduceat(_token_starts(chars[:len(data)]), starts, dtype=np.int64) - 1  # after the key
+    tokens = np.add.reduceat(token_starts(chars[:len(data)]), starts, dtype=np.int64) - 1  # after the key
     tables = []
     for is_kind, key, width, least in ((is_v, b"v", 3, 3), (is_vt, b"vt", 2, 1), (is_vn, b"vn", 3, 3)):
         rows = np.flatnonzero(is_kind)
@@ -177,7 +171,7 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
     if payload.translate(None, _INDEX_BYTES):             # "-1" (relative), "#", letters
         return None
     chars = np.frombuffer(payload, dtype=np.uint8)
-    corner_starts = np.flatnonzero(_token_starts(chars))
+    corner_starts = np.flatnonzero(token_starts(chars))
     n = int(sizes.sum())
     if corner_starts.shape[0] != n:
         return None

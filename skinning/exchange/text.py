@@ -23,6 +23,18 @@ MAX_LINE = 1_000_000
 #: The characters of a plain decimal number (``-1.5``, ``2e-3``): with only these, Python's
 #: ``float()`` grammar is the formats' (no ``1_000``, ``inf``, ``nan``, non-ASCII digits).
 NUMBER_CHARS = b"0123456789+-.eE"
+#: The bytes that separate tokens: ASCII white space (tab, LF, VT, FF, CR, space), indexed by byte.
+SPACE_BYTES = np.zeros(256, dtype=bool)
+SPACE_BYTES[[9, 10, 11, 12, 13, 32]] = True
+
+
+def token_starts(data: np.ndarray) -> np.ndarray:
+    """(n,) bool: where a token (a run of bytes other than :data:`SPACE_BYTES`) starts in (n,)
+    uint8 ``data``: the readers count a line's tokens with it, without splitting it."""
+    space = SPACE_BYTES[data]
+    starts = ~space
+    starts[1:] &= space[:-1]
+    return starts
 
 
 def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIMALS) -> bytes:
