@@ -239,6 +239,10 @@ class Mesh:
         For meshes read from OBJ: the file as a sequence of ``("text", str)`` pieces kept
         verbatim and ``("v", start, stop)`` / ``("vn", start, stop)`` runs of vertex / normal
         lines, so a writer can re-emit everything else exactly as the input had it.
+    vertex_extras : (V, k) float64 or None
+        The values an OBJ's ``v`` lines give after x y z (``w``, or the colour ``r g b``) when
+        every ``v`` line gives the same number k >= 1 of them; the OBJ writers write them back
+        after each vertex's new position. None otherwise.
     source : str
         Where the mesh came from (for messages).
     skin_joints : int
@@ -254,6 +258,7 @@ class Mesh:
     normals: np.ndarray | None = None
     face_normals: np.ndarray | None = None
     obj_segments: tuple | None = None
+    vertex_extras: np.ndarray | None = None
     source: str = "<mesh>"
     skin_joints: int = 0
 

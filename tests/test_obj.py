@@ -489,7 +489,8 @@ def test_rigged_glb_says_it_has_its_own_skin():
 
 
 def _assert_same_mesh(a: Mesh, b: Mesh):
-    for name in ("vertices", "face_offsets", "face_vertices", "uvs", "face_uvs", "normals", "face_normals"):
+    for name in ("vertices", "face_offsets", "face_vertices", "uvs", "face_uvs", "normals", "face_normals",
+                 "vertex_extras"):
         x, y = getattr(a, name), getattr(b, name)
         assert (x is None) == (y is None), name
         if x is not None:
@@ -608,3 +609,53 @@ def test_the_fast_path_gives_the_line_loops_mesh_or_leaves_the_file_to_it(text):
     if fast is not None:
         _assert_same_mesh(fast, expected)
     _assert_same_mesh(parse_obj(text, "t.obj"), expected)
+
+
+# --------------------------------------------------------------------------------------- vertex colours
+
+
+COLOURED = """\
+# a scan with vertex colours
+v 0 0 0 1 0 0
+v 1 0 0 0 1 0
+v 1 1 0 0 0 1
+v 0 1 0 0.5 0.25 0.125
+f 1 2 3 4
+"""
+
+
+@pytest.mark.parametrize("reader", ["plain", "lines"])
+def test_vertex_colours_are_kept_and_written_back_after_the_new_positions(reader, tmp_path):
+    from skinning.exchange.obj import ObjFrames, _parse_lines, _parse_plain
+
+    mesh = (_parse_plain if reader == "plain" else _parse_lines)(COLOURED, "c.obj")
+    colours = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.25, 0.125]])
+    np.testing.assert_array_equal(mesh.vertex_extras, colours)
+    moved = mesh.vertices * 2 + np.array([0.25, -1, 3])
+    for text in (format_obj(mesh, moved), b"".join(ObjFrames(mesh).frame(moved)).decode()):
+        again = parse_obj(text)
+        np.testing.assert_allclose(again.vertices, moved, atol=5e-7)
+        np.testing.assert_array_equal(again.vertex_extras, colours)
+        path = tmp_path / "frame.obj"
+        path.write_text(text)
+        # trimesh, an independent reader, sees the same colours (as 8-bit RGBA)
+        seen = trimesh.load(path, process=False, maintain_order=True)
+        np.testing.assert_allclose(seen.vertices, moved, atol=5e-7)
+        np.testing.assert_allclose(seen.visual.vertex_colors[:, :3], np.round(colours * 255), atol=1)
+
+
+def test_vertex_extras_only_when_every_v_line_gives_them():
+    assert parse_obj(SQUARE + "f 1 2 3 4\n").vertex_extras is None
+    mixed = parse_obj("v 0 0 0 1\nv 1 0 0\nv 1 1 0 0.5\nf 1 2 3\n")
+    assert mixed.vertex_extras is None
+    assert [line for line in format_obj(mixed).splitlines() if line.startswith("v ")] == [
+        "v 0.000000 0.000000 0.000000", "v 1.000000 0.000000 0.000000", "v 1.000000 1.000000 0.000000"]
+    w = parse_obj("v 0 0 0 1\nv 1 0 0 2\nv 1 1 0 0.5\nf 1 2 3\n")
+    np.testing.assert_array_equal(w.vertex_extras, [[1], [2], [0.5]])
+
+
+def test_a_vertex_extra_the_writers_cannot_write_is_refused(tmp_path):
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 0 1e999\nv 1 0 0 1\nv 1 1 0 1\nf 1 2 3\n")
+    with pytest.raises(MocapskinError, match=r"bad.obj: vertex 0 gives a value after x y z that is not finite"):
+        load_mesh(path)

@@ -61,6 +61,16 @@ def check_mesh(mesh: Mesh) -> None:
         row = int(np.flatnonzero(~(np.abs(v) < MAX_COORDINATE).all(axis=1))[0])
         raise MocapskinError(f"{where}: vertex {row} has a coordinate of {MAX_COORDINATE:g} or more "
                              f"({np.abs(v[row]).max():.3g}): not a mesh mocapskin can skin")
+    extras = mesh.vertex_extras
+    if extras is not None:
+        if extras.ndim != 2 or extras.shape[0] != v.shape[0]:
+            raise MocapskinError(f"{where}: expected (V, k) values after the vertices' x y z, got shape "
+                                 f"{extras.shape}")
+        small = np.abs(extras) < MAX_COORDINATE                        # False for NaN and inf too
+        if not small.all():
+            row = int(np.flatnonzero(~small.all(axis=1))[0])
+            raise MocapskinError(f"{where}: vertex {row} gives a value after x y z that is not finite or "
+                                 f"{MAX_COORDINATE:g} or more ({extras[row].tolist()})")
     offsets, corners = np.asarray(mesh.face_offsets), np.asarray(mesh.face_vertices)
     if (offsets.ndim != 1 or offsets.shape[0] < 2 or offsets[0] != 0 or offsets[-1] != corners.shape[0]
             or corners.ndim != 1):

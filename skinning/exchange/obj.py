@@ -3,7 +3,8 @@
 Unlike trimesh, the reader never splits vertices at UV seams, merges them or drops unused ones:
 ``v`` line i is vertex i. It reads faces of any size (``f v``, ``f v/vt``, ``f v//vn``,
 ``f v/vt/vn``, negative relative indices, forms mixed freely), ``vt`` (u v, a third w
-ignored), ``vn``, ``v`` lines with extra values (``x y z w``, ``x y z r g b``: x y z kept), ``#``
+ignored), ``vn``, ``v`` lines with extra values (``x y z w``, ``x y z r g b``: kept in
+``Mesh.vertex_extras`` and written back after the new x y z when every ``v`` line has as many), ``#``
 comments (also after data), a trailing backslash continuing any line, CRLF, CR or LF; numbers
 in plain decimal syntax (``-1.5``, ``2e-3``: not ``1_000`` or ``nan``), lines of at most
 :data:`~skinning.exchange.text.MAX_LINE` characters.
@@ -161,6 +162,8 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
         if not np.isfinite(table).all():
             return None
         tables.append(table)
+        if key == b"v":
+            extras = _extras(values, counts, width)
     vertices, uvs, normals = tables
 
     rows = np.flatnonzero(is_f)
@@ -212,7 +215,8 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
     segments = _segments(boundaries, physical, final_newline, n_v, n_vn)
     return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
                 face_uvs=None if uvs is None else face_uvs, normals=normals,
-                face_normals=None if normals is None else face_normals, obj_segments=segments, source=source)
+                face_normals=None if normals is None else face_normals, obj_segments=segments,
+                vertex_extras=extras, source=source)
 
 
 def _parse_lines(text: str, source: str) -> Mesh:
@@ -295,7 +299,7 @@ def _parse_lines(text: str, source: str) -> Mesh:
     if len(face_sizes) == 0:
         raise ParseError(source, None, "expected faces ('f' lines), found none")
 
-    vertices = _coordinates(v_tokens, v_counts, v_lines, 3, "vertex coordinate", source)
+    vertices, extras = _coordinates(v_tokens, v_counts, v_lines, 3, "vertex coordinate", source, extras=True)
     uvs = _coordinates(vt_tokens, vt_counts, vt_lines, 2, "texture coordinate", source) if len(vt_lines) else None
     normals = _coordinates(vn_tokens, vn_counts, vn_lines, 3, "normal", source) if len(vn_lines) else None
 
@@ -313,7 +317,7 @@ def _parse_lines(text: str, source: str) -> Mesh:
     segments = _segments(boundaries, physical, final_newline, len(v_lines), len(vn_lines))
     return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
                 face_uvs=face_uvs, normals=normals, face_normals=face_normals, obj_segments=segments,
-                source=source)
+                vertex_extras=extras, source=source)
 
 
 def _line(j: int, first_line: list | None) -> int:
@@ -353,21 +357,33 @@ def _join_continuations(physical: list, source: str = "<obj>") -> tuple[list, li
     return logical, first_line
 
 
-def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what: str, source: str) -> np.ndarray:
+def _coordinates(tokens: list, counts: list, lines: np.ndarray, width: int, what: str, source: str,
+                 extras: bool = False):
     """Flat number tokens of lines with ``counts`` numbers each -> (n, width) float64, the first
-    ``width`` numbers per line (zero-padded: a ``vt`` may give only u); x y z must be finite."""
+    ``width`` numbers per line (zero-padded: a ``vt`` may give only u); x y z must be finite.
+    With ``extras``, also the numbers after them (:func:`_extras`)."""
     try:
         values = np.array(tokens, dtype=np.float64)
     except ValueError:
         values = None
     if values is None or not plain_numbers(tokens):
         _raise_first_non_number(tokens, counts, lines, what, source)
-    table = _table(values, np.asarray(counts, dtype=np.int64), width)
+    counts = np.asarray(counts, dtype=np.int64)
+    table = _table(values, counts, width)
     finite = np.isfinite(table).all(axis=1)
     if not finite.all():
         row = int(np.flatnonzero(~finite)[0])
         raise ParseError(source, int(lines[row]), f"expected a finite {what}, got {table[row].tolist()}")
-    return table
+    return (table, _extras(values, counts, width)) if extras else table
+
+
+def _extras(values: np.ndarray, counts: np.ndarray, width: int) -> np.ndarray | None:
+    """(n, k) float64: the numbers after the first ``width`` of each of n lines when every line
+    gives ``width + k`` (k >= 1) of (n,) ``counts``; else None (``Mesh.vertex_extras``)."""
+    k = int(counts[0]) - width if counts.shape[0] else 0
+    if k < 1 or (counts != counts[0]).any():
+        return None
+    return values.reshape(counts.shape[0], width + k)[:, width:].copy()
 
 
 def _table(values: np.ndarray, counts: np.ndarray, width: int) -> np.ndarray:
@@ -555,12 +571,12 @@ def format_obj(mesh: Mesh, vertices: np.ndarray | None = None, normals: np.ndarr
             if segment[0] == "text":
                 pieces.append(segment[1])
             elif segment[0] == "v":
-                pieces.append(_format_rows("v", vertices[segment[1]:segment[2]]))
+                pieces.append(_format_rows("v", _vertex_rows(mesh, vertices, segment[1], segment[2])))
             else:
                 pieces.append(_format_rows("vn", normals[segment[1]:segment[2]]))
         return "".join(pieces)
 
-    pieces = [_format_rows("v", vertices)]
+    pieces = [_format_rows("v", _vertex_rows(mesh, vertices, 0, mesh.n_vertices))]
     if mesh.uvs is not None:
         pieces.append(_format_rows("vt", mesh.uvs))
     if normals is not None:
@@ -579,6 +595,14 @@ def _rows(values, n: int, what: str) -> np.ndarray:
         row = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
         raise MocapskinError(f"cannot write OBJ: {what} row {row} is not finite ({values[row].tolist()})")
     return values
+
+
+def _vertex_rows(mesh: Mesh, vertices: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """(stop - start, 3 + k) the ``v`` lines' numbers: new positions, then the mesh's
+    ``vertex_extras`` (w, or r g b) as the input had them."""
+    if mesh.vertex_extras is None:
+        return vertices[start:stop]
+    return np.concatenate([vertices[start:stop], mesh.vertex_extras[start:stop]], axis=1)
 
 
 def _format_rows(keyword: str, rows: np.ndarray) -> str:
@@ -671,7 +695,7 @@ class ObjFrames:
             if piece[0] == "text":
                 out.append(piece[1])
             elif piece[0] == "v":
-                out.append(format_rows(vertices[piece[1]:piece[2]], b"v "))
+                out.append(format_rows(_vertex_rows(self.mesh, vertices, piece[1], piece[2]), b"v "))
             else:
                 out.append(format_rows(np.asarray(normals)[piece[1]:piece[2]], b"vn "))
         return out
