@@ -237,39 +237,51 @@ def fps_of(frame_time: float) -> float:
     return near if abs(near - fps) <= 1e-3 * near else fps
 
 
+#: Motion lines converted at once: the temporaries take some 25 bytes per character of a block,
+#: so memory is the text, its lines and the values, whatever the clip's length.
+BLOCK_LINES = 1024
+
+
 def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str) -> np.ndarray:
     """(n_frames, n_channels) float64 from lines[first:], checked: a count per line, finite values,
-    the number of lines."""
+    the number of lines; converted :data:`BLOCK_LINES` lines at a time. The first problem in
+    this order is reported: a line with another count of values, the number of lines, a value
+    that is not a finite plain number."""
     rows = [k for k in range(first, len(lines)) if lines[k].strip()] if n_channels == 0 else None
     if rows is not None:                                    # no channels: only the line count matters
         if len(rows) not in (0, n_frames):
             raise ParseError(source, rows[-1] + 1, f"expected {n_frames} frames, got {len(rows)} motion lines")
         return np.zeros((n_frames, 0))
-    text = "\n".join(lines[first:])
-    data = np.frombuffer(text.encode("ascii", "replace"), dtype=np.uint8)
-    starts = np.flatnonzero(token_starts(data))                              # first byte of each token
-    line_of = np.searchsorted(np.flatnonzero(data == 10), starts)            # 0-based line within text
-    counts = np.bincount(line_of, minlength=len(lines) - first)
-    used = np.flatnonzero(counts)
-    wrong = used[counts[used] != n_channels]
-    if len(wrong):
-        k = int(wrong[0])
-        raise ParseError(source, first + k + 1, f"expected {n_channels} values on a motion line, "
-                                                f"got {int(counts[k])}")
-    if len(used) != n_frames:
-        where = first + int(used[-1]) + 1 if len(used) else len(lines)
-        raise ParseError(source, where, f"expected {n_frames} motion lines (Frames: {n_frames}), got {len(used)}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:                     # numpy's C parser; it stops (or, in newer numpy, raises) at a bad token
-            flat = np.fromstring(text, dtype=np.float64, sep=" ") if len(starts) else np.zeros(0)
-        except ValueError:
-            flat = np.zeros(0)
-    suspect = flat.size != len(starts) or not np.isfinite(flat).all()
-    if not suspect and len(starts):                          # tokens strtod reads that are not plain numbers
-        suspect = bool(np.isin(data[starts], np.frombuffer(b"+-.0123456789", dtype=np.uint8), invert=True).any())
-    if suspect:                                              # find the first bad value the slow way
-        for k in range(first, len(lines)):
+    out = np.empty((n_frames, n_channels))
+    filled, last_used, suspect_block = 0, None, None
+    for at in range(first, len(lines), BLOCK_LINES):
+        block = lines[at:at + BLOCK_LINES]
+        text = "\n".join(block)
+        data = np.frombuffer(text.encode("ascii", "replace"), dtype=np.uint8)
+        starts = np.flatnonzero(token_starts(data))                          # first byte of each token
+        line_of = np.searchsorted(np.flatnonzero(data == 10), starts)        # line within the block
+        counts = np.bincount(line_of, minlength=len(block))
+        used = np.flatnonzero(counts)
+        wrong = used[counts[used] != n_channels]
+        if len(wrong):
+            k = int(wrong[0])
+            raise ParseError(source, at + k + 1, f"expected {n_channels} values on a motion line, "
+                                                 f"got {int(counts[k])}")
+        if len(used) == 0:
+            continue
+        last_used = at + int(used[-1])
+        if filled + len(used) <= n_frames and suspect_block is None:
+            flat = _block_numbers(text, data, starts)
+            if flat is None:
+                suspect_block = at
+            else:
+                out[filled:filled + len(used)] = flat.reshape(len(used), n_channels)
+        filled += len(used)
+    if filled != n_frames:
+        where = last_used + 1 if last_used is not None else len(lines)
+        raise ParseError(source, where, f"expected {n_frames} motion lines (Frames: {n_frames}), got {filled}")
+    if suspect_block is not None:                            # find the first bad value the slow way
+        for k in range(suspect_block, len(lines)):
             for token in lines[k].split():
                 try:
                     value = float(token)
@@ -277,7 +289,23 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
                     value = math.nan
                 if not math.isfinite(value) or "_" in token:
                     raise ParseError(source, k + 1, f"expected a finite number on a motion line, got {quote(token)}")
-    return flat.reshape(n_frames, n_channels)
+    return out
+
+
+def _block_numbers(text: str, data: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
+    """The numbers of a block of motion lines (``data`` its bytes, ``starts`` its tokens' first
+    bytes), or None when a token is not a finite plain number."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:                     # numpy's C parser; it stops (or, in newer numpy, raises) at a bad token
+            flat = np.fromstring(text, dtype=np.float64, sep=" ")
+        except ValueError:
+            return None
+    if flat.size != len(starts) or not np.isfinite(flat).all():
+        return None
+    if np.isin(data[starts], np.frombuffer(b"+-.0123456789", dtype=np.uint8), invert=True).any():
+        return None                                          # tokens strtod reads that are not plain numbers
+    return flat
 
 
 def _main_child(node: _Node, subtree: dict):
@@ -311,6 +339,7 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
         raise ParseError(source, None, "empty file: expected a BVH file (HIERARCHY ... MOTION ...)")
     check_line_lengths(text, source)
     lines = text.split("\n")
+    del text                                                 # the lines hold it (memory: long clips)
     motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
     if motion_at is None:
         last = max(1, len(lines) - (lines[-1] == ""))

@@ -192,6 +192,43 @@ def test_bad_input_is_one_line_naming_the_line(text, line, message):
     assert "\n" not in str(caught.value)
 
 
+def _many_frames(n, bad=None):
+    """PAPER with n motion lines (line 24 + k holds frame k); ``bad``: {frame: line text}."""
+    head = PAPER.split("Frames: 2")[0]
+    rows = [" ".join(str(v) for v in (k, 1, 0, k % 90, 0, 0, 0, 0, 0, 1, 0, 0, 0)) for k in range(n)]
+    for k, text in (bad or {}).items():
+        rows[k] = text
+    return head + f"Frames: {n}\nFrame Time: 0.04\n" + "\n".join(rows) + "\n"
+
+
+@pytest.mark.parametrize("bad,line,message", [
+    (None, None, None),
+    ({8: "1 2 3"}, 32, "expected 13 values on a motion line, got 3"),
+    ({2: "0 1 0 x 0 0 0 0 0 1 0 0 0", 9: "1 2"}, 33, "expected 13 values"),       # a count first, wherever
+    ({2: "0 1 0 x 0 0 0 0 0 1 0 0 0", 7: "0 1 0 nan 0 0 0 0 0 1 0 0 0"}, 26, "got 'x'"),  # the first bad value
+    ({9: "0 1 0 0 0 0 0 0 0 1 0 0 0 \n0 1 0 x 0 0 0 0 0 1 0 0 0"}, 34, "expected 10 motion lines"),
+])
+def test_motion_lines_read_in_blocks_report_the_first_problem_as_one_block_would(monkeypatch, bad, line, message):
+    import skinning.bvh as bvh
+
+    text = _many_frames(10, bad)
+    results = []
+    for block in (3, 10 ** 6):                         # blocks of 3 lines, and one block for all
+        monkeypatch.setattr(bvh, "BLOCK_LINES", block)
+        try:
+            results.append(parse_bvh(text, source="b.bvh", units="m")[1])
+        except ParseError as error:
+            results.append(error)
+    if message is None:
+        small, whole = results
+        np.testing.assert_array_equal(small.angles, whole.angles)
+        np.testing.assert_array_equal(small.root_translation, whole.root_translation)
+        assert small.n_frames == 10 and small.root_translation[7, 0] == 7.0
+    else:
+        for error in results:
+            assert isinstance(error, ParseError) and error.line == line and message in str(error), str(error)
+
+
 def test_bad_input_through_the_command_line(tmp_path):
     bad = tmp_path / "bad.bvh"
     bad.write_text(_broken("10 2 3 90", "10 2 x 90"))
