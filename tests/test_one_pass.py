@@ -25,7 +25,7 @@ from cli.main import cli
 from skinning.exchange import atomic, formats
 from skinning.sinks import Sink, Summary
 
-from conftest import SAMPLES, osmesa_missing
+from conftest import ROOT, SAMPLES, osmesa_missing
 
 ASF, WALK, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), str(SAMPLES / "body.obj")
 SKIN = ["parse", ASF, WALK, "--frames", "1:25:2", "bind", BODY, "skin"]
@@ -340,6 +340,29 @@ def test_another_hosts_temporaries_are_swept_only_when_long_unchanged(tmp_path):
     fd, made = atomic.create_temporary(tmp_path / "walk.pc2")
     os.close(fd)
     assert os.path.basename(made).split(".")[4].startswith(atomic._HOST)
+
+
+def test_a_temporary_in_flight_in_another_pid_namespace_is_not_swept(tmp_path):
+    """Two containers on one machine may share the host name (host networking) but not their
+    PIDs: a sweep in another PID namespace must not read this live writer's PID as dead."""
+    fd, made = atomic.create_temporary(tmp_path / "walk.pc2")            # this process: alive
+    os.close(fd)
+    sweep = ("import sys; from skinning.exchange import atomic; "
+             f"print(atomic._HOST, atomic.sweep_stale([{str(tmp_path / 'walk.pc2')!r}]))")
+    try:
+        inner = subprocess.run(["unshare", "--pid", "--fork", "--mount-proc", sys.executable, "-c", sweep],
+                               capture_output=True, text=True, cwd=ROOT, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as error:
+        pytest.skip(f"cannot start a process in a new PID namespace: {error}")
+    if inner.returncode != 0 and "unshare" in inner.stderr:
+        pytest.skip(f"cannot start a process in a new PID namespace: {inner.stderr.strip()}")
+    assert inner.returncode == 0, inner.stderr
+    tag, removed = inner.stdout.split()
+    assert tag != atomic._HOST and removed == "0"
+    assert os.path.exists(made)
+    assert atomic._host_tag("a", "boot", "pid:[1]") == atomic._host_tag("a", "boot", "pid:[1]")
+    assert len({atomic._host_tag("a", "boot", "pid:[1]"), atomic._host_tag("a", "boot", "pid:[2]"),
+                atomic._host_tag("a", "other", "pid:[1]"), atomic._host_tag("b", "boot", "pid:[1]")}) == 4
 
 
 def _mocapskin(*args, **kwargs):

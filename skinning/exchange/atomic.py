@@ -8,10 +8,12 @@ opened, let alone written through. When complete it is renamed over the final na
 
 A temporary is **stale** when the process in its name is gone (killed, crashed):
 :func:`sweep_stale` removes only those, so two runs into one directory never delete each
-other's work in flight. On a shared filesystem a PID means nothing on another machine, so
-TOKEN starts with a tag of the writing host (``h`` and 5 hex digits of its name's digest; a
-random token never contains ``h``): a temporary tagged by another host is left alone until it
-has not changed for :data:`FOREIGN_AGE` seconds.
+other's work in flight. On a shared filesystem a PID means nothing on another machine, nor in
+another PID namespace of the same one (two containers, whose host names may be the same: with
+host networking they are the host's), so TOKEN starts with a tag of the process table the PID
+belongs to (``h`` and 5 hex digits of the digest of the kernel's boot id, the PID namespace
+and the host name; a random token never contains ``h``): a temporary tagged otherwise is left
+alone until it has not changed for :data:`FOREIGN_AGE` seconds.
 """
 
 from __future__ import annotations
@@ -28,11 +30,28 @@ PART = ".part"
 FOREIGN_AGE = 6 * 3600.0
 
 
-def _host_tag() -> str:
+def _host_tag(host_name: str | None = None, boot_id: str | None = None, pid_namespace: str | None = None) -> str:
+    """``h`` + 5 hex digits naming the process table this process's PID belongs to: a digest of
+    the kernel's boot id, the PID namespace and the host name (each read from this process when
+    not given; empty where the system has none, e.g. no /proc)."""
     import hashlib
     import socket
 
-    return "h" + hashlib.sha1(socket.gethostname().encode(errors="replace")).hexdigest()[:5]
+    if host_name is None:
+        host_name = socket.gethostname()
+    if boot_id is None:
+        try:
+            with open("/proc/sys/kernel/random/boot_id") as handle:
+                boot_id = handle.read().strip()
+        except OSError:
+            boot_id = ""
+    if pid_namespace is None:
+        try:
+            pid_namespace = os.readlink("/proc/self/ns/pid")
+        except OSError:
+            pid_namespace = ""
+    identity = "\0".join((boot_id, pid_namespace, host_name))
+    return "h" + hashlib.sha1(identity.encode(errors="replace")).hexdigest()[:5]
 
 
 _HOST = _host_tag()
