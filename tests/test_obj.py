@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -529,15 +531,32 @@ _TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
     _TRIANGLE + "f 1 2 +3\n",
     _TRIANGLE + "# café\nf 1 2 3\n",
     _TRIANGLE + "\x0cf 1 2 3\n",
+    "v\r1 2 3\n" + _TRIANGLE + "f 2 3 4\n",
 ], ids=["mixed-forms", "comment-after-data", "indented", "tab-after-key", "continued", "negative", "plus",
-        "non-ascii", "form-feed"])
+        "non-ascii", "form-feed", "carriage-return"])
 def test_what_the_fast_path_leaves_to_the_line_loop(text):
     from skinning.exchange.obj import _parse_lines, _parse_plain
 
     assert _parse_plain(text, "t.obj") is None
-    mesh = parse_obj(text, "t.obj")
-    _assert_same_mesh(mesh, _parse_lines(text, "t.obj"))
-    assert mesh.face_vertices.tolist() == [0, 1, 2]
+    mesh = _parse_lines(text, "t.obj")
+    if "\r" not in text:                               # parse_obj reads CR as a line break first
+        _assert_same_mesh(parse_obj(text, "t.obj"), mesh)
+    assert mesh.face_vertices.tolist()[-3:] in ([0, 1, 2], [1, 2, 3])
+
+
+@pytest.mark.parametrize("text,message", [
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1f 2 3\n", "expected an integer vertex index in face corner '1f'"),
+    ("v 0v 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "expected a number for vertex coordinate, got '0v'"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0.5vt 1\nf 1/1 2/1 3/1\n", "got '0.5vt'"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0vn 0 1\nf 1//1 2//1 3//1\n", "got '0vn'"),
+])
+def test_a_key_inside_a_token_is_an_error_not_a_separator(text, message):
+    """Found by review: the fast path blanked "f " wherever it stood, so "1f 2" read as "1 2"."""
+    from skinning.exchange.obj import _parse_plain
+
+    assert _parse_plain(text, "t.obj") is None
+    with pytest.raises(ParseError, match=re.escape(message)):
+        parse_obj(text, "t.obj")
 
 
 @pytest.mark.parametrize("name", ["makehuman_body.obj", "quaternius_superhero_male_body.obj", "makehuman_base.obj"])

@@ -92,7 +92,7 @@ def parse_obj(text: str, source: str = "<obj>") -> Mesh:
 # It never reports an error: where the file is anything else, or wrong, it returns None and the
 # line loop reads it (and names the line).
 _SPACE, _TAB, _LF = 32, 9, 10
-_RARE_SPACE = "\x0b\x0c\x1c\x1d\x1e\x1f"                  # str.split() white space besides " \t\n"
+_RARE_SPACE = "\r\x0b\x0c\x1c\x1d\x1e\x1f"                # str.split() white space besides " \t\n"
 # (token_starts separates tokens at VT and FF too; a file holding one is the loop's.)
 _NUMBER_BYTES = NUMBER_CHARS + b" \t\n"
 _INDEX_BYTES = b"0123456789/ \t\n"
@@ -108,7 +108,7 @@ def _group(data: bytes, starts: np.ndarray, ends: np.ndarray, rows: np.ndarray, 
         joined = data[starts[first]:ends[last]]
     else:
         joined = b"\n".join([data[a:b] for a, b in zip(starts[rows].tolist(), ends[rows].tolist())])
-    return joined.replace(key + b" ", b" ")
+    return (b"\n" + joined).replace(b"\n" + key + b" ", b"\n ")     # the keys only: "1f 2" stays wrong
 
 
 def _numbers(payload: bytes, dtype, allowed: bytes, count: int):
