@@ -511,3 +511,40 @@ def test_the_help_examples_patterns_are_accepted(tmp_path):
     assert patterns
     for pattern in patterns:
         ok(*SKIN, "--method", "lbs", "export", "ply", tmp_path / "frames", "--pattern", pattern, "--force")
+
+
+def test_an_objs_vertex_colours_reach_the_obj_and_ply_frames(tmp_path):
+    """v x y z r g b in, the same colours out: after each new position in OBJ, as uchar red green
+    blue in PLY (read back by trimesh, and by a direct parse of the records)."""
+    lines = (SAMPLES / "body.obj").read_text().splitlines()
+    v = [i for i, line in enumerate(lines) if line.startswith("v ")]
+    rng = np.random.default_rng(7)
+    colours = np.round(rng.random((len(v), 3)), 3)
+    for k, i in enumerate(v):
+        lines[i] += " " + " ".join(f"{c:g}" for c in colours[k])
+    coloured = tmp_path / "coloured.obj"
+    coloured.write_text("\n".join(lines) + "\n")
+    ok("parse", ASF, WALK, "--frames", "1:7:3", "bind", coloured, "skin", "export", "npz", tmp_path / "s.npz",
+       "export", "obj", tmp_path / "obj", "export", "ply", tmp_path / "ply", "--normals")
+    with np.load(tmp_path / "s.npz", allow_pickle=False) as data:
+        positions = data["vertices_dqbs"]
+    expected = np.round(colours * 255).astype(np.uint8)
+    for i, frame in enumerate((1, 4)):
+        obj = read_obj(tmp_path / "obj" / frame_name("dqbs", frame, "obj"))
+        np.testing.assert_array_equal(obj.vertex_extras, colours)
+        np.testing.assert_allclose(obj.vertices, positions[i], atol=OBJ_ATOL)
+        path = tmp_path / "ply" / frame_name("dqbs", frame, "ply")
+        mesh = trimesh.load(path, process=False)
+        np.testing.assert_array_equal(mesh.vertices, positions[i])
+        np.testing.assert_array_equal(mesh.visual.vertex_colors[:, :3], expected)
+        data = path.read_bytes()
+        end = data.index(b"end_header\n") + len(b"end_header\n")
+        header = data[:end].decode("ascii").splitlines()
+        assert header[4:13] == [f"property float {c}" for c in ("x", "y", "z", "nx", "ny", "nz")] + [
+            f"property uchar {c}" for c in ("red", "green", "blue")]
+        assert header[13].startswith("element face ")
+        record = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
+        block = np.frombuffer(data, dtype=record, count=len(v), offset=end)
+        np.testing.assert_array_equal(block["p"], positions[i])
+        np.testing.assert_array_equal(block["c"], expected)
+        np.testing.assert_allclose(np.linalg.norm(block["n"], axis=1), 1, atol=1e-5)

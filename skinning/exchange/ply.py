@@ -1,7 +1,8 @@
-"""Binary little-endian PLY frames: vertices (+ normals) and the mesh's original faces.
+"""Binary little-endian PLY frames: vertices (+ normals, + colours) and the mesh's original faces.
 
 The header and the face block are built once per mesh; a frame only packs its vertex block, so
-writing runs at disk speed.
+writing runs at disk speed. A mesh whose OBJ gives every vertex a colour (``v x y z r g b``,
+:func:`vertex_colours`) gets ``red green blue`` (uchar) properties after the others.
 """
 
 from __future__ import annotations
@@ -26,22 +27,40 @@ class PlyFrames:
                                  "(at most 255): export obj instead")
         header = ["ply", "format binary_little_endian 1.0", f"comment {comment}",
                   f"element vertex {mesh.n_vertices}", "property float x", "property float y", "property float z"]
+        fields = [("position", "<f4", 3)]
         if with_normals:
             header += ["property float nx", "property float ny", "property float nz"]
+            fields.append(("normal", "<f4", 3))
+        self.colours = vertex_colours(mesh)
+        if self.colours is not None:
+            header += ["property uchar red", "property uchar green", "property uchar blue"]
+            fields.append(("colour", "u1", 3))
         header += [f"element face {mesh.n_faces}", "property list uchar int vertex_indices", "end_header", ""]
         self.header = "\n".join(header).encode("ascii")
+        self.record = np.dtype(fields)                                   # packed: PLY's vertex record
         self.faces = _face_block(mesh.face_offsets, mesh.face_vertices)
 
     def frame(self, vertices: np.ndarray, normals: np.ndarray | None = None) -> list:
         """The whole file for one frame as pieces to write in order: (V, 3) positions (and
         (V, 3) normals) -> [header, vertex block, faces]."""
+        if len(self.record.names) == 1:
+            return [self.header, np.ascontiguousarray(vertices, dtype="<f4"), self.faces]
+        block = np.empty(self.n_vertices, dtype=self.record)
+        block["position"] = vertices
         if self.with_normals:
-            block = np.empty((self.n_vertices, 6), dtype="<f4")
-            block[:, :3] = vertices
-            block[:, 3:] = normals
-        else:
-            block = np.ascontiguousarray(vertices, dtype="<f4")
+            block["normal"] = normals
+        if self.colours is not None:
+            block["colour"] = self.colours
         return [self.header, block, self.faces]
+
+
+def vertex_colours(mesh: Mesh) -> np.ndarray | None:
+    """(V, 3) uint8 colours of a mesh whose ``vertex_extras`` are three values in [0, 1] per
+    vertex (an OBJ's ``v x y z r g b``), else None (a ``w``, or values of another range)."""
+    extras = mesh.vertex_extras
+    if extras is None or extras.shape[1] != 3 or not ((extras >= 0) & (extras <= 1)).all():
+        return None
+    return np.round(extras * 255).astype(np.uint8)
 
 
 def _face_block(face_offsets: np.ndarray, face_vertices: np.ndarray) -> bytes:
@@ -67,6 +86,6 @@ class PlySequence(FrameSequence):
         return PlyFrames(mesh, with_normals=normal_set is not None).frame
 
 
-register(Format("ply", "DIR", "binary little-endian PLY per frame and method: vertices (+ normals), the mesh's "
-                "faces", "Blender, MeshLab, trimesh, Open3D", PlySequence, per_frame=True))
+register(Format("ply", "DIR", "binary little-endian PLY per frame and method: vertices (+ normals, + an OBJ's "
+                "vertex colours), the mesh's faces", "Blender, MeshLab, trimesh, Open3D", PlySequence, per_frame=True))
 
