@@ -74,3 +74,18 @@ def matrix_of_quat(w, x, y, z):
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def coloured_body(folder: Path, seed: int = 7):
+    """samples/body.obj with a colour in [0, 1] (3 decimals) after every ``v`` line's x y z,
+    written to ``folder``: (path, (V, 3) colours)."""
+    import numpy as np
+
+    lines = (SAMPLES / "body.obj").read_text().splitlines()
+    rows = [i for i, line in enumerate(lines) if line.startswith("v ")]
+    colours = np.round(np.random.default_rng(seed).random((len(rows), 3)), 3)
+    for k, i in enumerate(rows):
+        lines[i] += " " + " ".join(f"{c:g}" for c in colours[k])
+    path = folder / "coloured.obj"
+    path.write_text("\n".join(lines) + "\n")
+    return path, colours

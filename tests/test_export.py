@@ -22,7 +22,7 @@ from cli.main import cli
 from skinning.exchange import atomic
 from skinning.exchange.obj import read_obj
 
-from conftest import ROOT, SAMPLES, differences
+from conftest import ROOT, SAMPLES, coloured_body, differences
 
 ASF, WALK, BODY = str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"), str(SAMPLES / "body.obj")
 FRAMES = list(range(1, 30, 3))  # --frames 1:30:3
@@ -516,14 +516,7 @@ def test_the_help_examples_patterns_are_accepted(tmp_path):
 def test_an_objs_vertex_colours_reach_the_obj_and_ply_frames(tmp_path):
     """v x y z r g b in, the same colours out: after each new position in OBJ, as uchar red green
     blue in PLY (read back by trimesh, and by a direct parse of the records)."""
-    lines = (SAMPLES / "body.obj").read_text().splitlines()
-    v = [i for i, line in enumerate(lines) if line.startswith("v ")]
-    rng = np.random.default_rng(7)
-    colours = np.round(rng.random((len(v), 3)), 3)
-    for k, i in enumerate(v):
-        lines[i] += " " + " ".join(f"{c:g}" for c in colours[k])
-    coloured = tmp_path / "coloured.obj"
-    coloured.write_text("\n".join(lines) + "\n")
+    coloured, colours = coloured_body(tmp_path)
     ok("parse", ASF, WALK, "--frames", "1:7:3", "bind", coloured, "skin", "export", "npz", tmp_path / "s.npz",
        "export", "obj", tmp_path / "obj", "export", "ply", tmp_path / "ply", "--normals")
     with np.load(tmp_path / "s.npz", allow_pickle=False) as data:
@@ -544,7 +537,7 @@ def test_an_objs_vertex_colours_reach_the_obj_and_ply_frames(tmp_path):
             f"property uchar {c}" for c in ("red", "green", "blue")]
         assert header[13].startswith("element face ")
         record = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
-        block = np.frombuffer(data, dtype=record, count=len(v), offset=end)
+        block = np.frombuffer(data, dtype=record, count=len(colours), offset=end)
         np.testing.assert_array_equal(block["p"], positions[i])
         np.testing.assert_array_equal(block["c"], expected)
         np.testing.assert_allclose(np.linalg.norm(block["n"], axis=1), 1, atol=1e-5)

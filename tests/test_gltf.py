@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 
-from conftest import MESHES, ROOT, SAMPLES, cmu_path, matrix_of_quat
+from conftest import MESHES, ROOT, SAMPLES, cmu_path, coloured_body, matrix_of_quat
 
 pygltflib = pytest.importorskip("pygltflib")
 
@@ -224,3 +224,23 @@ def test_the_library_order_check_asks_gltf_for_a_binding_only():
     with pytest.raises(MocapskinError, match="bind MESH"):
         sinks.check_order([sink], has_binding=False, methods=())
     sinks.check_order([sink], has_binding=True, methods=())
+
+
+def test_an_objs_vertex_colours_become_color_0(tmp_path):
+    """COLOR_0 (float RGB) follows each glTF vertex's input vertex; the validator accepts it."""
+    from skinning.exchange.gltf import split_vertices
+    from skinning.exchange.obj import read_obj
+
+    coloured, colours = coloured_body(tmp_path)
+    ok("parse", ASF, WALK, "--frames", "1:30:7", "bind", coloured, "skin", "--method", "lbs",
+       "export", "gltf", tmp_path / "c.glb", "export", "npz", tmp_path / "c.npz")
+    check_gltf(tmp_path / "c.glb", tmp_path / "c.npz", [0, 3])
+    gltf = pygltflib.GLTF2().load(str(tmp_path / "c.glb"))
+    attributes = gltf.meshes[0].primitives[0].attributes
+    source, _, _ = split_vertices(read_obj(coloured))
+    np.testing.assert_array_equal(accessor(gltf, attributes.COLOR_0), colours.astype(np.float32)[source])
+    np.testing.assert_array_equal(accessor(gltf, attributes.POSITION),
+                                  read_obj(coloured).vertices.astype(np.float32)[source])
+    plain = tmp_path / "plain.glb"
+    ok("parse", ASF, WALK, "--frames", "1:3", "bind", BODY, "export", "gltf", plain)
+    assert pygltflib.GLTF2().load(str(plain)).meshes[0].primitives[0].attributes.COLOR_0 is None

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from cli.main import cli
 from skinning.exchange import rigs
 
-from conftest import MESHES, SAMPLES, cmu_path, matrix_of_quat
+from conftest import MESHES, SAMPLES, cmu_path, coloured_body, matrix_of_quat
 
 pxr = pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, UsdSkel  # noqa: E402
@@ -235,3 +235,14 @@ def test_frame_bounds_compiled_and_numpy_equal_a_plain_min_max(V):
     expected = np.stack([points.min(axis=1), points.max(axis=1)], axis=1)
     assert np.array_equal(frame_bounds(points), expected)
     assert np.array_equal(frame_bounds(points, backend="numpy"), expected)
+
+
+def test_an_objs_vertex_colours_become_display_colours(tmp_path):
+    coloured, colours = coloured_body(tmp_path)
+    ok("parse", ASF, WALK, "--frames", "1:9:4", "bind", coloured, "skin", "export", "usd", tmp_path / "c.usda",
+       "--skel")
+    stage = Usd.Stage.Open(str(tmp_path / "c.usda"))
+    for path in ("/walk/lbs", "/walk/dqbs", "/walk/rig/mesh"):
+        primvar = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(path)).GetPrimvar("displayColor")
+        assert primvar.GetInterpolation() == UsdGeom.Tokens.vertex, path
+        np.testing.assert_array_equal(np.array(primvar.Get(), dtype=np.float32), colours.astype(np.float32))

@@ -13,7 +13,9 @@ What the asset holds:
 
 * one mesh, triangulated (:func:`skinning.geometry.triangulate`): ``POSITION`` (the rest
   vertices), ``NORMAL`` (per-vertex rest normals, :func:`skinning.stream.vertex_normals`),
-  ``TEXCOORD_0`` when the input has UVs (V flipped: glTF's origin is the top left), ``JOINTS_0``
+  ``TEXCOORD_0`` when the input has UVs (V flipped: glTF's origin is the top left), ``COLOR_0``
+  (float RGB, as the file gives them) when an OBJ input colours every vertex
+  (:func:`skinning.exchange.meshes.vertex_colours`), ``JOINTS_0``
   / ``WEIGHTS_0`` (and ``_1`` for more than 4 influences). A vertex whose corners have different
   UVs is split into one glTF vertex per UV (:func:`split_vertices` keeps the input vertex of
   each, so positions, normals and weights follow it);
@@ -43,6 +45,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import sweep_stale, write_atomic
 from skinning.exchange.formats import Format, register
+from skinning.exchange.meshes import vertex_colours
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import triangulate
 from skinning.sinks import Summary
@@ -229,6 +232,9 @@ class GltfSink(FileSink):
             st[has] = np.asarray(mesh.uvs, dtype=np.float32)[uv[has]]
             st[:, 1] = 1.0 - st[:, 1]
             attributes.TEXCOORD_0 = blob.add(st, _FLOAT, "VEC2", _ARRAY_BUFFER)
+        colours = vertex_colours(mesh)
+        if colours is not None:
+            attributes.COLOR_0 = blob.add(colours.astype(np.float32)[source], _FLOAT, "VEC3", _ARRAY_BUFFER)
         K = weights.n_influences
         groups = -(-K // 4)
         joints = np.zeros((mesh.n_vertices, 4 * groups), dtype=np.uint16)

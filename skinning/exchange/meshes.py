@@ -97,6 +97,16 @@ def check_mesh(mesh: Mesh) -> None:
             raise MocapskinError(f"{where}: {what}s are not all finite (NaN or inf)")
 
 
+def vertex_colours(mesh: Mesh) -> np.ndarray | None:
+    """(V, 3) float64 colours in [0, 1] of a mesh whose ``vertex_extras`` are three values in
+    [0, 1] per vertex (an OBJ's ``v x y z r g b``), as the file gives them; else None (a ``w``,
+    or values of another range). The PLY, glTF and USD writers carry them."""
+    extras = mesh.vertex_extras
+    if extras is None or extras.shape[1] != 3 or not ((extras >= 0) & (extras <= 1)).all():
+        return None
+    return np.asarray(extras, dtype=np.float64)
+
+
 def gltf_skin_joints(path: str) -> int:
     """Joints of the skins a glTF / GLB file declares (0 when none, or when its JSON cannot be
     read: trimesh then says what is wrong with the file)."""

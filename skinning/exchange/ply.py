@@ -11,6 +11,7 @@ import numpy as np
 
 from skinning.errors import MocapskinError
 from skinning.exchange.formats import Format, register
+from skinning.exchange.meshes import vertex_colours
 from skinning.exchange.sequence import FrameSequence
 from skinning.types import Mesh
 
@@ -31,7 +32,8 @@ class PlyFrames:
         if with_normals:
             header += ["property float nx", "property float ny", "property float nz"]
             fields.append(("normal", "<f4", 3))
-        self.colours = vertex_colours(mesh)
+        colours = vertex_colours(mesh)
+        self.colours = None if colours is None else np.round(colours * 255).astype(np.uint8)
         if self.colours is not None:
             header += ["property uchar red", "property uchar green", "property uchar blue"]
             fields.append(("colour", "u1", 3))
@@ -52,15 +54,6 @@ class PlyFrames:
         if self.colours is not None:
             block["colour"] = self.colours
         return [self.header, block, self.faces]
-
-
-def vertex_colours(mesh: Mesh) -> np.ndarray | None:
-    """(V, 3) uint8 colours of a mesh whose ``vertex_extras`` are three values in [0, 1] per
-    vertex (an OBJ's ``v x y z r g b``), else None (a ``w``, or values of another range)."""
-    extras = mesh.vertex_extras
-    if extras is None or extras.shape[1] != 3 or not ((extras >= 0) & (extras <= 1)).all():
-        return None
-    return np.round(extras * 255).astype(np.uint8)
 
 
 def _face_block(face_offsets: np.ndarray, face_vertices: np.ndarray) -> bytes:

@@ -6,6 +6,7 @@ The stage (``/ROOT`` is the clip's name made a USD identifier, the default prim)
     /ROOT               Xform
       lbs, dqbs         Mesh per method: the input's faces (quads stay quads, subdivisionScheme
                         "none"), ``st`` (face-varying and indexed when the input's UVs are),
+                        ``displayColor`` (per vertex) when an OBJ input colours every vertex,
                         time-sampled ``points``, ``extent`` (and ``normals`` with --normals)
       rig               SkelRoot (--skel)
         skeleton        Skeleton: ``joints`` as paths along the hierarchy (``root/lhipjoint/lfemur``),
@@ -49,6 +50,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import PART, create_temporary, remove, replace, sweep_stale
 from skinning.exchange.formats import Format, register
+from skinning.exchange.meshes import vertex_colours
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import frame_bounds
 from skinning.sinks import Summary
@@ -151,6 +153,10 @@ class UsdSink(FileSink):
             prim.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(vertex_normals(mesh).astype(np.float32)))
             prim.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         self._uvs(prim, mesh)
+        colours = vertex_colours(mesh)
+        if colours is not None:
+            prim.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(
+                Vt.Vec3fArray.FromNumpy(colours.astype(np.float32)))
         if hidden:
             self._hide(prim)
         return prim
