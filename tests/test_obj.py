@@ -521,6 +521,16 @@ def test_plain_obj_is_read_without_the_line_loop_and_gives_the_same_mesh(corner,
 _TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
 
 
+def test_non_ascii_comments_and_names_keep_the_fast_path():
+    from skinning.exchange.obj import _parse_lines, _parse_plain
+
+    text = "# Créé par Ærø\no Körper\n" + _TRIANGLE + "g Ärmel\nf 1 2 3\n"
+    fast = _parse_plain(text, "t.obj")
+    assert fast is not None
+    _assert_same_mesh(fast, _parse_lines(text, "t.obj"))
+    assert fast.obj_segments[0] == ("text", "# Créé par Ærø\no Körper\n")
+
+
 @pytest.mark.parametrize("text", [
     _TRIANGLE + "f 1/1 2 3/1/1\n",                 # forms mixed, the field count as if all were v/vt
     _TRIANGLE + "f 1 2 3 # a comment\n",
@@ -529,11 +539,14 @@ _TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nvn 0 0 1\n"
     _TRIANGLE + "f 1 2 \\\n 3\n",
     _TRIANGLE + "f -3 -2 -1\n",
     _TRIANGLE + "f 1 2 +3\n",
-    _TRIANGLE + "# café\nf 1 2 3\n",
+    _TRIANGLE.replace("v 0 1 0", "v\u00a00 1 0") + "f 1 2 3\n",
+    _TRIANGLE + "\u00a0f 1 2 3\n",
+    _TRIANGLE + "f 1 2 3 # caf\u00e9\n",
     _TRIANGLE + "\x0cf 1 2 3\n",
     "v\r1 2 3\n" + _TRIANGLE + "f 2 3 4\n",
 ], ids=["mixed-forms", "comment-after-data", "indented", "tab-after-key", "continued", "negative", "plus",
-        "non-ascii", "form-feed", "carriage-return"])
+        "no-break-space-after-key", "no-break-space-before-key", "non-ascii-on-a-face", "form-feed",
+        "carriage-return"])
 def test_what_the_fast_path_leaves_to_the_line_loop(text):
     from skinning.exchange.obj import _parse_lines, _parse_plain
 

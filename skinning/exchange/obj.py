@@ -18,8 +18,8 @@ segments       ``("text", str)`` verbatim lines, ``("v", start, stop)`` / ``("vn
                stop)`` runs of consecutive vertex / normal lines (indices start..stop-1)
 =============  ==========================================================================
 
-Two readers give the same :class:`Mesh`. The common file (ASCII; every face corner of one form;
-positive indices; no continued, indented or commented data line) is read without a loop over
+Two readers give the same :class:`Mesh`. The common file (ASCII data lines; every face corner of
+one form; positive indices; no continued, indented or commented data line) is read without a loop over
 its lines (:func:`_parse_plain`): numpy classifies the lines by their first bytes and counts
 their tokens, and converts each kind's numbers in one call (makehuman_body.obj 0.04 s against
 the loop's 0.11 s; 1M vertices and 2M triangles 3 s against 8.5 s). Any other file, and any
@@ -87,8 +87,9 @@ def parse_obj(text: str, source: str = "<obj>") -> Mesh:
     return mesh if mesh is not None else _parse_lines(text, source)
 
 
-# The fast path: the common OBJ (ASCII; no continuation, no comment after data, no indented line;
-# one corner form for all faces, positive indices) read with numpy bulk operations on the bytes.
+# The fast path: the common OBJ (ASCII but in comments and names; no continuation, no comment
+# after data, no indented line; one corner form for all faces, positive indices) read with numpy
+# bulk operations on the bytes.
 # It never reports an error: where the file is anything else, or wrong, it returns None and the
 # line loop reads it (and names the line).
 _SPACE, _TAB, _LF = 32, 9, 10
@@ -125,16 +126,26 @@ def _numbers(payload: bytes, dtype, allowed: bytes, count: int):
 def _parse_plain(text: str, source: str) -> Mesh | None:
     """:func:`parse_obj` of LF ``text`` without a loop over its lines, or None where the text
     needs the line loop (:func:`_parse_lines`): the same Mesh either way."""
-    if not text or "\\" in text or not text.isascii() or any(c in text for c in _RARE_SPACE):
+    if not text or "\\" in text or any(c in text for c in _RARE_SPACE):
         return None
     final_newline = text.endswith("\n")
-    data = text.encode("ascii") if final_newline else text.encode("ascii") + b"\n"
+    try:
+        data = text.encode("utf-8") + (b"" if final_newline else b"\n")
+    except UnicodeEncodeError:                           # a lone surrogate: not from a file
+        return None
     chars = np.frombuffer(data + b"\0\0", dtype=np.uint8)   # two more: c1, c2 of the last line
     ends = np.flatnonzero(chars == _LF)
     starts = np.concatenate([[0], ends[:-1] + 1])
     c0, c1, c2 = chars[starts], chars[starts + 1], chars[starts + 2]
     if np.isin(c0, (_SPACE, _TAB)).any():                 # an indented line may hold data
         return None
+    if len(data) != len(text) + (not final_newline):
+        # non-ASCII text only where no Unicode space (str.split() splits at them) can make a data
+        # line: not on a line starting with v, f or a non-ASCII character
+        lines = np.unique(np.searchsorted(ends, np.flatnonzero(chars[:len(data)] >= 0x80)))
+        first = c0[lines]
+        if np.isin(first, (ord("v"), ord("f"))).any() or (first >= 0x80).any():
+            return None
     vee, eff = c0 == ord("v"), c0 == ord("f")
     is_v, is_f = vee & (c1 == _SPACE), eff & (c1 == _SPACE)
     is_vt = vee & (c1 == ord("t")) & (c2 == _SPACE)
