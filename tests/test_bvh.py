@@ -181,6 +181,10 @@ def _broken(old, new, count=1):
     (_broken("10 2 3 90", "10 2 x 90"), 25, "expected a finite number on a motion line, got 'x'"),
     (_broken("10 2 3 90", "10 2 nan 90"), 25, "got 'nan'"),
     (_broken("10 2 3 90", "10 2 inf 90"), 25, "got 'inf'"),
+    (_broken("10 2 3 90", "10 2 \uff13 90"), 25, "got '\uff13'"),          # a full-width digit (review)
+    (_broken("10 2 3 90", "10 2 1_0 90"), 25, "got '1_0'"),
+    (_broken("10 2 3 90", "10 2\u00a03 90"), 25, "expected 13 values on a motion line, got 12"),
+    (_broken("Frames: 2", "Frames: 100000000"), 25, "expected 100000000 motion lines"),  # counted, not allocated
     (_broken("OFFSET 1 0 0", "OFFSET 1 zero 0"), 12, "expected a number for the OFFSET"),
     (_broken("Frame Time: 0.04", "Frame Time: 0"), 23, "positive Frame Time"),
     (_broken("HIERARCHY", "HIERARCHIE"), 1, "expected HIERARCHY"),

@@ -13,7 +13,9 @@ another PID namespace of the same one (two containers, whose host names may be t
 host networking they are the host's), so TOKEN starts with a tag of the process table the PID
 belongs to (``h`` and 5 hex digits of the digest of the kernel's boot id, the PID namespace
 and the host name; a random token never contains ``h``): a temporary tagged otherwise is left
-alone until it has not changed for :data:`FOREIGN_AGE` seconds.
+alone until it has not changed for :data:`FOREIGN_AGE` seconds. That includes this machine's
+temporaries from before a reboot: a persistent machine id would clear them at once, but cloned
+images share theirs, and two machines taken for one would delete each other's work in flight.
 """
 
 from __future__ import annotations
