@@ -541,3 +541,18 @@ def test_an_objs_vertex_colours_reach_the_obj_and_ply_frames(tmp_path):
         np.testing.assert_array_equal(block["p"], positions[i])
         np.testing.assert_array_equal(block["c"], expected)
         np.testing.assert_allclose(np.linalg.norm(block["n"], axis=1), 1, atol=1e-5)
+
+
+def test_values_that_are_not_colours_in_0_1_are_left_out_with_a_warning(tmp_path):
+    lines = [line + " 200 128 64" if line.startswith("v ") else line
+             for line in (SAMPLES / "body.obj").read_text().splitlines()]
+    mesh = tmp_path / "c255.obj"
+    mesh.write_text("\n".join(lines) + "\n")
+    result = ok("parse", ASF, WALK, "--frames", "1:3", "bind", mesh, "skin", "export", "ply", tmp_path / "ply",
+                "export", "obj", tmp_path / "obj", quiet=False)
+    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "export ply leaves them out" in warnings[0] and "from 64 to 200" in warnings[0]
+    header = (tmp_path / "ply" / frame_name("lbs", 1, "ply")).read_bytes().split(b"end_header")[0]
+    assert b"red" not in header
+    np.testing.assert_array_equal(read_obj(tmp_path / "obj" / frame_name("lbs", 1, "obj")).vertex_extras[0],
+                                  [200, 128, 64])

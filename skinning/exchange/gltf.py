@@ -45,7 +45,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import sweep_stale, write_atomic
 from skinning.exchange.formats import Format, register
-from skinning.exchange.meshes import vertex_colours
+from skinning.exchange.meshes import colour_warnings, vertex_colours
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import triangulate
 from skinning.sinks import Summary
@@ -208,6 +208,7 @@ class GltfSink(FileSink):
         warnings = () if not methods or "lbs" in methods else (
             f"{self.path}: glTF players skin with LBS, the only skinning glTF has: "
             f"'skin --method {' '.join(methods)}' does not apply to it (export usd or pc2 bake other methods)",)
+        warnings += colour_warnings(self.context.binding.mesh, "gltf")
         return Summary(label=self.label, frames=self.frames, files=1, bytes=size, warnings=warnings)
 
     def abort(self) -> None:

@@ -107,6 +107,18 @@ def vertex_colours(mesh: Mesh) -> np.ndarray | None:
     return np.asarray(extras, dtype=np.float64)
 
 
+def colour_warnings(mesh: Mesh, fmt: str) -> tuple:
+    """A one-line warning, for a writer of format ``fmt`` that carries colours, when the mesh's
+    ``v`` lines give three or more values after x y z that are not colours in [0, 1] (0-255
+    integers, ``r g b a``): they stay in OBJ exports only. Else ()."""
+    extras = mesh.vertex_extras
+    if extras is None or extras.shape[1] < 3 or vertex_colours(mesh) is not None:
+        return ()
+    low, high = float(extras.min()), float(extras.max())
+    return (f"{mesh.source}: the {extras.shape[1]} values after each vertex's x y z (from {low:g} to {high:g}) "
+            f"are not colours r g b in 0..1: export {fmt} leaves them out (export obj keeps them)",)
+
+
 def gltf_skin_joints(path: str) -> int:
     """Joints of the skins a glTF / GLB file declares (0 when none, or when its JSON cannot be
     read: trimesh then says what is wrong with the file)."""

@@ -11,7 +11,7 @@ import numpy as np
 
 from skinning.errors import MocapskinError
 from skinning.exchange.formats import Format, register
-from skinning.exchange.meshes import vertex_colours
+from skinning.exchange.meshes import colour_warnings, vertex_colours
 from skinning.exchange.sequence import FrameSequence
 from skinning.types import Mesh
 
@@ -76,6 +76,7 @@ class PlySequence(FrameSequence):
     ext = "ply"
 
     def encoder(self, mesh, normal_set):
+        self.warnings = colour_warnings(mesh, "ply")
         return PlyFrames(mesh, with_normals=normal_set is not None).frame
 
 

@@ -232,6 +232,7 @@ class FrameSequence(Sink):
         self.fmt, self.options = fmt, options
         self.label = f"export {fmt} {options.path}"
         self.files = None
+        self.warnings = ()                       # the encoder's, shown with the summary
 
     def check(self) -> None:
         if self.options.pattern is not None:
@@ -291,7 +292,8 @@ class FrameSequence(Sink):
     def close(self) -> Summary:
         self.pool.shutdown(wait=True)
         f = self.files
-        return Summary(label=self.label, frames=self.frames, files=f.files, bytes=f.bytes, skipped=len(f.skip))
+        return Summary(label=self.label, frames=self.frames, files=f.files, bytes=f.bytes, skipped=len(f.skip),
+                       warnings=tuple(self.warnings))
 
     def abort(self) -> None:
         pool = getattr(self, "pool", None)

@@ -50,7 +50,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange import rigs
 from skinning.exchange.atomic import PART, create_temporary, remove, replace, sweep_stale
 from skinning.exchange.formats import Format, register
-from skinning.exchange.meshes import vertex_colours
+from skinning.exchange.meshes import colour_warnings, vertex_colours
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.geometry import frame_bounds
 from skinning.sinks import Summary
@@ -154,6 +154,9 @@ class UsdSink(FileSink):
             prim.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         self._uvs(prim, mesh)
         colours = vertex_colours(mesh)
+        for warning in colour_warnings(mesh, "usd"):
+            if warning not in self.warnings:
+                self.warnings.append(warning)
         if colours is not None:
             prim.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(
                 Vt.Vec3fArray.FromNumpy(colours.astype(np.float32)))
