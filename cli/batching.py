@@ -27,6 +27,10 @@ def recipe_of(stages):
             skin = dict(stage.options)
         else:
             factory, kwargs, key = stage.options["recipe"]
+            for flag in ("resume", "force"):
+                if kwargs.get(flag) and not head[flag]:
+                    raise MocapskinError(f"{stage.sink.label} --{flag}: in a batch --{flag} goes to batch itself "
+                                         f"('mocapskin batch CLIPS --{flag} ...'), for every clip's outputs")
             sinks.append(SinkRecipe(factory, dict(kwargs), key, stage.sink.label))
     return Recipe(clip_options=head["clip_options"], bind=bind, skin=skin, sinks=tuple(sinks))
 

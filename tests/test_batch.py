@@ -167,6 +167,11 @@ def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_p
     result = invoke("batch", WALK, "--asf", ASF, "--summary", tmp_path / "s.txt", "export", "npz",
                     tmp_path / "{stem}.npz")
     assert result.exit_code == 1 and ".csv or .json" in result.output and not list(tmp_path.iterdir())
+    for flag in ("--resume", "--force"):           # a sink's own flag: the batch's is meant
+        result = invoke("batch", WALK, "--asf", ASF, "bind", BODY, "skin", "export", "npz", tmp_path / "{stem}.npz",
+                        flag)
+        assert result.exit_code == 1 and f"in a batch {flag} goes to batch itself" in result.output, result.output
+        assert len(result.output.strip().splitlines()) == 1 and not list(tmp_path.iterdir())
 
 
 def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):
