@@ -178,11 +178,21 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
     vertices, uvs, normals = tables
 
     rows = np.flatnonzero(is_f)
-    sizes = tokens[rows]
-    if sizes.min() < 3:
+    faces = _plain_faces(_group(data, starts, ends, rows, b"f"), tokens[rows], (n_v, n_vt, n_vn))
+    if faces is None:
         return None
-    payload = _group(data, starts, ends, rows, b"f")
-    if payload.translate(None, _INDEX_BYTES):             # "-1" (relative), "#", letters
+    face_offsets, face_vertices, face_uvs, face_normals = faces
+    return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
+                face_uvs=None if uvs is None else face_uvs, normals=normals,
+                face_normals=None if normals is None else face_normals,
+                obj_segments=_plain_segments(text, is_v, is_vn, final_newline), vertex_extras=extras, source=source)
+
+
+def _plain_faces(payload: bytes, sizes: np.ndarray, totals: tuple):
+    """The fast path's faces: ``payload`` the ``f`` lines (keys blanked) with (n_faces,) ``sizes``
+    corners each, ``totals`` the v / vt / vn counts -> (face_offsets, face_vertices, face_uvs,
+    face_normals) as :class:`Mesh` holds them (-1 where a corner has no such index), or None."""
+    if sizes.min() < 3 or payload.translate(None, _INDEX_BYTES):     # "-1" (relative), "#", letters
         return None
     chars = np.frombuffer(payload, dtype=np.uint8)
     corner_starts = np.flatnonzero(token_starts(chars))
@@ -202,7 +212,7 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
         return None
     indices = indices.reshape(n, fields)
     resolved = []
-    for column, total in ((0, n_v), (uv_column, n_vt), (normal_column, n_vn)):
+    for column, total in zip((0, uv_column, normal_column), totals):
         if column is None:
             resolved.append(np.full(n, -1, dtype=np.int64))
             continue
@@ -210,10 +220,13 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
         if index.min() < 1 or index.max() > total:        # out of range: the line loop says where
             return None
         resolved.append(index - 1)
-    face_vertices, face_uvs, face_normals = resolved
-    face_offsets = np.zeros(rows.shape[0] + 1, dtype=np.int64)
+    face_offsets = np.zeros(sizes.shape[0] + 1, dtype=np.int64)
     np.cumsum(sizes, out=face_offsets[1:])
+    return (face_offsets, *resolved)
 
+
+def _plain_segments(text: str, is_v: np.ndarray, is_vn: np.ndarray, final_newline: bool) -> tuple:
+    """``Mesh.obj_segments`` from the lines' kinds: (L,) bool ``is_v`` / ``is_vn`` per line."""
     kind = is_v.astype(np.int8) + 2 * is_vn.astype(np.int8)       # 0 text, 1 v, 2 vn
     first = np.flatnonzero(np.concatenate([[True], kind[1:] != kind[:-1]]))
     v_before = np.cumsum(is_v) - is_v
@@ -223,11 +236,7 @@ def _parse_plain(text: str, source: str) -> Mesh | None:
     physical = text.split("\n")
     if final_newline:
         physical.pop()
-    segments = _segments(boundaries, physical, final_newline, n_v, n_vn)
-    return Mesh(vertices=vertices, face_offsets=face_offsets, face_vertices=face_vertices, uvs=uvs,
-                face_uvs=None if uvs is None else face_uvs, normals=normals,
-                face_normals=None if normals is None else face_normals, obj_segments=segments,
-                vertex_extras=extras, source=source)
+    return _segments(boundaries, physical, final_newline, int(is_v.sum()), int(is_vn.sum()))
 
 
 def _parse_lines(text: str, source: str) -> Mesh:
