@@ -19,14 +19,15 @@ segments       ``("text", str)`` verbatim lines, ``("v", start, stop)`` / ``("vn
 =============  ==========================================================================
 
 Two readers give the same :class:`Mesh`. The common file (ASCII data lines; every face corner of
-one form; positive indices; no continued, indented or commented data line) is read without a loop over
-its lines (:func:`_parse_plain`): numpy classifies the lines by their first bytes and counts
-their tokens, and converts each kind's numbers in one call (makehuman_body.obj 0.04 s against
-the loop's 0.11 s; 1M vertices and 2M triangles 3 s against 8.5 s). Any other file, and any
-file with an error, is read by the loop (:func:`_parse_lines`): one pass classifies the lines
-and collects tokens, numpy converts the numbers of a kind at once, and face corners are split
-on ``/`` in one pass. Malformed input raises :class:`ParseError` with the file, the 1-based
-line and what was expected. Newlines are normalised to LF (the segments hold LF text).
+one form; positive indices; no continued, indented or commented data line) is read without a
+loop over its lines (:func:`_parse_plain`): numpy classifies the lines by their first bytes and
+counts their tokens, and converts each kind's numbers in one call (2-3x the loop:
+makehuman_body.obj 0.045 s against 0.097 s, 1M vertices and 2M triangles 3.4 s against 7.2 s,
+``bench/bench_obj.py``). Any other file, and any file with an error, is read by the loop
+(:func:`_parse_lines`): one pass classifies the lines and collects tokens, numpy converts the
+numbers of a kind at once, and face corners are split on ``/`` in one pass. Malformed input
+raises :class:`ParseError` with the file, the 1-based line and what was expected. Newlines are
+normalised to LF (the segments hold LF text).
 """
 
 from __future__ import annotations
