@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
-from skinning.exchange.text import check_line_lengths, plain_numbers, quote, read_text
+from skinning.exchange.text import ASCII_TOKEN, PLAIN_NUMBER, check_line_lengths, plain_numbers, quote, read_text
 from skinning.types import ROTATION_DOFS, Motion, Skeleton
 
 #: Metres per inch: ASF length units are inches / ``:units length``.
@@ -52,21 +52,16 @@ UNIT_RANGE = (1e-6, 1e6)
 #: Lengths (bone lengths, the root's position and translation, in the skeleton's length unit) at
 #: or above this are refused: no capture is that large, and sums of them could overflow.
 MAX_LENGTH = 1e12
-#: Numbers as the formats write them: plain decimal, an optional exponent (what the compiled AMC
-#: scanner reads, too).
-_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 _INFINITIES = {"inf": math.inf, "+inf": math.inf, "-inf": -math.inf,
                "infinity": math.inf, "+infinity": math.inf, "-infinity": -math.inf}
 _FRAME_NUMBER = re.compile(r"[0-9]+\Z")
 #: Frame numbers and ids have at most this many digits (they fit int64).
 _MAX_DIGITS = 18
-#: White space within a line: ASCII space, tab, vertical tab, form feed (and CR).
-_TOKEN = re.compile(r"[^ \t\v\f\r]+")
 _ODD_WHITESPACE = ("\x1c", "\x1d", "\x1e", "\x1f")
 
 
 def _number(token: str, source: str, line: int, what: str, allow_inf: bool = False) -> float:
-    if not _PLAIN_NUMBER.match(token):
+    if not PLAIN_NUMBER.match(token):
         low = token.lower()
         if allow_inf and low in _INFINITIES:
             return _INFINITIES[low]
@@ -96,7 +91,7 @@ def _splitter(text: str):
     splits at U+001C..U+001F, U+00A0, U+2028 ...) a split at the formats' white space only."""
     if text.isascii() and not any(c in text for c in _ODD_WHITESPACE):
         return str.split
-    return _TOKEN.findall
+    return ASCII_TOKEN.findall
 
 
 def _numbers(tokens: list, n: int, source: str, line: int, what: str) -> list:
@@ -518,7 +513,7 @@ def _amc_header(lines: list, source: str) -> tuple:
     """Read the keyword lines before the first frame: (degrees or None, index of the first frame line)."""
     degrees, unit_line = None, None
     for i, raw in enumerate(lines):
-        parts = _TOKEN.findall(raw.split("#", 1)[0])
+        parts = ASCII_TOKEN.findall(raw.split("#", 1)[0])
         if not parts:
             continue
         head = parts[0]

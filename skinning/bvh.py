@@ -41,13 +41,12 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import warnings
 
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
-from skinning.exchange.text import check_line_lengths, plain_numbers, quote, read_text, token_starts
+from skinning.exchange.text import ASCII_TOKEN, PLAIN_NUMBER, check_line_lengths, quote, read_text, token_starts
 from skinning.types import Motion, Skeleton
 
 #: Metres per file unit of the named units.
@@ -283,25 +282,11 @@ def _values(lines: list, first: int, n_frames: int, n_channels: int, source: str
         raise ParseError(source, where, f"expected {n_frames} motion lines (Frames: {n_frames}), got {filled}")
     if suspect_block is not None:       # find the first bad value the slow way, by the same rules
         for k in range(suspect_block, len(lines)):
-            for token in _ASCII_SPACE.split(lines[k]):
-                if token and not _plain_finite(token):
+            for token in ASCII_TOKEN.findall(lines[k]):
+                if not (PLAIN_NUMBER.match(token) and math.isfinite(float(token))):
                     raise ParseError(source, k + 1, f"expected a finite number on a motion line, got {quote(token)}")
         raise ParseError(source, suspect_block + 1, "expected plain finite numbers on the motion lines")
     return out
-
-
-#: The token separators of the motion lines (:data:`skinning.exchange.text.SPACE_BYTES`).
-_ASCII_SPACE = re.compile("[\t\n\x0b\x0c\r ]+")
-
-
-def _plain_finite(token: str) -> bool:
-    """Whether ``token`` is a finite number in plain decimal syntax (ASCII digits, no ``_``)."""
-    if not plain_numbers([token]):
-        return False
-    try:
-        return math.isfinite(float(token))
-    except ValueError:
-        return False
 
 
 def _block_numbers(text: str, data: np.ndarray, starts: np.ndarray) -> np.ndarray | None:

@@ -46,6 +46,7 @@ from skinning.exchange.text import (
     DECIMALS,
     MAX_LINE,
     NUMBER_CHARS,
+    PLAIN_NUMBER,
     check_line_lengths,
     clip,
     format_rows,
@@ -421,7 +422,6 @@ def _table(values: np.ndarray, counts: np.ndarray, width: int) -> np.ndarray:
     return table
 
 
-_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 _PLAIN_INTEGER = re.compile(r"[+-]?[0-9]+\Z")
 
 
@@ -430,7 +430,7 @@ def _raise_first_non_number(tokens: list, counts: list, lines: np.ndarray, what:
     position = 0
     for count, lineno in zip(counts, lines):
         for token in tokens[position:position + count]:
-            if not _PLAIN_NUMBER.match(token):
+            if not PLAIN_NUMBER.match(token):
                 if token.lower().lstrip("+-") in ("nan", "inf", "infinity"):
                     raise ParseError(source, int(lineno), f"expected a finite {what}, got {quote(token)}")
                 raise ParseError(source, int(lineno), f"expected a number for {what}, got {quote(token)}")

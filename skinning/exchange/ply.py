@@ -76,8 +76,10 @@ class PlySequence(FrameSequence):
     ext = "ply"
 
     def encoder(self, mesh, normal_set):
-        self.warnings = colour_warnings(mesh, "ply")
         return PlyFrames(mesh, with_normals=normal_set is not None).frame
+
+    def mesh_warnings(self, mesh) -> tuple:
+        return colour_warnings(mesh, "ply")
 
 
 register(Format("ply", "DIR", "binary little-endian PLY per frame and method: vertices (+ normals, + an OBJ's "

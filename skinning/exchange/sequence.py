@@ -232,7 +232,7 @@ class FrameSequence(Sink):
         self.fmt, self.options = fmt, options
         self.label = f"export {fmt} {options.path}"
         self.files = None
-        self.warnings = ()                       # the encoder's, shown with the summary
+        self.warnings = ()
 
     def check(self) -> None:
         if self.options.pattern is not None:
@@ -254,12 +254,17 @@ class FrameSequence(Sink):
     def encoder(self, mesh, normal_set):
         raise NotImplementedError
 
+    def mesh_warnings(self, mesh) -> tuple:
+        """One-line warnings about what of ``mesh`` this format leaves out (shown with the summary)."""
+        return ()
+
     def open(self, context) -> None:
         self.pool = ThreadPoolExecutor(max_workers=WRITER_THREADS, thread_name_prefix=f"export-{self.fmt}")
         job, mesh = context.job, context.binding.mesh
         normals = self.options.normals if self.options.normals is not None else (job.normals or None)
         self.normals = self.normal_set(mesh, normals)
         self.encode = self.encoder(mesh, self.normals)
+        self.warnings = self.mesh_warnings(mesh)
         self.methods = job.methods
         files = self.files
         self.wanted = np.array([any(files.wanted(m, f) for m in job.methods) for f in job.frame_numbers], dtype=bool)

@@ -9,6 +9,7 @@ rounding is not a tie within 1e-10 of a digit (then the last digit may differ by
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 
@@ -23,6 +24,11 @@ MAX_LINE = 1_000_000
 #: The characters of a plain decimal number (``-1.5``, ``2e-3``): with only these, Python's
 #: ``float()`` grammar is the formats' (no ``1_000``, ``inf``, ``nan``, non-ASCII digits).
 NUMBER_CHARS = b"0123456789+-.eE"
+#: Numbers as the formats write them: plain decimal, an optional exponent (what the compiled AMC
+#: scanner reads, too). A token it matches is one ``float()`` reads, finite unless it overflows.
+PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+#: A token of a line: a run of characters other than ASCII white space (:data:`SPACE_BYTES`).
+ASCII_TOKEN = re.compile(r"[^ \t\n\v\f\r]+")
 #: The bytes that separate tokens: ASCII white space (tab, LF, VT, FF, CR, space), indexed by byte.
 SPACE_BYTES = np.zeros(256, dtype=bool)
 SPACE_BYTES[[9, 10, 11, 12, 13, 32]] = True
