@@ -543,16 +543,36 @@ def test_an_objs_vertex_colours_reach_the_obj_and_ply_frames(tmp_path):
         np.testing.assert_allclose(np.linalg.norm(block["n"], axis=1), 1, atol=1e-5)
 
 
-def test_values_that_are_not_colours_in_0_1_are_left_out_with_a_warning(tmp_path):
+def test_integer_colours_0_255_reach_ply_as_they_are(tmp_path):
+    """v x y z 200 128 64 (integers 0..255, as scanning tools write them): the same bytes in the
+    PLY frames' red green blue; OBJ keeps the values as written; no warning."""
     lines = [line + " 200 128 64" if line.startswith("v ") else line
              for line in (SAMPLES / "body.obj").read_text().splitlines()]
     mesh = tmp_path / "c255.obj"
     mesh.write_text("\n".join(lines) + "\n")
     result = ok("parse", ASF, WALK, "--frames", "1:3", "bind", mesh, "skin", "export", "ply", tmp_path / "ply",
                 "export", "obj", tmp_path / "obj", quiet=False)
-    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
-    assert len(warnings) == 1 and "export ply leaves them out" in warnings[0] and "from 64 to 200" in warnings[0]
-    header = (tmp_path / "ply" / frame_name("lbs", 1, "ply")).read_bytes().split(b"end_header")[0]
-    assert b"red" not in header
+    assert not [line for line in result.output.splitlines() if line.startswith("warning:")]
+    ply = trimesh.load(tmp_path / "ply" / frame_name("lbs", 1, "ply"), process=False)
+    np.testing.assert_array_equal(np.asarray(ply.visual.vertex_colors)[:, :3], np.tile([200, 128, 64], (len(ply.vertices), 1)))
     np.testing.assert_array_equal(read_obj(tmp_path / "obj" / frame_name("lbs", 1, "obj")).vertex_extras[0],
                                   [200, 128, 64])
+
+
+@pytest.mark.parametrize("extra", ["300 128 64", "12.5 128 64", "0.2 0.3 0.4 1"])
+def test_values_that_are_not_colours_are_left_out_with_a_warning(tmp_path, extra):
+    """Past 255, fractions above 1, or four values (r g b a is no OBJ convention): PLY leaves them
+    out and says so in one line; OBJ keeps them."""
+    lines = [line + " " + extra if line.startswith("v ") else line
+             for line in (SAMPLES / "body.obj").read_text().splitlines()]
+    mesh = tmp_path / "odd.obj"
+    mesh.write_text("\n".join(lines) + "\n")
+    result = ok("parse", ASF, WALK, "--frames", "1:3", "bind", mesh, "skin", "export", "ply", tmp_path / "ply",
+                "export", "obj", tmp_path / "obj", quiet=False)
+    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    values = [float(v) for v in extra.split()]
+    assert len(warnings) == 1 and "export ply leaves them out" in warnings[0]
+    assert f"from {min(values):g} to {max(values):g}" in warnings[0]
+    header = (tmp_path / "ply" / frame_name("lbs", 1, "ply")).read_bytes().split(b"end_header")[0]
+    assert b"red" not in header
+    np.testing.assert_array_equal(read_obj(tmp_path / "obj" / frame_name("lbs", 1, "obj")).vertex_extras[0], values)

@@ -98,25 +98,31 @@ def check_mesh(mesh: Mesh) -> None:
 
 
 def vertex_colours(mesh: Mesh) -> np.ndarray | None:
-    """(V, 3) float64 colours in [0, 1] of a mesh whose ``vertex_extras`` are three values in
-    [0, 1] per vertex (an OBJ's ``v x y z r g b``), as the file gives them; else None (a ``w``,
-    or values of another range). The PLY, glTF and USD writers carry them."""
+    """(V, 3) float64 colours in [0, 1] of a mesh whose ``vertex_extras`` are three values per
+    vertex (an OBJ's ``v x y z r g b``): in [0, 1] as the file gives them, or integers 0..255
+    (as some point-cloud and scanning tools write them; any above 1) divided by 255; else None
+    (a ``w``, or values of another range). The PLY, glTF and USD writers carry them."""
     extras = mesh.vertex_extras
-    if extras is None or extras.shape[1] != 3 or not ((extras >= 0) & (extras <= 1)).all():
+    if extras is None or extras.shape[1] != 3 or not ((extras >= 0) & (extras <= 255)).all():
         return None
-    return np.asarray(extras, dtype=np.float64)
+    if (extras <= 1).all():
+        return np.asarray(extras, dtype=np.float64)
+    if (extras == np.round(extras)).all():
+        return np.asarray(extras, dtype=np.float64) / 255.0
+    return None
 
 
 def colour_warnings(mesh: Mesh, fmt: str) -> tuple:
     """A one-line warning, for a writer of format ``fmt`` that carries colours, when the mesh's
-    ``v`` lines give three or more values after x y z that are not colours in [0, 1] (0-255
-    integers, ``r g b a``): they stay in OBJ exports only. Else ()."""
+    ``v`` lines give three or more values after x y z that are not colours (in 0..1, or integers
+    0..255): ``r g b a``, or values of another range stay in OBJ exports only. Else ()."""
     extras = mesh.vertex_extras
     if extras is None or extras.shape[1] < 3 or vertex_colours(mesh) is not None:
         return ()
     low, high = float(extras.min()), float(extras.max())
     return (f"{mesh.source}: the {extras.shape[1]} values after each vertex's x y z (from {low:g} to {high:g}) "
-            f"are not colours r g b in 0..1: export {fmt} leaves them out (export obj keeps them)",)
+            f"are not colours r g b (0..1, or integers 0..255): export {fmt} leaves them out "
+            "(export obj keeps them)",)
 
 
 def gltf_skin_joints(path: str) -> int:
