@@ -554,7 +554,8 @@ def test_integer_colours_0_255_reach_ply_as_they_are(tmp_path):
                 "export", "obj", tmp_path / "obj", quiet=False)
     assert not [line for line in result.output.splitlines() if line.startswith("warning:")]
     ply = trimesh.load(tmp_path / "ply" / frame_name("lbs", 1, "ply"), process=False)
-    np.testing.assert_array_equal(np.asarray(ply.visual.vertex_colors)[:, :3], np.tile([200, 128, 64], (len(ply.vertices), 1)))
+    colours = np.asarray(ply.visual.vertex_colors)[:, :3]
+    np.testing.assert_array_equal(colours, np.tile([200, 128, 64], (len(ply.vertices), 1)))
     np.testing.assert_array_equal(read_obj(tmp_path / "obj" / frame_name("lbs", 1, "obj")).vertex_extras[0],
                                   [200, 128, 64])
 
