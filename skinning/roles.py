@@ -232,7 +232,7 @@ def read_joint_map(path: str | os.PathLike, names: tuple) -> dict:
     import tomllib
 
     try:
-        text = open(path, encoding="utf-8").read()
+        text = open(path, encoding="utf-8-sig").read()             # a BOM is dropped
     except (OSError, UnicodeDecodeError) as error:
         raise MocapskinError(f"{path}: cannot read the joint map ({getattr(error, 'strerror', None) or error})") \
             from None

@@ -479,3 +479,44 @@ def test_a_huge_line_is_refused_without_building_tokens():
     finally:
         tracemalloc.stop()
     assert peak < 3 * len(text), f"peak {peak / 1e6:.0f} MB for a {len(text) / 1e6:.0f} MB text"
+
+
+def test_a_byte_order_mark_at_the_start_of_a_file_is_not_content(tmp_path):
+    """Windows editors start UTF-8 files with EF BB BF: ASF, AMC, BVH and OBJ files read the
+    same with it as without."""
+    from conftest import SAMPLES
+
+    from skinning.asfamc import load_amc, load_asf
+    from skinning.bvh import load_bvh
+    from skinning.exchange.obj import read_obj
+
+    def marked(name):
+        path = tmp_path / name
+        path.write_bytes(b"\xef\xbb\xbf" + (SAMPLES / name).read_bytes())
+        return path
+
+    asf = load_asf(SAMPLES / "sample.asf")
+    asf_marked = load_asf(marked("sample.asf"))
+    assert asf_marked.names == asf.names
+    np.testing.assert_array_equal(asf_marked.directions, asf.directions)
+    amc = load_amc(SAMPLES / "walk.amc", asf)
+    amc_marked = load_amc(marked("walk.amc"), asf)
+    np.testing.assert_array_equal(amc_marked.angles, amc.angles)
+    np.testing.assert_array_equal(amc_marked.root_translation, amc.root_translation)
+    obj, obj_marked = read_obj(SAMPLES / "body.obj"), read_obj(marked("body.obj"))
+    np.testing.assert_array_equal(obj_marked.vertices, obj.vertices)
+    np.testing.assert_array_equal(obj_marked.face_vertices, obj.face_vertices)
+    assert obj_marked.obj_segments == obj.obj_segments
+    bvh = tmp_path / "walk.bvh"
+    from click.testing import CliRunner
+
+    from cli.main import cli
+
+    assert CliRunner().invoke(cli, ["-q", "parse", str(SAMPLES / "sample.asf"), str(SAMPLES / "walk.amc"),
+                                    "--frames", "1:20", "export", "bvh", str(bvh)]).exit_code == 0
+    marked_bvh = tmp_path / "marked.bvh"
+    marked_bvh.write_bytes(b"\xef\xbb\xbf" + bvh.read_bytes())
+    (sk, motion), (sk_marked, motion_marked) = load_bvh(bvh), load_bvh(marked_bvh)
+    assert sk_marked.names == sk.names
+    np.testing.assert_array_equal(motion_marked.angles, motion.angles)
+    assert motion.angles.shape[0] == 19

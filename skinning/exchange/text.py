@@ -63,9 +63,10 @@ def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIM
 
 
 def read_text(path: str | os.PathLike) -> str:
-    """Read a text file with universal newlines; a missing or unreadable file is a ParseError."""
+    """Read a UTF-8 text file with universal newlines (a leading byte-order mark, as Windows editors
+    write, dropped); a missing or unreadable file is a ParseError."""
     try:
-        with open(path, encoding="utf-8", errors="replace", newline=None) as fh:
+        with open(path, encoding="utf-8-sig", errors="replace", newline=None) as fh:     # a BOM is dropped
             return fh.read()
     except OSError as error:
         raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
