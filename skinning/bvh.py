@@ -141,7 +141,7 @@ def _hierarchy(lines: list, motion_at: int, source: str) -> list:
         token, line = take("CHANNELS or '}'")
         if token.upper() == "CHANNELS":
             t, l2 = take("a channel count")
-            if not t.isdigit() or int(t) > 6:
+            if not (t.isascii() and t.isdigit()) or int(t) > 6:     # not '²', '４'
                 raise ParseError(source, l2, f"expected a channel count 0-6, got {quote(t)}")
             channels = []
             for _ in range(int(t)):
@@ -218,7 +218,7 @@ def _motion_header(lines: list, at: int, source: str) -> tuple:
     words = frames_line.replace(":", " : ").split()
     if len(words) != 3 or words[0].lower() != "frames" or words[1] != ":":
         raise ParseError(source, n1, f"expected 'Frames: N', got {quote(frames_line.strip())}")
-    if not words[2].isdigit() or int(words[2]) > MAX_FRAMES:
+    if not (words[2].isascii() and words[2].isdigit()) or int(words[2]) > MAX_FRAMES:
         raise ParseError(source, n1, f"expected a whole number of frames, got {quote(words[2])}")
     n_frames = int(words[2])
     words = time_line.replace(":", " : ").split()

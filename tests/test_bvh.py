@@ -188,6 +188,9 @@ def _broken(old, new, count=1):
     (_broken("OFFSET 1 0 0", "OFFSET 1 zero 0"), 12, "expected a number for the OFFSET"),
     (_broken("Frame Time: 0.04", "Frame Time: 0"), 23, "positive Frame Time"),
     (_broken("HIERARCHY", "HIERARCHIE"), 1, "expected HIERARCHY"),
+    (_broken("Frames: 2", "Frames: \u00b2"), 22, "expected a whole number of frames, got '\u00b2'"),  # isdigit()
+    (_broken("Frames: 2", "Frames: \uff12"), 22, "expected a whole number of frames"),         # but int() fails
+    (_broken("CHANNELS 3 Xrotation", "CHANNELS \u00b3 Xrotation"), 9, "expected a channel count 0-6"),
 ])
 def test_bad_input_is_one_line_naming_the_line(text, line, message):
     with pytest.raises(ParseError) as caught:

@@ -273,6 +273,17 @@ def test_force_sweeps_only_the_temporaries_of_dead_writers(tmp_path):
         sleeper.wait()
 
 
+def test_a_temporary_like_name_with_other_digits_is_left_alone(tmp_path):
+    """'²' passes str.isdigit() but not int(): such a name is no temporary of ours (it was an
+    internal error of the sweep)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    odd = out / ".run_lbs.pc2.\u00b2\u00b3.0a1b.part"
+    odd.write_bytes(b"someone's")
+    ok(*SKIN, "export", "pc2", out / "run.pc2")
+    assert odd.read_bytes() == b"someone's" and (out / "run_lbs.pc2").exists()
+
+
 def test_a_plain_run_sweeps_the_temporaries_a_killed_run_left_too(tmp_path):
     """Run again after a kill -9 without --resume (the outputs were never finished, so nothing
     is refused): each sink removes its own outputs' temporaries of dead writers, and leaves a

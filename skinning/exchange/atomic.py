@@ -89,7 +89,7 @@ def _writer(entry: str, name: str) -> tuple | None:
     if not entry.startswith(prefix):
         return None
     parts = entry[len(prefix):].split(".")
-    if len(parts) < 3 or not parts[0].isdigit() or "part" not in parts[2:]:
+    if len(parts) < 3 or not (parts[0].isascii() and parts[0].isdigit()) or "part" not in parts[2:]:
         return None
     token = parts[1]
     return int(parts[0]), (token[:6] if token.startswith("h") and len(token) > 6 else None)

@@ -37,7 +37,7 @@ def _version(text: str) -> tuple:
     for piece in str(text).split("."):
         digits = ""
         for c in piece:
-            if not c.isdigit():
+            if not (c.isascii() and c.isdigit()):
                 break
             digits += c
         if not digits:
