@@ -479,3 +479,23 @@ def test_parse_help_and_usage():
     proc = subprocess.run([sys.executable, "-m", "cli.main", "info", str(SAMPLES / "walk.amc")], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("encoding,names", [
+    ("utf-8", ("H\u00fcfte", "Br\u00fcst")),
+    ("latin-1", ("H\u00fcfte", "Br\u00fcst")),            # older Windows exporters
+    ("cp1252", ("H\u00fcfte\u2013L", "Br\u00fcst")),      # an en dash: 0x96, no Latin-1 letter
+])
+def test_joint_names_in_other_encodings_come_through(tmp_path, encoding, names):
+    path = tmp_path / "names.bvh"
+    path.write_bytes(PAPER.replace("Hips", names[0]).replace("Chest", names[1]).encode(encoding))
+    skeleton, _ = load_bvh(path, units="m")
+    assert skeleton.names[:2] == names
+
+
+def test_names_in_an_encoding_not_guessed_stay_distinct(tmp_path):
+    """Shift-JIS is not guessed, but two of its names are two names (not both U+FFFD)."""
+    path = tmp_path / "sjis.bvh"
+    path.write_bytes(PAPER.replace("Hips", "\u8170").replace("Chest", "\u80f8").encode("shift-jis"))
+    skeleton, _ = load_bvh(path, units="m")
+    assert len(set(skeleton.names)) == len(skeleton.names) and "\ufffd" not in "".join(skeleton.names)

@@ -63,13 +63,19 @@ def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIM
 
 
 def read_text(path: str | os.PathLike) -> str:
-    """Read a UTF-8 text file with universal newlines (a leading byte-order mark, as Windows editors
-    write, dropped); a missing or unreadable file is a ParseError."""
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace", newline=None) as fh:     # a BOM is dropped
-            return fh.read()
-    except OSError as error:
-        raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
+    """Read a text file with universal newlines: UTF-8 (a leading byte-order mark, as Windows
+    editors write, dropped), else Windows-1252, else Latin-1, so that names written by older
+    Windows exporters (``H\u00fcfte``) come through, and distinct bytes stay distinct names (a
+    Shift-JIS name is not read right, but two of them do not both become U+FFFD); a missing or
+    unreadable file is a ParseError."""
+    for encoding in ("utf-8-sig", "cp1252", "latin-1"):
+        try:
+            with open(path, encoding=encoding, newline=None) as fh:
+                return fh.read()
+        except UnicodeDecodeError:
+            continue                    # (latin-1 decodes every byte)
+        except OSError as error:
+            raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
 
 
 def check_line_lengths(text: str, source: str, limit: int = MAX_LINE) -> None:
