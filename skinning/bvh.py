@@ -355,7 +355,10 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
 def _assemble(nodes: list, values: np.ndarray, frame_time: float, source: str, units, first_line: int) -> tuple:
     roots = [n for n in nodes if n.parent is None]
     if len(roots) > 1:                                 # several ROOTs: children of one point joint
-        world = _Node(WORLD if all(n.name != WORLD for n in nodes) else WORLD + "_", None, 0)
+        taken, name = {n.name for n in nodes}, WORLD
+        while name in taken:                # joint names stay unique (a file of ROOT world, ROOT world_ ...)
+            name += "_"
+        world = _Node(name, None, 0)
         world.offset, world.children = [0.0, 0.0, 0.0], roots
         for r in roots:
             r.parent = world

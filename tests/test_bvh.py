@@ -163,6 +163,18 @@ def test_several_roots_hang_from_one_world_joint():
     np.testing.assert_allclose(world[0, 4, :3, 3], [5, 0, 0], atol=1e-12)
 
 
+def test_the_world_joint_takes_a_name_no_root_has():
+    """Roots named world and world_: the added joint is world__ (names stay unique, so an
+    export bvh of it reads back)."""
+    two = PAPER.replace("ROOT Hips", "ROOT world").replace(
+        "MOTION", "ROOT world_\n{\n OFFSET 5 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                  " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION")
+    two = two.replace("0 1 0 0 0 0 0 0 0 1 0 0 0", "0 1 0 0 0 0 0 0 0 1 0 0 0 5 0 0")
+    two = two.replace("10 2 3 90 0 0 90 90 0 2 0 0 0", "10 2 3 90 0 0 90 90 0 2 0 0 0 7 8 9")
+    sk, _ = parse_bvh(two, units="m")
+    assert sk.names[0] == "world__" and len(set(sk.names)) == len(sk.names)
+
+
 def _broken(old, new, count=1):
     assert old in PAPER
     return PAPER.replace(old, new, count)
