@@ -13,7 +13,10 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     from skinning.kinematics import rest_height
     from skinning.roles import REQUIRED, ROLES
 
-    n_dof = len(skeleton.root_order) + sum(len(d) for d in skeleton.dofs[1:])
+    if skeleton.channels:                                    # BVH: every channel, in file order
+        n_dof, root_channels = sum(len(c) for c in skeleton.channels), skeleton.channels[0]
+    else:
+        n_dof, root_channels = len(skeleton.root_order) + sum(len(d) for d in skeleton.dofs[1:]), skeleton.root_order
     unit = "metres" if skeleton.length_unit == "m" else "ASF units"
     if skeleton.unit_note:                                   # BVH: the file's unit, given or guessed
         units = f"  units   file unit {skeleton.unit_note} = {skeleton.length_scale:.6g} m -> metres, angle deg"
@@ -25,7 +28,7 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     found = f"{len(roles)} of {len(ROLES)} found (in brackets below)" if roles else "none found"
     lines = [
         f"skeleton  {asf_path}",
-        f"  joints  {skeleton.n_joints} ({n_dof} dof, root channels {' '.join(skeleton.root_order).upper()})",
+        f"  joints  {skeleton.n_joints} ({n_dof} dof, root channels {' '.join(root_channels).upper() or '-'})",
         units,
         f"  height  {rest_height(skeleton):.3f} {skeleton.length_unit} in the rest pose (joint extent along Y)",
         f"  roles   {found}",
@@ -43,9 +46,10 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     lines.append("  joint".ljust(width + 4) + "  parent".ljust(width + 3) + "  dof")
     for j, name in enumerate(skeleton.names):
         parent = skeleton.names[skeleton.parents[j]] if skeleton.parents[j] >= 0 else "-"
-        # BVH channels in file order (stored reversed, in the ASF's application order)
-        own = skeleton.dofs[j][::-1] if skeleton.unit_note else skeleton.dofs[j]
-        dofs = " ".join(skeleton.root_order) if j == 0 else (" ".join(own) or "-")
+        if skeleton.channels:
+            dofs = " ".join(skeleton.channels[j]) or "-"
+        else:
+            dofs = " ".join(skeleton.root_order) if j == 0 else (" ".join(skeleton.dofs[j]) or "-")
         role = skeleton.role_of(j)
         lines.append(f"    {name.ljust(width)}  {parent.ljust(width)}  {dofs}" + (f"  [{role}]" if role else ""))
     if motion is not None:

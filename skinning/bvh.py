@@ -436,6 +436,7 @@ def _assemble(nodes: list, values: np.ndarray, frame_time: float, source: str, u
         source=source,
         attach=attach * scale if attach.any() else None,
         unit_note=note,
+        channels=tuple(tuple(("t" if c.endswith("position") else "r") + c[0] for c in n.channels) for n in order),
     )
     motion = Motion(frame_numbers=np.arange(1, F + 1, dtype=np.int64), root_translation=translation,
                     angles=angles, fps=fps_of(frame_time),

@@ -71,6 +71,10 @@ class Skeleton:
         the naming tables of :mod:`skinning.roles`.
     unit_note : str
         How the file's length unit was chosen, for messages (BVH: ``"cm (guessed ...)"``).
+    channels : tuple of J tuple of str
+        BVH: each joint's channels in file order (``"tx"`` for Xposition, ``"rz"`` for
+        Zrotation), position channels on any joint included; () for an ASF (its ``root_order``
+        and ``dofs`` are the file's).
     """
 
     names: tuple
@@ -93,6 +97,7 @@ class Skeleton:
     attach: np.ndarray | None = None
     joint_map: tuple = ()
     unit_note: str = ""
+    channels: tuple = ()
 
     @property
     def n_joints(self) -> int:

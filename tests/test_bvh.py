@@ -316,6 +316,19 @@ def test_joint_map_file_and_bind_error_without_roles(tmp_path):
     assert result.exit_code == 1 and "unknown role 'elbow'" in result.output
 
 
+def test_info_lists_every_channel_in_file_order(tmp_path):
+    """Position channels on a joint other than the root are listed (LAFAN1 and Bandai-Namco put
+    six on every joint), and counted: PAPER's 6 + 3 + 4 channels."""
+    path = tmp_path / "paper.bvh"
+    path.write_text(PAPER)
+    result = run("info", path, "--units", "m")
+    assert result.exit_code == 0, result.output
+    rows = {line.split()[0]: line.split()[2:] for line in result.output.splitlines() if line.startswith("    ")}
+    assert rows["Hips"] == ["tx", "ty", "tz", "ry", "rx", "rz", "[pelvis]"]
+    assert rows["Chest"] == ["rx", "rz", "ry", "[spine]"] and rows["Slider"] == ["tx", "rz", "ry", "rx"]
+    assert "(13 dof, root channels TX TY TZ RY RX RZ)" in result.output
+
+
 # ------------------------------------------------------------------------------------ export
 
 

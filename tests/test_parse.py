@@ -484,11 +484,11 @@ def test_a_huge_line_is_refused_without_building_tokens():
 def test_a_byte_order_mark_at_the_start_of_a_file_is_not_content(tmp_path):
     """Windows editors start UTF-8 files with EF BB BF: ASF, AMC, BVH and OBJ files read the
     same with it as without."""
-    from conftest import SAMPLES
-
     from skinning.asfamc import load_amc, load_asf
     from skinning.bvh import load_bvh
     from skinning.exchange.obj import read_obj
+
+    from conftest import SAMPLES
 
     def marked(name):
         path = tmp_path / name
