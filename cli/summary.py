@@ -37,9 +37,11 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
         lines.append(f"  missing roles {', '.join(missing)}: binding needs them (give --joint-map)")
     if motion is not None:
         first, last = int(motion.frame_numbers[0]), int(motion.frame_numbers[-1])
+        gaps = last - first + 1 - motion.n_frames
         lines += [
             f"motion    {amc_path}",
-            f"  frames  {motion.n_frames} (numbers {first}..{last}) at {motion.fps:g} fps = "
+            f"  frames  {motion.n_frames} (numbers {first}..{last}{f', {gaps} missing' if gaps else ''}) at "
+            f"{motion.fps:g} fps = "
             f"{motion.duration:.2f} s" + (f" (Frame Time {motion.frame_time:.9g} s)" if motion.frame_time else ""),
         ]
     width = max(len(n) for n in skeleton.names)

@@ -123,6 +123,20 @@ class Job:
     dq_signs: str = DEFAULT_DQ_SIGNS
 
 
+def uneven_steps(frame_numbers, label: str, fmt: str) -> tuple:
+    """A one-line warning (for sink ``label`` of format ``fmt``, which keeps one frame rate:
+    PC2, BVH, video) when ``frame_numbers`` are not evenly spaced (an AMC with dropped frames):
+    such a file plays them evenly spaced. Else ()."""
+    numbers = np.asarray(frame_numbers, dtype=np.int64)
+    steps = np.diff(numbers)
+    if steps.size == 0 or (steps == steps[0]).all():
+        return ()
+    k = int(np.flatnonzero(steps != steps[0])[0])
+    return (f"{label}: the frames are not evenly spaced (frame {numbers[k]} is followed by {numbers[k + 1]}, "
+            f"after steps of {steps[0]}): {fmt} keeps one frame rate, so it plays them evenly spaced "
+            "(npz, glTF and USD keep each frame's time)",)
+
+
 @dataclass(frozen=True)
 class Context:
     """What a sink gets at ``open``: the job, and the data the pass is made of.

@@ -175,8 +175,11 @@ class Motion:
 
     @property
     def duration(self) -> float:
-        """Seconds from the first frame to the end of the last (``F / fps``)."""
-        return self.n_frames / self.fps
+        """Seconds from the first frame to the end of the last: ``(last - first + 1) / fps`` of
+        the frame numbers (``F / fps`` where none is missing)."""
+        if self.n_frames == 0:
+            return 0.0
+        return float(self.frame_numbers[-1] - self.frame_numbers[0] + 1) / self.fps
 
     def select(self, rows: np.ndarray) -> Motion:
         """The frames at positions ``rows`` ((n,) int or bool mask)."""

@@ -577,3 +577,39 @@ def test_values_that_are_not_colours_are_left_out_with_a_warning(tmp_path, extra
     header = (tmp_path / "ply" / frame_name("lbs", 1, "ply")).read_bytes().split(b"end_header")[0]
     assert b"red" not in header
     np.testing.assert_array_equal(read_obj(tmp_path / "obj" / frame_name("lbs", 1, "obj")).vertex_extras[0], values)
+
+
+def _gapped_walk(folder, keep=(1, 2, 3, 10, 20), name="gapped.amc"):
+    """samples/walk.amc with only frames ``keep`` (an AMC with dropped frames)."""
+    lines, taking = [], True
+    for line in (SAMPLES / "walk.amc").read_text().splitlines():
+        if line.strip().isdigit():
+            taking = int(line) in keep
+        if taking or line.startswith((":", "#")):
+            lines.append(line)
+    path = folder / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_formats_of_one_frame_rate_say_so_when_frames_are_missing(tmp_path):
+    """PC2 and BVH store one rate (and a video plays at one): frames 1 2 3 10 20 are written in
+    order, with one warning each naming the first gap; npz keeps the numbers. Even steps (every
+    other frame) give no warning, and the rate of the step."""
+    gapped = _gapped_walk(tmp_path)
+    result = ok("parse", ASF, gapped, "bind", BODY, "skin", "--method", "lbs", "export", "pc2", tmp_path / "g.pc2",
+                "export", "bvh", tmp_path / "g.bvh", "export", "npz", tmp_path / "g.npz", quiet=False)
+    warnings = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 2 and all("frame 3 is followed by 10" in w for w in warnings)
+    assert sorted(w.split()[2] for w in warnings) == ["bvh", "pc2"] and any("PC2 keeps one" in w for w in warnings)
+    with np.load(tmp_path / "g.npz") as data:
+        assert data["frame_numbers"].tolist() == [1, 2, 3, 10, 20]
+    header = (tmp_path / "g.pc2").read_bytes()[:32]
+    assert struct.unpack("<12siiffi", header)[2:] == (read_obj(BODY).n_vertices, 1.0, 1.0, 5)
+    even = _gapped_walk(tmp_path, keep=range(1, 21, 2), name="even.amc")
+    result = ok("parse", ASF, even, "bind", BODY, "skin", "--method", "lbs", "export", "pc2", tmp_path / "e.pc2",
+                quiet=False)
+    assert "warning:" not in result.output
+    assert struct.unpack("<12siiffi", (tmp_path / "e.pc2").read_bytes()[:32])[3:5] == (1.0, 2.0)
+    info = CliRunner().invoke(cli, ["info", ASF, str(gapped)]).output
+    assert "5 (numbers 1..20, 15 missing) at 120 fps = 0.17 s" in info

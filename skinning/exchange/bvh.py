@@ -20,7 +20,7 @@ from skinning.exchange.atomic import create_temporary, discard, removed_on_error
 from skinning.exchange.formats import Format, register
 from skinning.exchange.sequence import FileSink, ensure_directory
 from skinning.kinematics import forward_kinematics
-from skinning.sinks import Summary
+from skinning.sinks import Summary, uneven_steps
 
 
 def unit_metres(units: str | None) -> float:
@@ -48,6 +48,7 @@ class BvhSink(FileSink):
     def __init__(self, fmt: str, options):
         super().__init__(fmt, options)
         self.fd = self.tmp = None
+        self.warnings = ()
 
     def check(self) -> None:
         super().check()
@@ -63,6 +64,7 @@ class BvhSink(FileSink):
         self.skeleton, self.motion = context.skeleton, context.motion
         self.moved = moved_joints(self.skeleton, self.motion)
         step = int(numbers[1] - numbers[0]) if len(numbers) > 1 else 1
+        self.warnings = uneven_steps(numbers, self.label, "BVH")
         per_frame = self.motion.frame_time if self.motion.frame_time else 1.0 / job.fps
         ensure_directory(os.path.dirname(os.path.abspath(path)))
         sweep_stale([path])                 # a dead writer's temporaries (live ones are kept)
@@ -91,7 +93,7 @@ class BvhSink(FileSink):
             fd, self.fd = self.fd, None              # (closed even when close fails: never closed twice)
             os.close(fd)
             replace(self.tmp, self.path)
-        return Summary(label=self.label, frames=self.frames, files=1, bytes=self.written)
+        return Summary(label=self.label, frames=self.frames, files=1, bytes=self.written, warnings=self.warnings)
 
     def abort(self) -> None:
         if self.fd is not None:

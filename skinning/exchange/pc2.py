@@ -17,7 +17,7 @@ from skinning.errors import MocapskinError
 from skinning.exchange.atomic import atomic_open, sweep_stale
 from skinning.exchange.formats import Format, register
 from skinning.exchange.sequence import check_existing, ensure_directory
-from skinning.sinks import Sink, Summary
+from skinning.sinks import Sink, Summary, uneven_steps
 
 MAGIC = b"POINTCACHE2\0"
 HEADER = struct.Struct("<12siiffi")
@@ -100,6 +100,7 @@ class Pc2Sink(Sink):
         self.options = options
         self.label = f"export {fmt} {options.path}"
         self.writers = {}
+        self.warnings = ()
 
     def check(self) -> None:
         if not self.options.path:
@@ -121,6 +122,7 @@ class Pc2Sink(Sink):
             ensure_directory(os.path.dirname(os.path.abspath(path)))
         sweep_stale(todo.values())          # dead writers' temporaries (live ones are kept)
         rate = float(numbers[1] - numbers[0]) if len(numbers) > 1 else 1.0
+        self.warnings = uneven_steps(numbers, self.label, "PC2") if todo else ()
         n = context.binding.mesh.n_vertices
         self.frames = len(numbers)
         for method, path in todo.items():
@@ -139,7 +141,7 @@ class Pc2Sink(Sink):
             del self.writers[method]              # closed: abort() leaves its file alone
             written += os.path.getsize(writer.path)
         return Summary(label=self.label, frames=self.frames, files=len(self.paths) - len(self.skip), bytes=written,
-                       skipped=len(self.skip))
+                       skipped=len(self.skip), warnings=self.warnings)
 
     def abort(self) -> None:
         error = MocapskinError("aborted")

@@ -32,7 +32,7 @@ from skinning.errors import MocapskinError
 from skinning.render.camera import CAMERAS, VIEWS, nice_ceiling
 from skinning.render.platform import PLATFORMS
 from skinning.render.renderer import DIFF_FLOOR_MM
-from skinning.sinks import Sink, Summary, check_cancelled
+from skinning.sinks import Sink, Summary, check_cancelled, uneven_steps
 
 VIDEO_EXTENSIONS = (".mp4", ".gif")
 #: Extensions of image and video formats the render stage does not write: refused rather than
@@ -146,7 +146,8 @@ class RenderSink(Sink):
         rendered = numbers[::self.every]
         if not len(rendered):
             raise MocapskinError(f"render {self.path}: no frames to render")
-        self._warnings = self._gif_warning(job, rendered)
+        self._warnings = self._gif_warning(job, rendered) + (uneven_steps(rendered, self.label, "a video")
+                                                             if self.video else ())
         if self.video:
             check_existing([self.path], self.resume, self.force)
             return [self.path]
