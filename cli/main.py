@@ -172,9 +172,9 @@ class _CleanInterrupt:
             return self
 
         def handler(signum, frame):
-            sinks.cancel()
             for number, previous in self.saved.items():     # the next one is not so patient
                 signal.signal(number, previous)
+            sinks.cancel()
 
         for number in (signal.SIGINT, signal.SIGTERM):
             self.saved[number] = signal.signal(number, handler)
@@ -184,8 +184,23 @@ class _CleanInterrupt:
         import signal
 
         for number, previous in self.saved.items():
-            signal.signal(number, previous)
+            # From the console entry (main), the run is over: a Ctrl-C now ends the process as the
+            # signal does, without Python code in which a KeyboardInterrupt could print a traceback.
+            signal.signal(number, signal.SIG_DFL if _ENTRY[0] else previous)
         return False
+
+
+#: True when the process runs :func:`main` (the console entry), not the CLI from a library or test.
+_ENTRY = [False]
+
+
+def _first_interrupt(signum, frame):
+    """SIGINT outside a run's own handler (while starting): KeyboardInterrupt, which click turns
+    into Abort (exit 130 in :func:`main`); a second one ends the process at once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    raise KeyboardInterrupt
 
 
 def _frames_option(ctx, param, text: str | None):
@@ -667,8 +682,27 @@ def compare_cmd(expected, actual, max_rms, max_fraction, min_ssim, threshold, ou
 
 
 def main(argv=None):
-    """Console entry point."""
-    return cli.main(args=argv, prog_name="mocapskin", standalone_mode=True)
+    """Console entry point: click's handling of errors, but Ctrl-C while starting exits 130 with
+    the one line (not click's "Aborted!" and 1), a second Ctrl-C ends the process at once, and one
+    after the run ends it as the signal does (no "Exception ignored" traceback while the
+    interpreter shuts down)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _first_interrupt)
+        _ENTRY[0] = True
+    try:
+        code = cli.main(args=argv, prog_name="mocapskin", standalone_mode=False)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        click.echo("Error: interrupted; no partial file is left under a final name", err=True)
+        code = 130
+    except click.ClickException as error:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        error.show()
+        code = error.exit_code
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

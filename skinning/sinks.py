@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -46,7 +45,9 @@ from skinning.errors import MocapskinError
 
 ORDER = "parse -> bind -> skin -> export/render/metrics"
 
-_CANCEL = threading.Event()
+#: Set by :func:`cancel`: a plain flag, not a threading.Event, whose set() takes a lock that a
+#: signal handler re-entered by a second Ctrl-C waits on for ever (found by an outside test).
+_CANCEL = [False]
 _ASKED: contextvars.ContextVar = contextvars.ContextVar("mocapskin_cancel_asked", default=None)
 
 
@@ -56,8 +57,9 @@ class Interrupted(MocapskinError):
 
 
 def cancel() -> None:
-    """Ask the pass to stop at its next safe point (a signal handler may call this)."""
-    _CANCEL.set()
+    """Ask the pass to stop at its next safe point (a signal handler may call this: it takes no
+    lock)."""
+    _CANCEL[0] = True
 
 
 @contextlib.contextmanager
@@ -77,19 +79,19 @@ def check_cancelled() -> None:
     """Raise :class:`Interrupted` when :func:`cancel` was called (or the thread's
     :func:`cancelled_when` says so); sinks call it between frames."""
     asked = _ASKED.get()
-    if _CANCEL.is_set() or (asked is not None and asked()):
+    if _CANCEL[0] or (asked is not None and asked()):
         raise Interrupted("interrupted: every output written so far is complete, the rest was removed; "
                           "rerun with --resume to finish")
 
 
 def cancelled() -> bool:
     """True once :func:`cancel` was called (a batch polls it between clips)."""
-    return _CANCEL.is_set()
+    return _CANCEL[0]
 
 
 def reset_cancel() -> None:
     """Forget an earlier :func:`cancel` (a new command in the same process)."""
-    _CANCEL.clear()
+    _CANCEL[0] = False
 
 
 @dataclass(frozen=True)

@@ -430,6 +430,39 @@ def test_kill_and_resume_of_a_multi_sink_command_equals_an_uninterrupted_run(tmp
     assert not [k for k in resumed if os.path.basename(k).startswith(".")]
 
 
+def test_a_burst_of_ctrl_c_ends_the_run_without_a_hang_or_a_traceback(tmp_path):
+    """Ctrl-C pressed several times (signals 0-0.5 ms apart, at random points of start-up and
+    the pass): the process ends within seconds, 130 (or killed by the signal, which a shell
+    reports as 130), with no traceback, no click "Aborted!", and no file under its final name
+    but a complete one.
+    Before, a second signal inside the first one's handler could wait on a lock for ever, or a
+    KeyboardInterrupt land in click's or the interpreter's teardown."""
+    import random
+
+    rng = random.Random(5)
+    for attempt in range(6):
+        out = tmp_path / f"a{attempt}.npz"
+        process = _mocapskin(*LONG, "export", "npz", out)
+        time.sleep(0.3 + rng.random() * 1.5)
+        for _ in range(6):
+            if process.poll() is not None:
+                break
+            process.send_signal(signal.SIGINT)
+            time.sleep(rng.random() * 0.0005)
+        try:
+            _, err = process.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            pytest.fail(f"attempt {attempt}: still running 60 s after Ctrl-C")
+        text = err.decode()
+        assert process.returncode in (0, 130, -signal.SIGINT), (process.returncode, text)
+        assert "Traceback" not in text and "Exception ignored" not in text and "Aborted!" not in text, text
+        if out.exists():                   # finished before a signal came: complete
+            with np.load(out, allow_pickle=False) as data:
+                assert data["vertices_dqbs"].shape == (119, 16478, 3)
+        assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
+
+
 def _processes_mentioning(text: str) -> list:
     """Pids of live processes whose command line contains ``text``."""
     found = []
