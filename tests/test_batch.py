@@ -690,6 +690,28 @@ def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
     assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
 
 
+def _children(pid: int) -> list:
+    with open(f"/proc/{pid}/task/{pid}/children") as handle:
+        return [int(c) for c in handle.read().split()]
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as handle:
+            return handle.read()
+    except OSError:
+        return b""
+
+
+def _alive(pid: int) -> bool:
+    """Running (not gone, not a zombie nobody reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[-1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
 @pytest.mark.slow
 def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_path):
     ref = tmp_path / "ref"
@@ -720,6 +742,26 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     assert differences(tree(out), expected) == [] and not temporaries(out)
     statuses = [r["status"] for r in summary_rows(tmp_path / "r.csv").values()]
     assert "skipped" in statuses and "done" in statuses
+
+    # kill -9 of the batch process alone: its worker sees its parent gone, stops its clip at the
+    # next safe point (temporaries removed) and exits; nothing is written after that.
+    out = tmp_path / "orphan"
+    process = started(out, start_new_session=True)
+    workers = [p for p in _children(process.pid) if b"spawn_main" in _cmdline(p)]
+    assert workers
+    process.kill()
+    process.wait(timeout=60)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers), "a worker outlived its batch"
+    left = tree(out)
+    time.sleep(1.0)
+    assert tree(out) == left and not temporaries(out)
+    assert all(expected[k] == v for k, v in left.items())
+    subprocess.run(_ply_batch(out, "--workers", "1", "--resume"), cwd=ROOT, check=True, capture_output=True,
+                   timeout=600)
+    assert differences(tree(out), expected) == [] and not temporaries(out)
 
     # kill -9 of the whole batch (workers too): temporaries are left, never a partial final file.
     out = tmp_path / "kill"

@@ -36,15 +36,43 @@ POLL = 0.2
 DRAIN = 120.0
 
 
-def _watch(stop) -> None:
-    """Worker side: call :func:`skinning.sinks.cancel` when the batch's stop event is set."""
+#: Seconds between a local worker's looks at its parent (gone: the batch was killed).
+PARENT_POLL = 0.5
+#: Seconds an orphaned local worker gives its clip to stop and remove its temporaries before it exits.
+ORPHAN_GRACE = 20.0
+
+
+def _watch(stop, parent: int) -> None:
+    """Worker side: call :func:`skinning.sinks.cancel` when the batch's stop event is set, or
+    when the batch process is gone (``kill -9``: nobody is left to set it, and a worker that went
+    on would write outputs behind a later ``--resume``); an orphan then exits once its clip has
+    stopped (at its next safe point, its temporaries removed), within :data:`ORPHAN_GRACE`."""
     from skinning import sinks
 
-    stop.wait()
+    while not stop.wait(PARENT_POLL):
+        if os.getppid() != parent:
+            sinks.cancel()
+            given = time.monotonic() + ORPHAN_GRACE
+            while _BUSY[0] and time.monotonic() < given:
+                time.sleep(0.05)
+            os._exit(1)
     sinks.cancel()
 
 
-def _start_worker(threads, stop) -> None:
+#: True while this local worker runs a clip (:func:`_run_clip`), for :func:`_watch`.
+_BUSY = [False]
+
+
+def _run_clip(task) -> ClipResult:
+    """:func:`.job.run_clip` in a local worker, marked busy."""
+    _BUSY[0] = True
+    try:
+        return run_clip(task)
+    finally:
+        _BUSY[0] = False
+
+
+def _start_worker(threads, stop, parent) -> None:
     """Initializer of a local worker process: kernel threads set; Ctrl-C from
     the terminal is the batch's to handle (it sets ``stop``)."""
     import signal
@@ -54,7 +82,7 @@ def _start_worker(threads, stop) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     set_threads(threads)
-    threading.Thread(target=_watch, args=(stop,), daemon=True, name="batch-stop").start()
+    threading.Thread(target=_watch, args=(stop, parent), daemon=True, name="batch-stop").start()
 
 
 def _died(task, attempts: int, why: str) -> ClipResult:
@@ -82,14 +110,14 @@ class LocalPool:
         interrupted = False
         while queue and not interrupted:
             pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context, initializer=_start_worker,
-                                       initargs=(self.threads, stop))
+                                       initargs=(self.threads, stop, os.getpid()))
             running: dict = {}
             try:
                 while (queue or running) and not interrupted:
                     while queue and len(running) < self.workers and not cancelled():
                         task = queue.pop()
                         attempts[task.index] += 1
-                        running[pool.submit(run_clip, task)] = task
+                        running[pool.submit(_run_clip, task)] = task
                     if cancelled():
                         stop.set()
                         interrupted = True
