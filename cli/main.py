@@ -16,6 +16,7 @@ import click
 
 from cli.pipeline import Stage, StageOrderError, State
 from skinning.errors import MocapskinError
+from skinning.rates import FPS_RANGE
 
 
 class Finite(click.FloatRange):
@@ -245,7 +246,7 @@ Examples:
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
               help="Frame numbers to keep (AMC numbers; BVH frames are numbered 1..N), Python-slice style "
                    "(STOP excluded; negative numbers count from the end: -120: is the last second). Default: all.")
-@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+@click.option("--fps", type=Finite(min=FPS_RANGE[0], max=FPS_RANGE[1]), default=None,
               help="Frame rate of the capture. Default: 120 for AMC (the files do not store it; CMU is 120), "
                    "the file's Frame Time for BVH.")
 @click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
@@ -296,7 +297,7 @@ summary) or the plan was refused, 2 usage, 130 interrupted (--resume finishes)."
               help="The skeleton of every AMC (default: SS.asf beside SS_TT.amc, CMU naming).")
 @click.option("--frames", metavar="START:STOP:STEP", default=None, callback=_frames_option,
               help="Frame numbers to keep in every clip, as for parse. Default: all.")
-@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+@click.option("--fps", type=Finite(min=FPS_RANGE[0], max=FPS_RANGE[1]), default=None,
               help="Frame rate of the captures. Default: 120 for AMC (CMU), each BVH file's Frame Time.")
 @click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
 @click.option("--rest", metavar="JOINT[,JOINT...]", default=None,
@@ -329,7 +330,7 @@ def batch_cmd(clips, asf, frames, fps, units, rest, joint_map, workers, threads,
 
 @cli.command("info", epilog="\b\nExamples:\n  mocapskin info 09.asf 09_12.amc\n  mocapskin info 131_01.bvh")
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False), metavar="ASF [AMC] | BVH")
-@click.option("--fps", type=Finite(min=0, min_open=True), default=None,
+@click.option("--fps", type=Finite(min=FPS_RANGE[0], max=FPS_RANGE[1]), default=None,
               help="Frame rate used for the duration (default: 120 for AMC, the file's for BVH).")
 @click.option("--units", default=None, metavar="UNIT", help=_UNITS_HELP)
 @click.option("--joint-map", type=click.Path(dir_okay=False), default=None, metavar="FILE", help=_JOINT_MAP_HELP)

@@ -24,7 +24,7 @@ How a BVH skeleton maps onto the project's bones (:class:`Skeleton`, the ASF mod
   offsets and channels, so one skeleton drives them all.
 * The rest pose is every rotation channel at zero (the OFFSETs): the binding's rest pose.
 * Frames are numbered 1..N in file order; ``Frame Time`` gives the frame rate, rounded to the
-  nearest usual rate (:data:`RATES`) when within 0.1 % of it; the exact value is kept in
+  nearest usual rate (:data:`skinning.rates.RATES`) when within 0.1 % of it; the exact value is kept in
   :attr:`Motion.frame_time`.
 
 Units: BVH files carry none. ``units`` is ``m``, ``cm``, ``mm``, ``in``, ``asf`` (the CMU ASF
@@ -47,15 +47,13 @@ import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
 from skinning.exchange.text import ASCII_TOKEN, PLAIN_NUMBER, check_line_lengths, quote, read_text, token_starts
+from skinning.rates import FPS_RANGE, fps_of
 from skinning.types import Motion, Skeleton
 
 #: Metres per file unit of the named units.
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "asf": 0.0254 / 0.45}
 #: The rest skeleton's height, in metres, that makes a unit guess plausible.
 HUMAN_HEIGHT = (1.2, 2.2)
-#: Frame rates a ``Frame Time`` is rounded to when it is within 0.1 % of one.
-RATES = (24.0, 25.0, 30.0, 48.0, 50.0, 60.0, 72.0, 90.0, 100.0, 120.0, 144.0, 150.0, 180.0, 200.0, 240.0,
-         250.0, 300.0, 360.0, 480.0, 500.0, 960.0, 1000.0, 24000 / 1001, 30000 / 1001, 60000 / 1001)
 CHANNELS = ("xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation")
 _CHANNEL_NAMES = {"xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
                   "xrotation": "Xrotation", "yrotation": "Yrotation", "zrotation": "Zrotation"}
@@ -227,14 +225,10 @@ def _motion_header(lines: list, at: int, source: str) -> tuple:
     frame_time = _number(words[3], source, n2, "Frame Time")
     if not frame_time > 0:
         raise ParseError(source, n2, f"expected a positive Frame Time, got {quote(words[3])}")
+    if not 1.0 / FPS_RANGE[1] <= frame_time <= 1.0 / FPS_RANGE[0]:
+        raise ParseError(source, n2, f"expected a Frame Time of {1.0 / FPS_RANGE[1]:g} to {1.0 / FPS_RANGE[0]:g} "
+                                     f"seconds, got {quote(words[3])} (give --fps)")
     return n_frames, frame_time, i
-
-
-def fps_of(frame_time: float) -> float:
-    """Frames per second of a ``Frame Time``: the nearest of :data:`RATES` within 0.1 %, else 1/t."""
-    fps = 1.0 / frame_time
-    near = min(RATES, key=lambda r: abs(r - fps))
-    return near if abs(near - fps) <= 1e-3 * near else fps
 
 
 #: Motion lines converted at once: the temporaries take some 25 bytes per character of a block,

@@ -199,6 +199,8 @@ def _broken(old, new, count=1):
     (_broken("Frames: 2", "Frames: 100000000"), 25, "expected 100000000 motion lines"),  # counted, not allocated
     (_broken("OFFSET 1 0 0", "OFFSET 1 zero 0"), 12, "expected a number for the OFFSET"),
     (_broken("Frame Time: 0.04", "Frame Time: 0"), 23, "positive Frame Time"),
+    (_broken("Frame Time: 0.04", "Frame Time: 1e-300"), 23, "expected a Frame Time of 1e-05 to 1000 seconds"),
+    (_broken("Frame Time: 0.04", "Frame Time: 5000"), 23, "expected a Frame Time of 1e-05 to 1000 seconds"),
     (_broken("HIERARCHY", "HIERARCHIE"), 1, "expected HIERARCHY"),
     (_broken("Frames: 2", "Frames: \u00b2"), 22, "expected a whole number of frames, got '\u00b2'"),  # isdigit()
     (_broken("Frames: 2", "Frames: \uff12"), 22, "expected a whole number of frames"),         # but int() fails
