@@ -6,6 +6,7 @@ the LBS formula, quaternions turned into matrices by hand) against the project's
 from __future__ import annotations
 
 import os
+import subprocess
 
 import numpy as np
 import pytest
@@ -225,6 +226,31 @@ def test_a_failed_usd_export_leaves_nothing(tmp_path, monkeypatch):
                                       "--chunk-frames", "4", "export", "usd", str(tmp_path / "c.usdc")])
     assert result.exit_code == 1 and "No space left" in result.output and len(calls) == 2
     assert os.listdir(tmp_path) == []
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 2 MB tmpfs (mounting needs root and a kernel that lets this process mount: else skip)."""
+    folder = tmp_path / "full"
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.decode().strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+@pytest.mark.parametrize("name", ["a.usdc", "a.usda"])
+def test_a_full_disk_is_named_as_such(full_disk, name):
+    """pxr's own message on a full disk names an internal function ("Corrupt asset", "Could not
+    close"); the error says what happened, and nothing is left."""
+    result = CliRunner().invoke(cli, ["-q", "parse", ASF, WALK, "--frames", "1:40", "bind", BODY, "skin",
+                                      "export", "usd", str(full_disk / name)])
+    errors = [line for line in result.output.splitlines() if line.startswith("Error")]
+    assert result.exit_code == 1 and len(errors) == 1 and "No space left on device" in errors[0], result.output
+    assert os.listdir(full_disk) == []
 
 
 @pytest.mark.parametrize("V", [1, 7, 1024, 2500])

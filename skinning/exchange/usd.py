@@ -42,6 +42,7 @@ extension, which tells USD the format) and renamed when complete.
 
 from __future__ import annotations
 
+import errno
 import os
 
 import numpy as np
@@ -82,6 +83,20 @@ def _pxr():
         raise MocapskinError("export usd needs Pixar's USD library: pip install usd-core (make setup installs it)") \
             from None
     return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+
+#: Free bytes under which a failed save is put down to a full disk (pxr's own message names an
+#: internal function: "Corrupt asset", "Could not close").
+FULL_DISK = 1 << 20
+
+
+def _disk_full(path: str) -> str:
+    """"No space left on device" when the file system of ``path`` has (about) no room left, else ""."""
+    try:
+        stat = os.statvfs(os.path.dirname(os.path.abspath(path)))
+    except OSError:
+        return ""
+    return os.strerror(errno.ENOSPC) if stat.f_bavail * stat.f_frsize < FULL_DISK else ""
 
 
 class UsdSink(FileSink):
@@ -222,10 +237,12 @@ class UsdSink(FileSink):
             saved = self.layer.Save()
         except Exception as error:                     # pxr raises Tf errors of its own types, over lines
             lines = [line.strip(" '") for line in str(error).splitlines() if line.strip()]
-            raise MocapskinError(f"{self.path}: cannot write: {lines[-1] if lines else type(error).__name__}") \
+            raise MocapskinError(f"{self.path}: cannot write: "
+                                 f"{_disk_full(self.path) or (lines[-1] if lines else type(error).__name__)}") \
                 from None
         if not saved:
-            raise MocapskinError(f"{self.path}: cannot write: USD could not save the layer")
+            why = _disk_full(self.path) or "USD could not save the layer"
+            raise MocapskinError(f"{self.path}: cannot write: {why}")
 
     def write(self, chunk) -> None:
         if self.layer is None:
