@@ -252,6 +252,9 @@ def test_a_pattern_sub_folder_that_is_a_symlink_is_refused(tmp_path):
     one_line(run(*SKIN, "--method", "lbs", "export", "ply", out, "--pattern", "{method}/{frame}.{ext}"), 1,
              "is a symbolic link")
     assert os.listdir(elsewhere) == []
+    # Refused when planned, before any work: the other method's folder is not made either.
+    one_line(run(*SKIN, "export", "ply", out, "--pattern", "{method}/{frame}.{ext}"), 1, "is a symbolic link")
+    assert sorted(os.listdir(out)) == ["lbs"] and os.listdir(elsewhere) == []
 
 
 def test_force_sweeps_only_the_temporaries_of_dead_writers(tmp_path):

@@ -191,6 +191,9 @@ class FrameFiles:
         if os.path.exists(self.directory) and not os.path.isdir(self.directory):
             raise MocapskinError(f"{self.directory}: exists and is not a directory")
         self.names = frame_names(self.directory, pattern, stem, methods, frame_numbers, ext, subject)
+        self.folders = sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory})
+        for folder in self.folders:                     # before any work, and before any folder is made
+            refuse_linked_folders(self.directory, folder)
         self.skip = check_existing(list(self.names.values()), resume, force)
         self.files = 0
         self.bytes = 0
@@ -198,9 +201,11 @@ class FrameFiles:
 
     def prepare(self) -> None:
         """Create the folders and remove the stale temporaries of their names (dead writers')."""
-        for folder in sorted({os.path.dirname(p) for p in self.names.values()} | {self.directory}):
-            ensure_directory(folder)
+        for folder in self.folders:
             refuse_linked_folders(self.directory, folder)
+        for folder in self.folders:
+            ensure_directory(folder)
+            refuse_linked_folders(self.directory, folder)      # (one made meanwhile)
         sweep_stale(self.names.values())    # dead writers' temporaries (live ones are kept)
 
     def wanted(self, method: str, frame: int) -> bool:
