@@ -225,6 +225,8 @@ def test_stage_order_is_a_usage_error_found_before_any_work(tmp_path, args, mess
 
 ERRORS = [
     ([*PARSE, "bind", "{tmp}/missing.obj", "skin", "export", "npz", "{tmp}/x.npz"], "missing.obj: cannot read file"),
+    ([*PARSE, "bind", "{tmp}/empty.glb", "skin", "export", "npz", "{tmp}/x.npz"],
+     "empty.glb: empty file (expected a mesh in GLB format)"),
     ([*PARSE, "bind", BODY, "--weights", "{tmp}/small.npz", "skin", "export", "npz", "{tmp}/x.npz"],
      "weights for 100 vertices, the mesh has 16478"),
     ([*PARSE, "bind", BODY, "--scale", "1e-200", "skin", "export", "npz", "{tmp}/x.npz"],
@@ -238,6 +240,7 @@ def test_errors_are_one_line_with_exit_1(tmp_path, args, message):
     names = np.array(["root", "lfemur"])
     np.savez(tmp_path / "small.npz", joint_names=names, influence_joints=np.ones((100, 1), dtype=np.int64),
              influence_weights=np.ones((100, 1)))
+    (tmp_path / "empty.glb").write_bytes(b"")
     result = CliRunner().invoke(cli, [a.format(tmp=tmp_path) for a in args])
     assert result.exit_code == 1, result.output
     assert message in result.output

@@ -354,7 +354,7 @@ def test_load_mesh_errors_name_the_file(tmp_path):
         with pytest.raises(MocapskinError) as info:
             load_mesh(path)
         assert str(path) in str(info.value) and "\n" not in str(info.value)
-    with pytest.raises(MocapskinError, match="no such file"):
+    with pytest.raises(MocapskinError, match="cannot read file: No such file"):
         load_mesh(tmp_path / "absent.stl")
     vertices = np.eye(3)
     vertices[1, 1] = np.nan

@@ -42,6 +42,12 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     if reader is None:
         raise MocapskinError(f"{path}: unknown mesh format {extension or '(no extension)'!r}; "
                              f"expected one of {' '.join(READERS)}")
+    try:
+        empty = os.path.getsize(path) == 0
+    except OSError as error:
+        raise MocapskinError(f"{path}: cannot read file: {error.strerror or error}") from None
+    if empty:                       # (the libraries' messages about it: "index 0 is out of bounds")
+        raise MocapskinError(f"{path}: empty file (expected a mesh in {extension[1:].upper()} format)")
     mesh = reader(path)
     check_mesh(mesh)
     return mesh
