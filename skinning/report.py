@@ -556,7 +556,20 @@ def write_report(metrics: Metrics, directory: str | os.PathLike, title: str = TI
         for name, data in images.items():
             create(name, "wb").write(data)
         create("index.html").write(_html(summary, _worst_rows(metrics), title, notes, thumbnails))
+    _remove_stale_thumbnails(os.fspath(directory), set(images))
     return {"summary": summary, "files": paths}
+
+
+def _remove_stale_thumbnails(directory: str, kept: set) -> None:
+    """Remove the close-ups an earlier report left in ``directory`` (another method, or with
+    ``--no-thumbnails`` now): ``worst_METHOD_CRITERION.png`` names this run did not write."""
+    import re
+
+    own = re.compile(r"worst_[A-Za-z0-9_-]+_(?:" + "|".join(CRITERIA) + r")\.png")
+    for name in os.listdir(directory):
+        if name not in kept and own.fullmatch(name) and not os.path.islink(os.path.join(directory, name)):
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(os.path.join(directory, name))
 
 
 # --------------------------------------------------------------------------------- the sink
@@ -598,6 +611,8 @@ class MetricsSink(Sink):
         self._context = None
 
     def check(self) -> None:
+        if not self.directory:
+            raise MocapskinError("metrics needs a directory for its report, got an empty path")
         if os.path.exists(self.directory) and not os.path.isdir(self.directory):
             raise MocapskinError(f"{self.label}: {self.directory} exists and is not a directory")
 

@@ -170,6 +170,7 @@ def test_review_findings_are_one_line_errors(tmp_path):
     one_line_error(run(*walk, *BIND, "export", "npz", tmp_path / "file" / "x.npz"))
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 truncated")
     one_line_error(run(*walk, "bind", SAMPLES / "body.obj", "--weights", tmp_path / "bad.npz"))
+    one_line_error(run(*walk, *BIND, "metrics", ""))            # (it wrote the report into the working folder)
     for option in (["--fps", "inf"], ["--fps", "nan"], ["--fps", "1e-50"], ["--fps", "1e308"]):
         assert run(*walk, *option).exit_code == 2      # (1e-50: glTF times overflowed JSON; 1e308: all 0)
     assert run(*walk, "--fps", "0.001", "export", "npz", tmp_path / "slow.npz").exit_code == 0

@@ -720,6 +720,11 @@ def test_a_gif_faster_than_gif_allows_is_warned_about_with_the_every_that_fits(t
         sink.plan(job)
         warnings = sink.close().warnings
         assert (hint is None) == (not warnings) and (hint is None or hint in warnings[0]), (every, fps, warnings)
+    # One rendered frame has no rate to play at: no warning (it advised --every 72 for --every 30).
+    for numbers, every in ((np.arange(100, 130), 30), (np.array([105]), 1)):
+        sink = render.RenderSink(tmp_path / "one.gif", every=every)
+        sink.plan(sinks.Job("stress", METHODS, numbers, 120.0))
+        assert sink.close().warnings == ()
 
 
 def test_mp4_from_the_sink_has_every_rendered_frame(gl, bound, tmp_path, capfd):

@@ -131,6 +131,12 @@ def test_metrics_sink_renders_the_worst_frames(tmp_path):
         assert f"{method}: lowest collapse ratio {collapse['ratio']:.3f} lower @{collapse['frame']}" in page
     assert summary.files == 7 + len(names)
     assert len(CRITERIA) == 3
+    # A later report into the folder without them (or with other methods) leaves none of these
+    # close-ups behind; a file of the user's with a near name stays.
+    (directory / "worst_frames_notes.png").write_bytes(b"mine")
+    run([MetricsSink(directory, joints=("lower",), thumbnails=False)], context)
+    assert not [n for n in names if (directory / n).exists()]
+    assert (directory / "worst_frames_notes.png").read_bytes() == b"mine" and (directory / "worst_frames.png").exists()
 
 
 def test_without_gl_the_page_says_why_and_nothing_else_changes(tmp_path, monkeypatch):

@@ -177,8 +177,8 @@ class RenderSink(Sink):
         from skinning.exchange.video import GIF_MAX_FPS
 
         fps = self._playback_fps(job, rendered)
-        if not self.path.lower().endswith(".gif") or fps <= GIF_MAX_FPS:
-            return ()
+        if not self.path.lower().endswith(".gif") or fps <= GIF_MAX_FPS or len(rendered) < 2:
+            return ()           # (one frame has no rate to play it at)
         slow = f"{self.path}: a GIF plays at most {GIF_MAX_FPS} fps, so these {fps:g} fps play " \
                f"{fps / GIF_MAX_FPS:.1f}x slow"
         if self.fps is not None:
