@@ -653,7 +653,8 @@ Examples:
   mocapskin compare tests/golden/ out/regress/ --out out/diffs --junit out/compare.xml
   mocapskin compare expected.png actual.png --max-rms 1.5
 \b
-Exit status: 0 every frame within tolerance, 1 a frame differs or is missing, 2 unusable input.""")
+Exit status: 0 every frame within tolerance, 1 a frame differs or is missing, 2 unusable input
+(or a report that cannot be written).""")
 @click.argument("expected", type=click.Path())
 @click.argument("actual", type=click.Path())
 @click.option("--max-rms", type=Finite(min=0), default=None,

@@ -130,6 +130,11 @@ def test_compare_exit_codes_and_reports(tmp_path):
     write_png(small / "walk_00001.png", np.zeros((10, 10, 3), np.uint8))
     mismatch = CliRunner().invoke(cli, ["compare", str(GOLDEN / "walk_00001.png"), str(small / "walk_00001.png")])
     assert mismatch.exit_code == 2 and "10x10" in mismatch.output
+    # A report that cannot be written is not a regression (1): 2, naming what is in the way.
+    (tmp_path / "plain").write_text("x")
+    blocked = CliRunner().invoke(cli, ["compare", str(GOLDEN), str(GOLDEN), "--junit",
+                                       str(tmp_path / "plain" / "r.xml")])
+    assert blocked.exit_code == 2 and f"{tmp_path / 'plain'} is not a directory" in blocked.output, blocked.output
 
 
 @pytest.mark.parametrize("stage", ["render", "metrics", "compare"])

@@ -159,8 +159,13 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb"):
     become :class:`MocapskinError` naming the path.
     """
     path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
     try:
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        os.makedirs(folder, exist_ok=True)
+    except FileExistsError:                 # a file where a folder of the path should be
+        while folder and not os.path.exists(folder):
+            folder = os.path.dirname(folder)
+        raise MocapskinError(f"{path}: cannot write: {folder} is not a directory") from None
     except OSError as error:
         raise _cannot_write(path, error) from None
     fd, tmp = create_temporary(path)
