@@ -21,6 +21,21 @@ WEIGHT_METHODS = ("projection", "nearest", "heat")
 MAX_SCALE = 1e12
 
 
+def surface_points(mesh) -> np.ndarray:
+    """(S, 3) the positions a mesh's faces use, each once, in file order: what the alignment
+    measures. A vertex no face uses (a stray point at 100 m) or the copies of a position that a UV
+    seam splits (a glTF's) would move its extents and centres; for a mesh with neither, the
+    vertices as they are."""
+    vertices = np.asarray(mesh.vertices)
+    used = np.zeros(len(vertices), dtype=bool)
+    used[np.asarray(mesh.face_vertices)] = True
+    rows = np.flatnonzero(used)
+    _, first = np.unique(vertices[rows], axis=0, return_index=True)
+    if len(first) == len(vertices):
+        return vertices
+    return vertices[rows[np.sort(first)]]
+
+
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
@@ -76,7 +91,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     # checked below (weights.bone_segments) and named in one error instead of numpy warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         if align == "auto":
-            alignment = estimate_alignment(skeleton, mesh.vertices, up=up, scale=scale, offset=offset,
+            alignment = estimate_alignment(skeleton, surface_points(mesh), up=up, scale=scale, offset=offset,
                                            arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit",
                                            source=source)
         else:

@@ -393,3 +393,24 @@ def test_the_hand_fit_scales_fingers_and_thumb_with_the_hand():
     for side in "lr":
         assert sk.parents[sk.index(f"{side}thumb")] == sk.index(f"{side}wrist")
         assert factors[f"{side}thumb"] == factors[f"{side}fingers"] == factors[f"{side}hand"] > 1.5
+
+
+def test_a_stray_vertex_and_seam_copies_do_not_move_the_alignment():
+    """The alignment measures the surface: a vertex no face uses (100 units away) and the copies
+    of positions a UV seam splits (the Quaternius GLB against its OBJ) leave it as it is."""
+    from dataclasses import replace
+
+    skeleton = load_asf(SAMPLES / "sample.asf")
+    body = load_mesh(SAMPLES / "body.obj")
+    stray = replace(body, vertices=np.vstack([body.vertices, [[100.0, 100.0, 100.0]]]))
+    plain, strayed = bind(skeleton, body), bind(skeleton, stray)
+    np.testing.assert_array_equal(strayed.mesh_from_skeleton, plain.mesh_from_skeleton)
+    np.testing.assert_array_equal(strayed.bind_world, plain.bind_world)
+    glb, obj = load_mesh(mesh_path("quaternius_superhero_male.glb")), load_mesh(
+        mesh_path("quaternius_superhero_male_body.obj"))
+    assert glb.n_vertices > obj.n_vertices                       # split at its UV seams
+    subject = load_asf(cmu_path("131.asf"))
+    # (the GLB's positions are float32, the OBJ's 6-decimal text: 3e-7 apart; the seam copies moved
+    # the offset by 3.5e-4 of 1.1e-2)
+    np.testing.assert_allclose(bind(subject, glb).mesh_from_skeleton, bind(subject, obj).mesh_from_skeleton,
+                               rtol=1e-5, atol=1e-6)
