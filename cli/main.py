@@ -430,7 +430,7 @@ def bind_cmd(mesh, align, up, scale, offset, arm_angle, leg_angle, limbs, weight
         for warning in binding.warnings:
             click.echo(f"warning: {warning}", err=True)
         if save_weights:
-            write_weights(save_weights, binding.weights, centres=binding.centres)
+            write_weights(save_weights, binding.weights, centres=binding.centres, mesh=binding.mesh)
         state.binding = binding
         return state
 

@@ -115,9 +115,9 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                      f"{weights_file}",)
     cor = None
     if weights_file is not None:
-        w = load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted)
-        if centres and w.n_influences <= max_influences:      # made with these weights: kept
-            cor = load_centres(weights_file, mesh.n_vertices, len(skeleton.names))
+        w = load_weights(weights_file, skeleton.names, mesh.n_vertices, metres, refitted, mesh=mesh)
+        if centres and w.n_influences <= max_influences:      # made with these weights (at these positions): kept
+            cor = load_centres(weights_file, mesh.n_vertices, len(skeleton.names), mesh=mesh)
         w = skin_weights.with_influences(w, max_influences) if w.n_influences > max_influences else w
         if w.bone_metres is None and refitted:
             warnings += (f"{weights_file} does not say which bone lengths its weights were made for, and this "

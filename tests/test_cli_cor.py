@@ -83,6 +83,54 @@ def test_centres_from_a_weight_file_are_used(three, tmp_path):
     np.testing.assert_array_equal(arrays(tmp_path / "again.npz")["vertices_cor"], data["vertices_cor"])
 
 
+def test_centres_are_taken_from_a_weight_file_for_their_own_mesh_only(three, tmp_path, monkeypatch):
+    """Centres are positions: the file's serve the mesh they were computed at (not computed again:
+    that would fail here), and a mesh moved 1000 units gets its own, so its CoR frames equal its own
+    binding's (the file's gave frames 42 units off, with exit 0)."""
+    import skinning.cor
+
+    data, weight_file = three
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("centres computed again")
+
+    monkeypatch.setattr(skinning.cor, "centres_of_rotation", refuse)
+    result = run(*PARSE, "bind", BODY, "--weights", weight_file, "skin", "--method", "cor", "export", "npz",
+                 tmp_path / "same.npz")
+    assert result.exit_code == 0, result.output
+    monkeypatch.undo()
+    moved = tmp_path / "far.obj"
+    moved.write_text("".join(
+        (f"v {float(x) + 1000:.6f} {y} {z}\n" if line.startswith("v ") else line + "\n")
+        for line in (SAMPLES / "body.obj").read_text().splitlines()
+        for x, y, z in [line.split()[1:4] if line.startswith("v ") else (0, 0, 0)]))
+    for name, bind in (("loaded.npz", ["--weights", weight_file]), ("own.npz", [])):
+        result = run(*PARSE, "bind", moved, *bind, "skin", "--method", "cor", "export", "npz", tmp_path / name)
+        assert result.exit_code == 0, result.output
+    loaded, own = arrays(tmp_path / "loaded.npz"), arrays(tmp_path / "own.npz")
+    np.testing.assert_allclose(loaded["influence_weights"], own["influence_weights"], atol=1e-6)  # (text: 6 decimals)
+    np.testing.assert_allclose(loaded["vertices_cor"], own["vertices_cor"], atol=1e-3)
+
+
+def test_a_weight_file_is_refused_for_a_mesh_with_other_faces(three, tmp_path):
+    """The same count of vertices in another order (the same surface, faces renumbered): the file
+    records its mesh's faces, so it is refused in one line instead of skinning the wrong vertices."""
+    _, weight_file = three
+    lines = (SAMPLES / "body.obj").read_text().splitlines()
+    points = [line for line in lines if line.startswith("v ")]
+    order = np.random.default_rng(0).permutation(len(points))          # new vertex k is old order[k]
+    new_index = np.argsort(order) + 1
+    out = [points[k] for k in order]
+    for line in lines:
+        if line.startswith("f "):
+            out.append("f " + " ".join(str(new_index[int(c.split("/")[0]) - 1]) for c in line.split()[1:]))
+    (tmp_path / "shuffled.obj").write_text("\n".join(out) + "\n")
+    result = run(*PARSE, "bind", tmp_path / "shuffled.obj", "--weights", weight_file, "skin", "export", "npz",
+                 tmp_path / "x.npz")
+    assert result.exit_code == 1 and "saved for a mesh with other faces" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "x.npz").exists()
+
+
 def test_dq_signs_blender_is_the_library_s_running_sum(three, tmp_path):
     from skinning.deform import skin, skinning_transforms
 

@@ -115,7 +115,7 @@ def _save(folder: str, key: str, binding) -> None:
     from skinning.exchange.atomic import atomic_open
     from skinning.exchange.weights import save_weights
 
-    save_weights(os.path.join(folder, f"{key}.weights.npz"), binding.weights, binding.centres)
+    save_weights(os.path.join(folder, f"{key}.weights.npz"), binding.weights, binding.centres, mesh=binding.mesh)
     rig = binding.skeleton
     with atomic_open(os.path.join(folder, f"{key}.binding.npz"), "wb") as handle:
         np.savez(handle, bind_world=binding.bind_world, mesh_from_skeleton=binding.mesh_from_skeleton,
@@ -139,7 +139,7 @@ def _load(folder: str, key: str, skeleton, mesh):
         metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
         path = os.path.join(folder, f"{key}.weights.npz")
         weights = load_weights(path, skeleton.names, mesh.n_vertices, metres)
-        centres = load_centres(path, mesh.n_vertices, len(skeleton.names))
+        centres = load_centres(path, mesh.n_vertices, len(skeleton.names), mesh=mesh)
     except (OSError, ValueError, KeyError, MocapskinError):
         return None                     # damaged: computed again and rewritten
     warnings = tuple(str(w) for w in arrays["warnings"] if str(w))

@@ -12,6 +12,11 @@ key                    shape, dtype      meaning
 ``cor_centres``        (V, 3) float      optional: centres of rotation for CoR skinning made
                                          with these weights (NaN rows: none); other readers
                                          ignore the extra array
+``mesh_faces_sha256``  () str            optional: digest of the mesh's faces (its vertex order):
+                                         a mesh with other faces is refused
+``mesh_points_sha256`` () str            optional: digest of the rest positions the centres
+                                         were computed at: on a moved, scaled or reshaped mesh
+                                         they are computed again
 =====================  ================  ====================================================
 
 Reading checks each array's shape and dtype in its ``.npy`` header against the mesh and the
@@ -35,7 +40,7 @@ from skinning.weights import dense_weights, truncate
 
 #: The arrays a weight file must hold, and the optional one.
 REQUIRED = ("joint_names", "influence_joints", "influence_weights")
-OPTIONAL = ("bone_metres", "cor_centres")
+OPTIONAL = ("bone_metres", "cor_centres", "mesh_faces_sha256", "mesh_points_sha256")
 #: Most influences per vertex a file may hold (other tools write 4 or 8; the binding keeps at most
 #: :data:`skinning.weights.INFLUENCE_LIMIT`).
 MAX_FILE_INFLUENCES = 64
@@ -46,17 +51,32 @@ _READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, Not
                 zlib.error, struct.error, SyntaxError, RecursionError)
 
 
-def save_weights(path: str | os.PathLike, weights: SkinWeights, centres: np.ndarray | None = None) -> None:
+def mesh_digests(mesh) -> dict:
+    """``mesh_faces_sha256`` (of the face lists: the vertex order) and ``mesh_points_sha256`` (of
+    the rest positions, float64) of a :class:`skinning.types.Mesh`."""
+    import hashlib
+
+    faces = hashlib.sha256(np.ascontiguousarray(mesh.face_offsets, dtype=np.int64).tobytes())
+    faces.update(np.ascontiguousarray(mesh.face_vertices, dtype=np.int64).tobytes())
+    points = hashlib.sha256(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    return {"mesh_faces_sha256": faces.hexdigest(), "mesh_points_sha256": points.hexdigest()}
+
+
+def save_weights(path: str | os.PathLike, weights: SkinWeights, centres: np.ndarray | None = None,
+                 mesh=None) -> None:
     """npz with ``joint_names`` (J,) str, ``influence_joints`` (V, K) int64, ``influence_weights``
     (V, K) float64 and, when known, ``bone_metres`` (J,) float64 (the bone lengths in metres of
-    the skeleton the weights were made for, see :func:`load_weights`) and ``cor_centres`` (V, 3)
-    float64 (``centres``, see :func:`load_centres`); written atomically."""
+    the skeleton the weights were made for, see :func:`load_weights`), ``cor_centres`` (V, 3)
+    float64 (``centres``, see :func:`load_centres`) and the ``mesh``'s digests
+    (:func:`mesh_digests`); written atomically."""
     arrays = dict(joint_names=np.asarray(weights.joint_names, dtype=str),
                   influence_joints=weights.joints.astype(np.int64), influence_weights=weights.weights)
     if weights.bone_metres is not None:
         arrays["bone_metres"] = np.asarray(weights.bone_metres, dtype=np.float64)
     if centres is not None:
         arrays["cor_centres"] = np.asarray(centres, dtype=np.float64)
+    if mesh is not None:
+        arrays.update({key: np.asarray(value) for key, value in mesh_digests(mesh).items()})
     with atomic_open(path, "wb") as handle:
         np.savez(handle, **arrays)
 
@@ -112,6 +132,11 @@ def _check_headers(path: str, headers: dict, n_vertices: int, n_joints: int) -> 
         if shape != (n_vertices, 3) or dtype.kind != "f":
             raise MocapskinError(f"{path}: cor_centres must be ({n_vertices}, 3) numbers, one centre per vertex, "
                                  f"got shape {shape} dtype {dtype.str}")
+    for key in ("mesh_faces_sha256", "mesh_points_sha256"):
+        if key in headers and (headers[key][0] != () or headers[key][1].kind not in "US"
+                               or headers[key][1].itemsize > 4 * 64):
+            raise MocapskinError(f"{path}: {key} must be one digest (a string), got shape {headers[key][0]} "
+                                 f"dtype {headers[key][1].str}")
     if "bone_metres" in headers:
         shape, dtype = headers["bone_metres"]
         if shape != (count,) or dtype.kind not in "iuf":
@@ -153,16 +178,22 @@ def read_weight_arrays(path: str | os.PathLike, n_vertices: int, n_joints: int) 
 
 
 def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
-                 bone_metres: np.ndarray | None = None, refitted: tuple = ()) -> SkinWeights:
+                 bone_metres: np.ndarray | None = None, refitted: tuple = (), mesh=None) -> SkinWeights:
     """Read a weight file and check it against the skeleton and mesh; joint indices are mapped by
     name, so a file written for the same joints in another order still applies. A file that
     records ``bone_metres`` must match the given ones (weights made for an arm fitted to the mesh
     do not fit the ASF's longer arm, nor the other way round); other tools' files need not, and
     load with ``bone_metres`` None. ``refitted`` names the bones whose lengths the binding may
-    have changed (for the message). Every problem is a one-line MocapskinError naming the file.
+    have changed (for the message). A file that records its mesh's faces (``mesh_faces_sha256``)
+    is refused for a ``mesh`` with other faces: the same count of vertices in another order. Every
+    problem is a one-line MocapskinError naming the file.
     """
     path = os.fspath(path)
     arrays = read_weight_arrays(path, n_vertices, len(joint_names))
+    if mesh is not None and "mesh_faces_sha256" in arrays and \
+            str(arrays["mesh_faces_sha256"]) != mesh_digests(mesh)["mesh_faces_sha256"]:
+        raise MocapskinError(f"{path}: these weights were saved for a mesh with other faces than {mesh.source} "
+                             "(its vertices in another order); compute weights for this mesh")
     names = tuple(n.decode("utf-8", "replace") if isinstance(n, bytes) else str(n)
                   for n in np.atleast_1d(arrays["joint_names"]))
     joints = arrays["influence_joints"]
@@ -201,13 +232,19 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
     return SkinWeights(joints=joints, weights=w, joint_names=tuple(joint_names), bone_metres=saved)
 
 
-def load_centres(path: str | os.PathLike, n_vertices: int, n_joints: int) -> np.ndarray | None:
+def load_centres(path: str | os.PathLike, n_vertices: int, n_joints: int, mesh=None) -> np.ndarray | None:
     """The ``cor_centres`` (V, 3) float64 of a weight file (NaN rows: no centre), or None when it
-    has none; the file is checked as :func:`read_weight_arrays` does, and infinite centres are
-    refused (MocapskinError naming the file)."""
+    has none, or when ``mesh`` is given and its rest positions are not those the centres were
+    computed at (``mesh_points_sha256`` another, or not recorded): centres are positions, so a
+    mesh moved, scaled or reshaped since needs its own (computed again). The file is checked as
+    :func:`read_weight_arrays` does, and infinite centres are refused (MocapskinError naming the
+    file)."""
     path = os.fspath(path)
-    centres = read_weight_arrays(path, n_vertices, n_joints).get("cor_centres")
+    arrays = read_weight_arrays(path, n_vertices, n_joints)
+    centres = arrays.get("cor_centres")
     if centres is None:
+        return None
+    if mesh is not None and str(arrays.get("mesh_points_sha256", "")) != mesh_digests(mesh)["mesh_points_sha256"]:
         return None
     centres = np.asarray(centres, dtype=np.float64)
     if np.isinf(centres).any():
