@@ -244,3 +244,26 @@ def test_an_objs_vertex_colours_become_color_0(tmp_path):
     plain = tmp_path / "plain.glb"
     ok("parse", ASF, WALK, "--frames", "1:3", "bind", BODY, "export", "gltf", plain)
     assert pygltflib.GLTF2().load(str(plain)).meshes[0].primitives[0].attributes.COLOR_0 is None
+
+
+@pytest.mark.parametrize("scale", [[-1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+def test_a_mirroring_node_turns_the_winding(tmp_path, scale):
+    """glTF 2.0: a node transform with a negative determinant reverses the winding; baked into
+    the vertices, the faces are turned too, so the surface stays outward (positive volume)."""
+    import trimesh
+
+    from skinning.exchange.meshes import load_mesh
+    from skinning.geometry import signed_volume, triangulate
+
+    body = load_mesh(SAMPLES / "body.obj")
+    triangles = triangulate(body.face_offsets, body.face_vertices)
+    assert signed_volume(body.vertices, triangles) > 0
+    trimesh.Trimesh(body.vertices, triangles, process=False).export(tmp_path / "plain.glb")
+    gltf = pygltflib.GLTF2().load(str(tmp_path / "plain.glb"))
+    node = gltf.nodes[gltf.scenes[0].nodes[0]]
+    node.matrix, node.scale = None, scale
+    gltf.save(str(tmp_path / "mirrored.glb"))
+    mirrored = load_mesh(tmp_path / "mirrored.glb")
+    np.testing.assert_allclose(mirrored.vertices, body.vertices * scale, atol=1e-5)
+    volume = signed_volume(mirrored.vertices, triangulate(mirrored.face_offsets, mirrored.face_vertices))
+    assert volume == pytest.approx(signed_volume(body.vertices, triangles), rel=1e-4)

@@ -188,6 +188,8 @@ def read_trimesh(path: str) -> Mesh:
         if own.size and (own.min() < 0 or own.max() >= rest.shape[0]):
             bad = int(own[(own < 0) | (own >= rest.shape[0])][0])
             raise MocapskinError(f"{path}: a face names vertex index {bad}, expected 0..{rest.shape[0] - 1}")
+        if np.linalg.det(transform[:3, :3]) < 0:
+            own = own[:, ::-1]          # a mirroring node turns the winding (glTF 2.0, "Transformations")
         faces.append(own + offset)
         offset += rest.shape[0]
         uv = getattr(geometry.visual, "uv", None)
