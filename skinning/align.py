@@ -613,6 +613,27 @@ def _agreed(fits: dict) -> tuple:
     return tuple(left + right), ""
 
 
+#: Degrees the shoulders' line may run from the left-right axis before bind warns (a mesh turned
+#: about its up axis by other than 0 or 180 degrees: the alignment only turns it by 180).
+TURN_WARN_DEG = 20.0
+
+
+def shoulder_turn(vertices: np.ndarray, up: str) -> float:
+    """Degrees (-90, 90] from the canonical left-right axis (X) to the main horizontal axis of the
+    mesh's vertices at 70-85 % of its height (shoulders and chest: wider across than deep). 0 for
+    a mesh facing +Z or -Z; measured on the shared and sample meshes: 0.0 each, major axis 6.5 to
+    190 times the minor's variance; 90 for a mesh facing +X or -X."""
+    P = np.asarray(vertices, dtype=np.float64) @ CANONICAL_FROM_MESH[up].T
+    y0, h = P[:, 1].min(), np.ptp(P[:, 1])
+    band = P[(P[:, 1] > y0 + 0.70 * h) & (P[:, 1] < y0 + 0.85 * h)][:, [0, 2]]
+    if len(band) < 8 or not h > 0:
+        return 0.0
+    _, axes = np.linalg.eigh(np.cov((band - band.mean(0)).T))
+    angle = float(np.degrees(np.arctan2(axes[1, 1], axes[0, 1])))
+    angle = (angle + 90.0) % 180.0 - 90.0                  # a line's direction: into [-90, 90)
+    return 90.0 if angle == -90.0 else angle
+
+
 def _facing(P: np.ndarray) -> int:
     """+1 when the toes (the lowest vertices) lie in front (+Z) of the shins."""
     y0, h = P[:, 1].min(), np.ptp(P[:, 1])

@@ -7,7 +7,14 @@ from dataclasses import replace
 import numpy as np
 
 from skinning import weights as skin_weights
-from skinning.align import Alignment, aligned_bind_pose, estimate_alignment, fitted_skeleton
+from skinning.align import (
+    TURN_WARN_DEG,
+    Alignment,
+    aligned_bind_pose,
+    estimate_alignment,
+    fitted_skeleton,
+    shoulder_turn,
+)
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import check_mesh
 from skinning.exchange.weights import load_centres, load_weights
@@ -108,6 +115,12 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
     refitted = tuple(name for name, *_ in alignment.lengths)
     warnings = ()
+    if align == "auto":
+        turn = shoulder_turn(surface_points(mesh), alignment.up)
+        if abs(turn) > TURN_WARN_DEG:
+            warnings += (f"{source}: its shoulders run {turn:.0f} deg from the left-right axis (X; up "
+                         f"{alignment.up.upper()}): bind turns a mesh by 180 deg only, so this one is not aligned "
+                         "right; turn it to face +Z or -Z",)
     if mesh.skin_joints:
         warnings += (f"{source}: its own skin ({mesh.skin_joints} joints) is not used; weights are computed"
                      if weights_file is None else

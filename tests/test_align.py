@@ -414,3 +414,20 @@ def test_a_stray_vertex_and_seam_copies_do_not_move_the_alignment():
     # the offset by 3.5e-4 of 1.1e-2)
     np.testing.assert_allclose(bind(subject, glb).mesh_from_skeleton, bind(subject, obj).mesh_from_skeleton,
                                rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("degrees,warned", [(0, False), (180, False), (90, True), (-30, True), (10, False)])
+def test_a_mesh_turned_about_its_up_axis_is_warned_about(degrees, warned):
+    """bind turns a mesh by 180 deg only; one turned by a quarter (facing +X) or 30 deg is bound
+    wrongly, and says so in one warning (the shoulders' line against X). Unturned meshes: none."""
+    from dataclasses import replace
+
+    skeleton = load_asf(SAMPLES / "sample.asf")
+    body = load_mesh(SAMPLES / "body.obj")
+    a = np.radians(degrees)
+    turn = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    binding = bind(skeleton, replace(body, vertices=body.vertices @ turn.T), smooth=0)
+    said = [w for w in binding.warnings if "shoulders run" in w]
+    assert bool(said) == warned, binding.warnings
+    if warned:           # (the quarter turn also makes the up axis ambiguous for this wide-armed body)
+        assert "deg from the left-right axis" in said[0] and "\n" not in said[0]
