@@ -354,6 +354,11 @@ def test_load_mesh_errors_name_the_file(tmp_path):
         with pytest.raises(MocapskinError) as info:
             load_mesh(path)
         assert str(path) in str(info.value) and "\n" not in str(info.value)
+    ply = tmp_path / "no_y.ply"                        # a header without y: trimesh said "'y'"
+    ply.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float z\n"
+                   "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0\n1 0\n0 1\n3 0 1 2\n")
+    with pytest.raises(MocapskinError, match="expected a field 'y' that the file does not have"):
+        load_mesh(ply)
     with pytest.raises(MocapskinError, match="cannot read file: No such file"):
         load_mesh(tmp_path / "absent.stl")
     vertices = np.eye(3)

@@ -165,6 +165,8 @@ def read_trimesh(path: str) -> Mesh:
             scene = trimesh.load_scene(path, process=False, maintain_order=True)
     except Exception as error:  # trimesh raises many types (ValueError, KeyError, struct.error, ...)
         reason = (str(error).strip().splitlines() or [type(error).__name__])[0][:200]
+        if isinstance(error, KeyError) and error.args:     # trimesh's lookup of a field the file lacks: "'y'"
+            reason = f"expected a field {str(error.args[0])[:80]!r} that the file does not have"
         raise MocapskinError(f"{path}: cannot read mesh: {reason}") from None
 
     parts = []
