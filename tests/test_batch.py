@@ -397,6 +397,15 @@ def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_pat
     assert how == "computed" and changed.mesh.vertices[0, 0] == pytest.approx(x + 1e-3)
     entries = sorted(p.name for p in (tmp_path / "bindings").iterdir() if p.name.endswith(".binding.npz"))
     assert len(entries) == 3
+    # A damaged entry (empty, truncated: EOFError, BadZipFile) is computed again, not a failure of
+    # every clip of the subject on every later run.
+    entry = tmp_path / "bindings" / entries[0]
+    for damage in (b"", entry.read_bytes()[:3000]):
+        entry.write_bytes(damage)
+        monkeypatch.setattr(bcache, "_MEMORY", {})
+        for mesh_options in (options, dict(options, smooth=2), dict(options, mesh=str(moved))):
+            bcache.cached_binding(skeleton, mesh_options, str(tmp_path))
+        assert entry.stat().st_size > 3000
 
 
 def test_the_binding_cache_sweeps_the_temporaries_of_a_worker_killed_while_it_wrote_the_entry(tmp_path, monkeypatch):
@@ -742,6 +751,15 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     assert differences(tree(out), expected) == [] and not temporaries(out)
     statuses = [r["status"] for r in summary_rows(tmp_path / "r.csv").values()]
     assert "skipped" in statuses and "done" in statuses
+
+    # SIGTERM to the whole process group (timeout, a cluster's job stop): the workers leave it to
+    # the batch, which stops them as Ctrl-C does (it hung for ever when one died holding a lock).
+    out = tmp_path / "term"
+    process = started(out, start_new_session=True)
+    os.killpg(process.pid, signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert not temporaries(out) and all(expected[k] == v for k, v in tree(out).items())
 
     # kill -9 of the batch process alone: its worker sees its parent gone, stops its clip at the
     # next safe point (temporaries removed) and exits; nothing is written after that.

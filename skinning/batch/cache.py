@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import zipfile
 from dataclasses import replace
 
 import numpy as np
@@ -140,8 +141,8 @@ def _load(folder: str, key: str, skeleton, mesh):
         path = os.path.join(folder, f"{key}.weights.npz")
         weights = load_weights(path, skeleton.names, mesh.n_vertices, metres)
         centres = load_centres(path, mesh.n_vertices, len(skeleton.names), mesh=mesh)
-    except (OSError, ValueError, KeyError, MocapskinError):
-        return None                     # damaged: computed again and rewritten
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, MocapskinError):
+        return None                     # damaged (empty, truncated, garbage): computed again and rewritten
     warnings = tuple(str(w) for w in arrays["warnings"] if str(w))
     return Binding(mesh=mesh, bind_world=arrays["bind_world"], mesh_from_skeleton=arrays["mesh_from_skeleton"],
                    weights=weights, summary=str(arrays["summary"]), up=str(arrays["up"]),

@@ -6,7 +6,7 @@ hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
   are in flight, so the clips in flight are the ones running. A worker that dies mid-clip
   breaks the pool: the pool is started again and the clips that were in flight run again
   (their finished files are kept, their temporaries swept), up to :data:`ATTEMPTS` times each.
-  Ctrl-C sets an event the workers watch: each stops its clip at the next safe point, and every
+  Ctrl-C (or SIGTERM) raises a shared flag the workers watch: each stops its clip at the next safe point, and every
   sink removes its temporaries.
 * :class:`DaskPool` -- ``--scheduler ADDRESS`` (a running Dask distributed scheduler) or
   ``--scheduler local`` (a ``distributed.LocalCluster`` of N worker processes, one thread
@@ -36,20 +36,25 @@ POLL = 0.2
 DRAIN = 120.0
 
 
-#: Seconds between a local worker's looks at its parent (gone: the batch was killed).
-PARENT_POLL = 0.5
+#: Seconds between a local worker's looks at the batch's stop flag and at its parent (gone: the
+#: batch was killed).
+PARENT_POLL = 0.2
 #: Seconds an orphaned local worker gives its clip to stop and remove its temporaries before it exits.
 ORPHAN_GRACE = 20.0
 
 
 def _watch(stop, parent: int) -> None:
-    """Worker side: call :func:`skinning.sinks.cancel` when the batch's stop event is set, or
-    when the batch process is gone (``kill -9``: nobody is left to set it, and a worker that went
+    """Worker side: call :func:`skinning.sinks.cancel` when the batch's stop flag is raised, or
+    when the batch process is gone (``kill -9``: nobody is left to raise it, and a worker that went
     on would write outputs behind a later ``--resume``); an orphan then exits once its clip has
-    stopped (at its next safe point, its temporaries removed), within :data:`ORPHAN_GRACE`."""
+    stopped (at its next safe point, its temporaries removed), within :data:`ORPHAN_GRACE`.
+    ``stop`` is a shared byte read without a lock: a multiprocessing Event's lock, held by a
+    worker killed at the wrong moment (SIGTERM to the process group), left the batch waiting on
+    it for ever."""
     from skinning import sinks
 
-    while not stop.wait(PARENT_POLL):
+    while not stop.value:
+        time.sleep(PARENT_POLL)
         if os.getppid() != parent:
             sinks.cancel()
             given = time.monotonic() + ORPHAN_GRACE
@@ -73,14 +78,16 @@ def _run_clip(task) -> ClipResult:
 
 
 def _start_worker(threads, stop, parent) -> None:
-    """Initializer of a local worker process: kernel threads set; Ctrl-C from
-    the terminal is the batch's to handle (it sets ``stop``)."""
+    """Initializer of a local worker process: kernel threads set; Ctrl-C from the terminal and
+    SIGTERM to the process group (``timeout``, a cluster's job stop) are the batch's to handle (it
+    raises ``stop``: the clip stops at its next safe point and removes its temporaries)."""
     import signal
     import threading
 
     from skinning.batch.job import set_threads
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     set_threads(threads)
     threading.Thread(target=_watch, args=(stop, parent), daemon=True, name="batch-stop").start()
 
@@ -98,12 +105,13 @@ class LocalPool:
 
     def run(self, tasks, on_result, cancelled) -> bool:
         """Run ``tasks``; False when cancelled (clips not started are left out)."""
+        import ctypes
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool, ProcessPoolExecutor
 
         context = multiprocessing.get_context("spawn")
-        stop = context.Event()
+        stop = context.RawValue(ctypes.c_bool, False)         # no lock (see _watch)
         queue = list(tasks)[::-1]                 # popped from the end: in order
         position = {t.index: k for k, t in enumerate(tasks)}
         attempts = {t.index: 0 for t in queue}
@@ -119,7 +127,7 @@ class LocalPool:
                         attempts[task.index] += 1
                         running[pool.submit(_run_clip, task)] = task
                     if cancelled():
-                        stop.set()
+                        stop.value = True
                         interrupted = True
                         queue.clear()
                     done, _ = wait(list(running), timeout=None if interrupted else POLL,
@@ -156,7 +164,7 @@ class LocalPool:
                             on_result(result)
             finally:
                 if interrupted:
-                    stop.set()
+                    stop.value = True
                 pool.shutdown(wait=True, cancel_futures=True)
         return not interrupted
 
