@@ -92,6 +92,15 @@ def test_discovery_pairs_amc_with_asf_by_cmu_naming_and_searches_directories(tmp
     for bad in ([tmp_path / "missing"], [lib / "a" / "notes.txt"]):
         with pytest.raises(MocapskinError):
             discover(bad)
+    # A linked folder is searched (it was skipped without a word); a link loop ends; a FIFO
+    # named like a clip is no clip (its reader would block).
+    (lib / "b" / "linked").symlink_to(tmp_path / "elsewhere", target_is_directory=True)
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "09_06.amc").write_text("x")
+    (tmp_path / "elsewhere" / "loop").symlink_to(lib, target_is_directory=True)
+    os.mkfifo(lib / "a" / "07_09.amc")
+    stems = sorted(c.stem for c in discover([lib]))
+    assert stems == ["07_01", "07_02", "08_01", "09_06", "131_01"]
 
 
 def test_a_bvh_clip_goes_to_the_one_loader(tmp_path):

@@ -40,11 +40,21 @@ class Clip:
 
 
 def _motion_files(path: str) -> list:
-    found = []
-    for folder, dirs, files in os.walk(path):
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+    """The motion files under ``path``: sub-folders searched (symbolic links to folders followed,
+    each real folder once, so a link loop ends), hidden ones skipped, regular files only (a FIFO
+    named ``x.amc`` would block its reader)."""
+    found, seen = [], set()
+    for folder, dirs, files in os.walk(path, followlinks=True):
+        real = os.path.realpath(folder)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")
+                         and os.path.realpath(os.path.join(folder, d)) not in seen)
         found += [os.path.join(folder, f) for f in sorted(files)
-                  if not f.startswith(".") and os.path.splitext(f)[1].lower() in MOTION_EXTENSIONS]
+                  if not f.startswith(".") and os.path.splitext(f)[1].lower() in MOTION_EXTENSIONS
+                  and os.path.isfile(os.path.join(folder, f))]
     return found
 
 
