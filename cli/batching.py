@@ -35,6 +35,28 @@ def recipe_of(stages):
     return Recipe(clip_options=head["clip_options"], bind=bind, skin=skin, sinks=tuple(sinks))
 
 
+def _check_inputs(recipe, summary) -> None:
+    """Before any clip: the files every clip needs (the mesh, a weight file) can be read, and
+    the summary's folder made (found per clip, or after the whole batch, before)."""
+    import os
+
+    from skinning.bind import WEIGHT_METHODS
+    from skinning.exchange.atomic import make_parent
+
+    bind = recipe.bind or {}
+    needed = [bind.get("mesh")] + ([bind["weights"]] if bind.get("weights") not in (None, *WEIGHT_METHODS) else [])
+    for path in filter(None, needed):
+        try:
+            with open(path, "rb"):
+                pass
+        except OSError as error:
+            raise MocapskinError(f"{path}: cannot read file: {error.strerror or error}") from None
+        if os.path.isdir(path):
+            raise MocapskinError(f"{path}: is a directory, expected a file")
+    if summary:
+        make_parent(os.fspath(summary))
+
+
 def _bar(clips: int, show):
     """A bar over the clips (the frames done so far beside it), on the rule of the other bars."""
     import sys
@@ -60,6 +82,7 @@ def run_batch(stages, state):
         if stage.kind == "sink":
             stage.sink.check()
     clips = discover(head["clips"], head["asf"])
+    _check_inputs(recipe, head["summary"])
     workers = head["workers"] or cores()
     options = BatchOptions(workers=workers, threads=head["threads"], scheduler=head["scheduler"],
                            resume=head["resume"], force=head["force"], cache=head["cache"], summary=head["summary"])

@@ -223,6 +223,20 @@ def _frames_option(ctx, param, text: str | None):
     return start, stop, step or 1
 
 
+def _scheduler_option(ctx, param, text):
+    """click callback: ``local``, or a Dask address [tcp|tls|ucx|ws|wss://]HOST:PORT (a malformed
+    one was an internal error from distributed's parser)."""
+    import re
+
+    if text is None or text == "local":
+        return text
+    host = r"(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
+    if not re.fullmatch(rf"((tcp|tls|ucx|ws|wss)://)?{host}:\d{{1,5}}", text) \
+            or not 0 < int(text.rsplit(":", 1)[1]) < 65536:
+        raise click.BadParameter(f"expected 'local' or a scheduler's address, tcp://HOST:PORT; got {text!r}")
+    return text
+
+
 def _clip_options(units, fps, frames=None, rest=None, joint_map=None):
     from skinning.clips import ClipOptions
 
@@ -307,7 +321,7 @@ summary) or the plan was refused, 2 usage, 130 interrupted (--resume finishes)."
               help="Worker processes (local pool or --scheduler local) [default: the number of cores].")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="Compiled kernel threads per worker [default: cores / workers, at least 1].")
-@click.option("--scheduler", metavar="ADDRESS|local", default=None,
+@click.option("--scheduler", metavar="ADDRESS|local", default=None, callback=_scheduler_option,
               help="Run on Dask distributed: a scheduler's address (tcp://host:8786; workers need the same "
                    "paths) or 'local' (a LocalCluster of --workers processes). Default: a local process pool.")
 @click.option("--summary", type=click.Path(dir_okay=False), default=None,

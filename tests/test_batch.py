@@ -181,6 +181,19 @@ def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_p
                         flag)
         assert result.exit_code == 1 and f"in a batch {flag} goes to batch itself" in result.output, result.output
         assert len(result.output.strip().splitlines()) == 1 and not list(tmp_path.iterdir())
+    # Found before any clip runs, in one line (they were found per clip, or after the whole batch):
+    # a missing mesh, a summary whose folder is a file; a malformed scheduler address is a usage error.
+    (tmp_path / "plain").write_text("x")
+    for args, code, message in (
+            (["bind", tmp_path / "none.obj", "skin", "export", "npz", tmp_path / "o" / "{stem}.npz"], 1,
+             "none.obj: cannot read file: No such file or directory"),
+            (["--summary", tmp_path / "plain" / "s.csv", "bind", BODY, "skin", "export", "npz",
+              tmp_path / "o" / "{stem}.npz"], 1, f"{tmp_path / 'plain'} is not a directory"),
+            (["--scheduler", "bogus", "bind", BODY, "skin", "export", "npz", tmp_path / "o" / "{stem}.npz"], 2,
+             "expected 'local' or a scheduler's address")):
+        result = invoke("batch", WALK, "--asf", ASF, *args)
+        assert result.exit_code == code and message in result.output, result.output
+        assert not (tmp_path / "o").exists()
 
 
 def test_existing_outputs_are_refused_without_resume_or_force(tmp_path):

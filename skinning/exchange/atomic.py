@@ -159,6 +159,17 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb"):
     become :class:`MocapskinError` naming the path.
     """
     path = os.fspath(path)
+    make_parent(path)
+    fd, tmp = create_temporary(path)
+    with removed_on_error(tmp, path):
+        with os.fdopen(fd, mode) as handle:
+            yield handle
+        os.replace(tmp, path)
+
+
+def make_parent(path: str) -> None:
+    """Create the folder of ``path`` (and its parents); MocapskinError naming ``path`` when it
+    cannot be, a file in the way named as such."""
     folder = os.path.dirname(os.path.abspath(path))
     try:
         os.makedirs(folder, exist_ok=True)
@@ -168,11 +179,6 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb"):
         raise MocapskinError(f"{path}: cannot write: {folder} is not a directory") from None
     except OSError as error:
         raise _cannot_write(path, error) from None
-    fd, tmp = create_temporary(path)
-    with removed_on_error(tmp, path):
-        with os.fdopen(fd, mode) as handle:
-            yield handle
-        os.replace(tmp, path)
 
 
 @contextlib.contextmanager
