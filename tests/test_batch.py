@@ -829,3 +829,33 @@ def test_a_local_worker_killed_mid_clip_has_its_clip_run_again(tmp_path):
     assert all(r["status"] == "done" for r in rows.values()) and max(int(r["attempts"]) for r in rows.values()) == 2
     assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
 
+
+
+def test_resume_after_a_changed_line_is_refused_and_long_clip_names_keep_their_records(tmp_path):
+    """--resume after changing the line (here --frames) would keep the old files and call the
+    clips done: refused before any work, --force rewrites, and --resume then skips. A clip of a
+    200-character name gets its done record (the name is cut, the key keeps it unique): the clip
+    was reported failed with 'File name too long' on every run."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    shutil.copy(ASF, clips / "07.asf")
+    long_name = "07_" + "a" * 197
+    shutil.copy(WALK, clips / f"{long_name}.amc")
+    out = tmp_path / "out"
+
+    def line(*flags, frames="1:9"):
+        return ["batch", clips, "--frames", frames, "--workers", "1", *flags, "bind", BODY, "skin", "--method", "lbs",
+                "export", "npz", out / "{stem}.npz"]
+
+    cli(*line(), check=0)
+    first = (out / f"{long_name}.npz").read_bytes()
+    result = cli(*line("--resume", frames="1:5"), check=1)
+    assert "finished before with another line" in result.stderr and "--force" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and (out / f"{long_name}.npz").read_bytes() == first
+    cli(*line("--force", frames="1:5"), check=0)
+    with np.load(out / f"{long_name}.npz") as data:
+        assert data["frame_numbers"].tolist() == [1, 2, 3, 4]
+    summary = tmp_path / "s.csv"
+    cli(*line("--resume", "--summary", summary, frames="1:5"), check=0)
+    assert [r["status"] for r in summary_rows(summary).values()] == ["skipped"]
+    assert len(os.listdir(out / ".mocapskin-cache" / "done")) == 1            # the older record went

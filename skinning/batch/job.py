@@ -175,4 +175,5 @@ def _run(task: ClipTask, result: ClipResult) -> None:
         result.bytes += summary.bytes
         result.warnings += list(summary.warnings)
     if task.cache is not None:
-        write_record(record_path(task.cache, clip, recipe), [p for paths in outputs.values() for p in paths])
+        write_record(record_path(task.cache, clip, recipe), [p for paths in outputs.values() for p in paths],
+                     clip.motion)

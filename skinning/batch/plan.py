@@ -16,6 +16,7 @@ sizes) in the cache directory: ``--resume`` skips a clip whose record matches th
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -239,18 +240,61 @@ def record_path(cache: str, clip, recipe: Recipe) -> str:
     inputs = [clip.motion, clip.skeleton, bind.get("mesh"), bind.get("weights")]
     text = "\n".join([recipe.fingerprint(), *(_stamp(p) for p in inputs)])
     key = hashlib.sha256(text.encode()).hexdigest()[:32]
-    return os.path.join(cache, "done", f"{clip.stem}.{key}.json")
+    return os.path.join(cache, "done", f"{_record_stem(clip.stem)}.{key}.json")
 
 
-def write_record(path: str, outputs: list) -> None:
-    """Record a finished clip: ``outputs`` (paths) with their sizes now (written atomically; the
-    temporaries a killed writer of the same record left are removed)."""
+#: Bytes of a clip's name a done record's name keeps (the key makes it unique; a 200-character
+#: name with the key and a temporary's suffix passed the file system's 255).
+RECORD_STEM_BYTES = 60
+
+
+def _record_stem(stem: str) -> str:
+    return stem.encode()[:RECORD_STEM_BYTES].decode(errors="ignore")
+
+
+def write_record(path: str, outputs: list, clip: str) -> None:
+    """Record a finished clip (``clip``: its motion file): ``outputs`` (paths) with their sizes
+    now (written atomically; the temporaries a killed writer of the same record left are
+    removed), and remove the clip's records of other lines or inputs (:func:`stale_record`)."""
     from skinning.exchange.atomic import atomic_open, sweep_stale
 
     sweep_stale([path])
     sizes = {p: os.path.getsize(p) for p in outputs}
     with atomic_open(path, "w") as handle:
-        json.dump({"outputs": sizes}, handle)
+        json.dump({"clip": os.path.abspath(clip), "outputs": sizes}, handle)
+    for other in _records_of(path, clip):
+        with contextlib.suppress(OSError):
+            os.remove(other)
+
+
+def _records_of(path: str, clip: str) -> list:
+    """The other done records beside ``path`` of the same ``clip`` (another key)."""
+    folder, name = os.path.split(path)
+    head = name.rsplit(".", 2)[0] + "."
+    try:
+        names = [n for n in os.listdir(folder) if n.startswith(head) and n.endswith(".json") and n != name
+                 and not n.startswith(".")]
+    except OSError:
+        return []
+    found = []
+    for other in names:
+        try:
+            with open(os.path.join(folder, other)) as handle:
+                if json.load(handle).get("clip") == os.path.abspath(clip):
+                    found.append(os.path.join(folder, other))
+        except (OSError, ValueError, AttributeError):
+            continue
+    return found
+
+
+def stale_record(path: str, clip: str) -> str | None:
+    """A done record of ``clip`` under another line or other inputs (the mesh, an option, the
+    clip itself changed) whose outputs are all still there: ``--resume`` would keep those files
+    (a sink's resume keeps complete files) and call the clip done. None when there is none."""
+    for other in _records_of(path, clip):
+        if is_complete(other):
+            return other
+    return None
 
 
 def is_complete(path: str) -> bool:

@@ -7,6 +7,7 @@ import os
 from dataclasses import dataclass
 
 from skinning.batch.job import ClipResult, ClipTask
+from skinning.errors import MocapskinError
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
     clips skipped as complete and clips that cannot run). Raises MocapskinError before any work
     when the plan fails (two clips on one file, existing outputs without resume/force)."""
     from skinning.batch.executors import DaskPool, LocalPool
-    from skinning.batch.plan import default_cache, is_complete, plan_clips, record_path
+    from skinning.batch.plan import default_cache, is_complete, plan_clips, record_path, stale_record
     from skinning.batch.summary import check_summary_path, write_summary
 
     if options.summary:
@@ -107,6 +108,15 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         if on_result is not None:
             on_result(result)
 
+    if options.resume and not options.force:
+        stale = [clip.motion for clip in clips if not clip.problem
+                 and not is_complete(record_path(cache, clip, recipe))
+                 and stale_record(record_path(cache, clip, recipe), clip.motion)]
+        if stale:
+            more = f" (and {len(stale) - 1} more clips)" if len(stale) > 1 else ""
+            raise MocapskinError(f"{stale[0]}{more}: finished before with another line or other inputs (the mesh, "
+                                 "an option or the clip changed): --resume would keep those outputs as they are; "
+                                 "use --force to write them again")
     tasks = []
     # This machine's split (cores / workers) for its own workers; a remote cluster's workers keep
     # theirs (MOCAPSKIN_THREADS where they were started) unless --threads is given.
