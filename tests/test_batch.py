@@ -190,7 +190,9 @@ def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_p
             (["--summary", tmp_path / "plain" / "s.csv", "bind", BODY, "skin", "export", "npz",
               tmp_path / "o" / "{stem}.npz"], 1, f"{tmp_path / 'plain'} is not a directory"),
             (["--scheduler", "bogus", "bind", BODY, "skin", "export", "npz", tmp_path / "o" / "{stem}.npz"], 2,
-             "expected 'local' or a scheduler's address")):
+             "expected 'local' or a scheduler's address"),
+            (["--cache", tmp_path / "plain" / "cache", "bind", BODY, "skin", "export", "npz",
+              tmp_path / "o" / "{stem}.npz"], 1, "cannot write the batch's cache")):
         result = invoke("batch", WALK, "--asf", ASF, *args)
         assert result.exit_code == code and message in result.output, result.output
         assert not (tmp_path / "o").exists()

@@ -66,6 +66,20 @@ def binding_group(clip) -> str:
     return os.path.realpath(clip.skeleton or clip.motion)
 
 
+def _check_cache(cache: str) -> None:
+    """Before any clip: the cache directory (bindings, done records) can be made and written
+    (a read-only one failed every clip, one by one)."""
+    probe = os.path.join(cache, "bindings", f".probe.{os.getpid()}")
+    try:
+        os.makedirs(os.path.dirname(probe), exist_ok=True)
+        with open(probe, "w"):
+            pass
+        os.remove(probe)
+    except OSError as error:
+        raise MocapskinError(f"{cache}: cannot write the batch's cache (bindings, done records): "
+                             f"{error.strerror or error}; give --cache DIR on a writable disk") from None
+
+
 def dispatch_order(tasks: list, size=_size) -> list:
     """The order clips are handed to workers: the first clip of each binding group
     (:func:`binding_group`), then the others, each part longest first (``size(motion path)``,
@@ -101,6 +115,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         check_summary_path(options.summary)
     plan_clips(clips, recipe, options.resume, options.force)
     cache = os.path.abspath(options.cache or default_cache(recipe))
+    _check_cache(cache)
     results = []
 
     def done(result: ClipResult) -> None:
