@@ -256,7 +256,7 @@ def test_a_done_record_holds_while_its_outputs_and_inputs_are_unchanged(tmp_path
     left = os.path.join(folder, f".{name}.{dead}.0a1b.part")    # a worker killed while writing it
     with open(left, "w") as handle:
         handle.write("{")
-    write_record(record, [str(output)])
+    write_record(record, [str(output)], clip.motion)
     assert is_complete(record) and record == record_path(str(tmp_path / "cache"), clip, recipe)
     assert not os.path.exists(left)
     output.write_bytes(b"cut")                                   # another size: not the file recorded
@@ -859,5 +859,7 @@ def test_resume_after_a_changed_line_is_refused_and_long_clip_names_keep_their_r
         assert data["frame_numbers"].tolist() == [1, 2, 3, 4]
     summary = tmp_path / "s.csv"
     cli(*line("--resume", "--summary", summary, frames="1:5"), check=0)
-    assert [r["status"] for r in summary_rows(summary).values()] == ["skipped"]
+    (row,) = summary_rows(summary).values()
+    assert row["status"] == "skipped" and int(row["frames"]) == 4 and int(row["files"]) == 1
+    assert int(row["bytes"]) == (out / f"{long_name}.npz").stat().st_size            # (was 0 for a skipped clip)
     assert len(os.listdir(out / ".mocapskin-cache" / "done")) == 1            # the older record went

@@ -171,9 +171,17 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     context = sinkmod.Context(job=job, skeleton=rig, motion=motion, binding=binding)
     summaries = sinkmod.run(sinks, context, skin.get("chunk_frames"), buffers=worker_buffers())
     for summary in summaries:
-        result.files += summary.files
-        result.bytes += summary.bytes
         result.warnings += list(summary.warnings)
+    paths = [p for listed in outputs.values() for p in listed]
+    # The clip's outputs as they are on disk, those a resume kept included (the sinks count only
+    # the files they wrote).
+    result.files, result.bytes = output_sizes(paths)
     if task.cache is not None:
-        write_record(record_path(task.cache, clip, recipe), [p for paths in outputs.values() for p in paths],
-                     clip.motion)
+        write_record(record_path(task.cache, clip, recipe), paths, clip.motion, frames=result.frames,
+                     labels=result.outputs)
+
+
+def output_sizes(paths) -> tuple:
+    """(files, bytes) of the ``paths`` that exist."""
+    sizes = [os.path.getsize(p) for p in paths if os.path.isfile(p)]
+    return len(sizes), sum(sizes)

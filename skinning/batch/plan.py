@@ -252,16 +252,18 @@ def _record_stem(stem: str) -> str:
     return stem.encode()[:RECORD_STEM_BYTES].decode(errors="ignore")
 
 
-def write_record(path: str, outputs: list, clip: str) -> None:
-    """Record a finished clip (``clip``: its motion file): ``outputs`` (paths) with their sizes
-    now (written atomically; the temporaries a killed writer of the same record left are
-    removed), and remove the clip's records of other lines or inputs (:func:`stale_record`)."""
+def write_record(path: str, outputs: list, clip: str, frames: int = 0, labels: str = "") -> None:
+    """Record a finished clip (``clip``: its motion file, ``frames`` of it, its sinks' ``labels``
+    for the summary of a later --resume): ``outputs`` (paths) with their sizes now (written
+    atomically; the temporaries a killed writer of the same record left are removed), and remove
+    the clip's records of other lines or inputs (:func:`stale_record`)."""
     from skinning.exchange.atomic import atomic_open, sweep_stale
 
     sweep_stale([path])
     sizes = {p: os.path.getsize(p) for p in outputs}
     with atomic_open(path, "w") as handle:
-        json.dump({"clip": os.path.abspath(clip), "outputs": sizes}, handle)
+        json.dump({"clip": os.path.abspath(clip), "frames": int(frames), "labels": labels, "outputs": sizes},
+                  handle)
     for other in _records_of(path, clip):
         with contextlib.suppress(OSError):
             os.remove(other)
@@ -295,6 +297,16 @@ def stale_record(path: str, clip: str) -> str | None:
         if is_complete(other):
             return other
     return None
+
+
+def read_record(path: str) -> dict:
+    """A done record's fields ({} when unreadable)."""
+    try:
+        with open(path) as handle:
+            record = json.load(handle)
+        return record if isinstance(record, dict) else {}
+    except (OSError, ValueError):
+        return {}
 
 
 def is_complete(path: str) -> bool:

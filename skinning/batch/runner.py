@@ -108,7 +108,14 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
     clips skipped as complete and clips that cannot run). Raises MocapskinError before any work
     when the plan fails (two clips on one file, existing outputs without resume/force)."""
     from skinning.batch.executors import DaskPool, LocalPool
-    from skinning.batch.plan import default_cache, is_complete, plan_clips, record_path, stale_record
+    from skinning.batch.plan import (
+        default_cache,
+        is_complete,
+        plan_clips,
+        read_record,
+        record_path,
+        stale_record,
+    )
     from skinning.batch.summary import check_summary_path, write_summary
 
     if options.summary:
@@ -142,8 +149,11 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
             done(ClipResult(index=index, clip=clip.motion, skeleton="", status="failed", error=clip.problem,
                             attempts=0))
         elif options.resume and not options.force and is_complete(record_path(cache, clip, recipe)):
+            record = read_record(record_path(cache, clip, recipe))     # what it holds, for the summary
+            sizes = list(record.get("outputs", {}).values())
             done(ClipResult(index=index, clip=clip.motion, skeleton=clip.skeleton or "", status="skipped",
-                            attempts=0))
+                            attempts=0, frames=int(record.get("frames", 0)), outputs=str(record.get("labels", "")),
+                            files=len(sizes), bytes=int(sum(sizes))))
         else:
             tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
                                   threads=threads))
