@@ -146,8 +146,16 @@ def test_stem_and_subject_fill_output_paths_and_patterns(tmp_path):
 
 def test_two_clips_writing_one_file_are_refused_before_any_work(tmp_path):
     clips = _clips(tmp_path, "x/07_01.amc", "y/07_01.amc")
+    with pytest.raises(MocapskinError, match="would both write .*two clips of one name: rename one"):
+        plan_clips(clips, _recipe(("npz", str(tmp_path / "out" / "{stem}.npz"))), False, False)   # {stem} is there
     with pytest.raises(MocapskinError, match="would both write .*put \\{stem\\}"):
-        plan_clips(clips, _recipe(("npz", str(tmp_path / "out" / "{stem}.npz"))), False, False)
+        plan_clips(_clips(tmp_path, "07_08.amc", "07_09.amc"), _recipe(("npz", str(tmp_path / "out" / "all.npz"))),
+                   False, False)
+    # A clip whose name holds a field is not expanded twice ('07_{subject}' gave 07_07.npz).
+    (named,) = _clips(tmp_path, "07_{subject}.amc")
+    from skinning.batch.plan import expand
+
+    assert expand("o/{subject}/{stem}.npz", named) == "o/07/07_{subject}.npz"
     with pytest.raises(MocapskinError, match="would both write"):        # a pattern without {stem}
         plan_clips(_clips(tmp_path, "07_02.amc", "07_03.amc"),
                    _recipe(("ply", str(tmp_path / "out")), pattern="{method}_{frame}.{ext}"), False, False)

@@ -35,8 +35,10 @@ CACHE_NAME = ".mocapskin-cache"
 
 
 def expand(template: str, clip) -> str:
-    """``template`` with ``{stem}`` and ``{subject}`` of ``clip`` filled in (other fields kept)."""
-    return template.replace("{stem}", clip.stem).replace("{subject}", clip.subject)
+    """``template`` with ``{stem}`` and ``{subject}`` of ``clip`` filled in (other fields kept), in
+    one pass: a clip named ``07_{subject}`` is not expanded again."""
+    values = {"stem": clip.stem, "subject": clip.subject}
+    return re.sub(r"\{(stem|subject)\}", lambda m: values[m.group(1)], template)
 
 
 @dataclass(frozen=True)
@@ -198,8 +200,9 @@ def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
                 if key in owner:
                     other, label = owner[key]
                     who = f"clips {other} and {clip.motion}" if other != clip.motion else f"clip {clip.motion}"
-                    raise MocapskinError(f"{who} would both write {path} ('{label}' and '{sink.label}'): put "
-                                         "{stem} in the output path")
+                    hint = ("two clips of one name: rename one, or run them in separate batches"
+                            if "{stem}" in recipe_sink.template else "put {stem} in the output path")
+                    raise MocapskinError(f"{who} would both write {path} ('{label}' and '{sink.label}'): {hint}")
                 owner[key] = (clip.motion, sink.label)
             if not (resume or force):
                 _check_other_frames(recipe_sink, clip, recipe, listings)
