@@ -41,7 +41,6 @@ def _check_inputs(recipe, summary) -> None:
     import os
 
     from skinning.bind import WEIGHT_METHODS
-    from skinning.exchange.atomic import make_parent
 
     bind = recipe.bind or {}
     needed = [bind.get("mesh")] + ([bind["weights"]] if bind.get("weights") not in (None, *WEIGHT_METHODS) else [])
@@ -49,12 +48,17 @@ def _check_inputs(recipe, summary) -> None:
         try:
             with open(path, "rb"):
                 pass
-        except OSError as error:
+        except OSError as error:          # (a directory too: IsADirectoryError)
             raise MocapskinError(f"{path}: cannot read file: {error.strerror or error}") from None
-        if os.path.isdir(path):
-            raise MocapskinError(f"{path}: is a directory, expected a file")
-    if summary:
-        make_parent(os.fspath(summary))
+    if summary:                           # (nothing made yet: its folder can be, and written)
+        path = os.path.abspath(os.fspath(summary))
+        folder = os.path.dirname(path)
+        while not os.path.exists(folder):
+            folder = os.path.dirname(folder)
+        if not os.path.isdir(folder):
+            raise MocapskinError(f"{summary}: cannot write: {folder} is not a directory")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise MocapskinError(f"{summary}: cannot write: {folder} is not writable")
 
 
 def _bar(clips: int, show):

@@ -97,8 +97,9 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     # Absurd inputs (a stray vertex at 1e200, --scale 1e-200) overflow on the way; the bones are
     # checked below (weights.bone_segments) and named in one error instead of numpy warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        surface = surface_points(mesh)
         if align == "auto":
-            alignment = estimate_alignment(skeleton, surface_points(mesh), up=up, scale=scale, offset=offset,
+            alignment = estimate_alignment(skeleton, surface, up=up, scale=scale, offset=offset,
                                            arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit",
                                            source=source)
         else:
@@ -116,7 +117,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     refitted = tuple(name for name, *_ in alignment.lengths)
     warnings = ()
     if align == "auto":
-        turn = shoulder_turn(surface_points(mesh), alignment.up)
+        turn = shoulder_turn(surface, alignment.up)
         if abs(turn) > TURN_WARN_DEG:
             warnings += (f"{source}: its shoulders run {turn:.0f} deg from the left-right axis (X; up "
                          f"{alignment.up.upper()}): bind turns a mesh by 180 deg only, so this one is not aligned "

@@ -227,7 +227,7 @@ def _motion_header(lines: list, at: int, source: str) -> tuple:
         raise ParseError(source, n2, f"expected a positive Frame Time, got {quote(words[3])}")
     if not 1.0 / FPS_RANGE[1] <= frame_time <= 1.0 / FPS_RANGE[0]:
         raise ParseError(source, n2, f"expected a Frame Time of {1.0 / FPS_RANGE[1]:g} to {1.0 / FPS_RANGE[0]:g} "
-                                     f"seconds, got {quote(words[3])} (give --fps)")
+                                     f"seconds, got {quote(words[3])}")
     return n_frames, frame_time, i
 
 

@@ -731,25 +731,13 @@ def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
     assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
 
 
-def _children(pid: int) -> list:
-    with open(f"/proc/{pid}/task/{pid}/children") as handle:
-        return [int(c) for c in handle.read().split()]
+def _alive(process) -> bool:
+    """A psutil process still running (not gone, not a zombie nobody reaped)."""
+    import psutil
 
-
-def _cmdline(pid: int) -> bytes:
     try:
-        with open(f"/proc/{pid}/cmdline", "rb") as handle:
-            return handle.read()
-    except OSError:
-        return b""
-
-
-def _alive(pid: int) -> bool:
-    """Running (not gone, not a zombie nobody reaped)."""
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[-1].split()[0] not in ("Z", "X")
-    except OSError:
+        return process.is_running() and process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
 
 
@@ -797,7 +785,7 @@ def test_interrupted_and_killed_batches_resume_to_the_uninterrupted_result(tmp_p
     # next safe point (temporaries removed) and exits; nothing is written after that.
     out = tmp_path / "orphan"
     process = started(out, start_new_session=True)
-    workers = [p for p in _children(process.pid) if b"spawn_main" in _cmdline(p)]
+    workers = _children(process.pid)
     assert workers
     process.kill()
     process.wait(timeout=60)
@@ -871,3 +859,11 @@ def test_resume_after_a_changed_line_is_refused_and_long_clip_names_keep_their_r
     assert row["status"] == "skipped" and int(row["frames"]) == 4 and int(row["files"]) == 1
     assert int(row["bytes"]) == (out / f"{long_name}.npz").stat().st_size            # (was 0 for a skipped clip)
     assert len(os.listdir(out / ".mocapskin-cache" / "done")) == 1            # the older record went
+    # Another line writing other files into the same folder (and cache) is not a changed run of
+    # this one: its --resume runs, and this line's --resume still skips (review finding).
+    other = ["batch", clips, "--frames", "1:5", "--workers", "1", "--resume", "bind", BODY, "skin", "--method",
+             "lbs", "export", "pc2", out / "{stem}.pc2"]
+    cli(*other, check=0)
+    assert (out / f"{long_name}.pc2").exists()
+    cli(*line("--resume", "--summary", summary, frames="1:5"), check=0)
+    assert [r["status"] for r in summary_rows(summary).values()] == ["skipped"]

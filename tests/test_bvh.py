@@ -520,6 +520,15 @@ def test_joint_names_in_other_encodings_come_through(tmp_path, encoding, names):
     assert skeleton.names[:2] == names
 
 
+def test_one_stray_byte_does_not_garble_the_file_s_utf_8(tmp_path):
+    """A UTF-8 file with one Latin-1 name (a hand edit): the UTF-8 name stays as it is (reading
+    the whole file as Windows-1252 turned it into 'BrÃ¼st', so an AMC no longer matched its ASF)."""
+    path = tmp_path / "mixed.bvh"
+    path.write_bytes(PAPER.replace("Hips", "H\u00fcfte").encode("latin-1").replace(b"Chest", "Br\u00fcst".encode()))
+    skeleton, _ = load_bvh(path, units="m")
+    assert skeleton.names[:2] == ("H\u00fcfte", "Br\u00fcst")
+
+
 def test_names_in_an_encoding_not_guessed_stay_distinct(tmp_path):
     """Shift-JIS is not guessed, but two of its names are two names (not both U+FFFD)."""
     path = tmp_path / "sjis.bvh"

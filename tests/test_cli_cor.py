@@ -127,7 +127,7 @@ def test_a_weight_file_is_refused_for_a_mesh_with_other_faces(three, tmp_path):
     (tmp_path / "shuffled.obj").write_text("\n".join(out) + "\n")
     result = run(*PARSE, "bind", tmp_path / "shuffled.obj", "--weights", weight_file, "skin", "export", "npz",
                  tmp_path / "x.npz")
-    assert result.exit_code == 1 and "saved for a mesh with other faces" in result.output, result.output
+    assert result.exit_code == 1 and "saved for a mesh with other faces and positions" in result.output, result.output
     assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "x.npz").exists()
 
 

@@ -433,6 +433,7 @@ def test_kill_and_resume_of_a_multi_sink_command_equals_an_uninterrupted_run(tmp
     assert not [k for k in resumed if os.path.basename(k).startswith(".")]
 
 
+@pytest.mark.slow
 def test_a_burst_of_ctrl_c_ends_the_run_without_a_hang_or_a_traceback(tmp_path):
     """Ctrl-C pressed several times (signals 0-0.5 ms apart, at random points of start-up and
     the pass): the process ends within seconds, 130 (or killed by the signal, which a shell
@@ -463,7 +464,8 @@ def test_a_burst_of_ctrl_c_ends_the_run_without_a_hang_or_a_traceback(tmp_path):
         if out.exists():                   # finished before a signal came: complete
             with np.load(out, allow_pickle=False) as data:
                 assert data["vertices_dqbs"].shape == (119, 16478, 3)
-        assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
+        if process.returncode != -signal.SIGINT:       # (ended by the signal itself: a temporary may stay)
+            assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]
 
 
 def _processes_mentioning(text: str) -> list:

@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import zipfile
 from dataclasses import replace
 
 import numpy as np
@@ -127,7 +126,7 @@ def _save(folder: str, key: str, binding) -> None:
 
 def _load(folder: str, key: str, skeleton, mesh):
     """The cached Binding, or None when the entry is absent or unreadable."""
-    from skinning.exchange.weights import load_centres, load_weights
+    from skinning.exchange.weights import READ_ERRORS, load_centres, load_weights
     from skinning.types import Binding
 
     pose = os.path.join(folder, f"{key}.binding.npz")
@@ -141,7 +140,7 @@ def _load(folder: str, key: str, skeleton, mesh):
         path = os.path.join(folder, f"{key}.weights.npz")
         weights = load_weights(path, skeleton.names, mesh.n_vertices, metres)
         centres = load_centres(path, mesh.n_vertices, len(skeleton.names), mesh=mesh)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, MocapskinError):
+    except (*READ_ERRORS, MocapskinError):
         return None                     # damaged (empty, truncated, garbage): computed again and rewritten
     warnings = tuple(str(w) for w in arrays["warnings"] if str(w))
     return Binding(mesh=mesh, bind_world=arrays["bind_world"], mesh_from_skeleton=arrays["mesh_from_skeleton"],

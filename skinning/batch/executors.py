@@ -55,7 +55,7 @@ def _watch(stop, parent: int) -> None:
 
     while not stop.value:
         time.sleep(PARENT_POLL)
-        if os.getppid() != parent:
+        if os.getppid() != parent or _TERMINATED[0]:
             sinks.cancel()
             given = time.monotonic() + ORPHAN_GRACE
             while _BUSY[0] and time.monotonic() < given:
@@ -66,6 +66,13 @@ def _watch(stop, parent: int) -> None:
 
 #: True while this local worker runs a clip (:func:`_run_clip`), for :func:`_watch`.
 _BUSY = [False]
+#: Set by SIGTERM (the pool ending its workers when one died, or the process group's): the
+#: worker stops its clip at the next safe point and exits (:func:`_watch`; a flag: no lock).
+_TERMINATED = [False]
+
+
+def _terminated(signum, frame) -> None:
+    _TERMINATED[0] = True
 
 
 def _run_clip(task) -> ClipResult:
@@ -78,16 +85,17 @@ def _run_clip(task) -> ClipResult:
 
 
 def _start_worker(threads, stop, parent) -> None:
-    """Initializer of a local worker process: kernel threads set; Ctrl-C from the terminal and
-    SIGTERM to the process group (``timeout``, a cluster's job stop) are the batch's to handle (it
-    raises ``stop``: the clip stops at its next safe point and removes its temporaries)."""
+    """Initializer of a local worker process: kernel threads set; Ctrl-C from the terminal is
+    the batch's to handle (it raises ``stop``); SIGTERM (to the process group: ``timeout``, a
+    cluster's job stop; or from the pool, ending its workers when one died) stops the clip at its
+    next safe point, its temporaries removed, and ends the worker."""
     import signal
     import threading
 
     from skinning.batch.job import set_threads
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _terminated)
     set_threads(threads)
     threading.Thread(target=_watch, args=(stop, parent), daemon=True, name="batch-stop").start()
 

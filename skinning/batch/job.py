@@ -141,7 +141,7 @@ def _peak_rss_mb() -> float:
 def _run(task: ClipTask, result: ClipResult) -> None:
     from skinning import sinks as sinkmod
     from skinning.batch.cache import cached_binding
-    from skinning.batch.plan import record_path, write_record
+    from skinning.batch.plan import record_path, targets, write_record
     from skinning.clips import load_clip
 
     clip, recipe = task.clip, task.recipe
@@ -178,7 +178,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     result.files, result.bytes = output_sizes(paths)
     if task.cache is not None:
         write_record(record_path(task.cache, clip, recipe), paths, clip.motion, frames=result.frames,
-                     labels=result.outputs)
+                     labels=tuple(outputs), named=targets(clip, recipe))
 
 
 def output_sizes(paths) -> tuple:

@@ -200,8 +200,12 @@ def plan_clips(clips, recipe: Recipe, resume: bool, force: bool) -> None:
                 if key in owner:
                     other, label = owner[key]
                     who = f"clips {other} and {clip.motion}" if other != clip.motion else f"clip {clip.motion}"
-                    hint = ("two clips of one name: rename one, or run them in separate batches"
-                            if "{stem}" in recipe_sink.template else "put {stem} in the output path")
+                    if other == clip.motion:
+                        hint = "give each sink its own output"
+                    elif os.path.splitext(os.path.basename(other))[0] == clip.stem:
+                        hint = "two clips of one name: rename one, or run them in separate batches"
+                    else:
+                        hint = "put {stem} in the output path"
                     raise MocapskinError(f"{who} would both write {path} ('{label}' and '{sink.label}'): {hint}")
                 owner[key] = (clip.motion, sink.label)
             if not (resume or force):
@@ -255,25 +259,35 @@ def _record_stem(stem: str) -> str:
     return stem.encode()[:RECORD_STEM_BYTES].decode(errors="ignore")
 
 
-def write_record(path: str, outputs: list, clip: str, frames: int = 0, labels: str = "") -> None:
+def targets(clip, recipe: Recipe) -> list:
+    """The outputs of ``clip`` under ``recipe`` as the line names them (each sink's path with
+    ``{stem}``/``{subject}`` filled in, absolute): what two lines' done records are compared by."""
+    return sorted(os.path.abspath(expand(s.template, clip)) for s in recipe.sinks)
+
+
+def write_record(path: str, outputs: list, clip: str, frames: int = 0, labels: tuple = (),
+                 named: list = ()) -> None:
     """Record a finished clip (``clip``: its motion file, ``frames`` of it, its sinks' ``labels``
-    for the summary of a later --resume): ``outputs`` (paths) with their sizes now (written
-    atomically; the temporaries a killed writer of the same record left are removed), and remove
-    the clip's records of other lines or inputs (:func:`stale_record`)."""
+    for the summary of a later --resume, ``named``: its :func:`targets`): ``outputs`` (paths)
+    with their sizes now (written atomically; the temporaries a killed writer of the same record
+    left are removed), and remove the clip's records of other lines or inputs that named the same
+    outputs (:func:`stale_record`): those files are this line's now."""
     from skinning.exchange.atomic import atomic_open, sweep_stale
 
     sweep_stale([path])
     sizes = {p: os.path.getsize(p) for p in outputs}
     with atomic_open(path, "w") as handle:
-        json.dump({"clip": os.path.abspath(clip), "frames": int(frames), "labels": labels, "outputs": sizes},
-                  handle)
-    for other in _records_of(path, clip):
+        json.dump({"clip": os.path.abspath(clip), "frames": int(frames), "labels": list(labels),
+                   "targets": list(named), "outputs": sizes}, handle)
+    for other in _records_of(path, clip, named):
         with contextlib.suppress(OSError):
             os.remove(other)
 
 
-def _records_of(path: str, clip: str) -> list:
-    """The other done records beside ``path`` of the same ``clip`` (another key)."""
+def _records_of(path: str, clip: str, named) -> list:
+    """The other done records beside ``path`` of the same ``clip`` (another key) that name one of
+    the outputs ``named`` (a batch writing other files into the same cache is not another run of
+    this line)."""
     folder, name = os.path.split(path)
     head = name.rsplit(".", 2)[0] + "."
     try:
@@ -281,22 +295,20 @@ def _records_of(path: str, clip: str) -> list:
                  and not n.startswith(".")]
     except OSError:
         return []
-    found = []
+    found, wanted = [], set(named)
     for other in names:
-        try:
-            with open(os.path.join(folder, other)) as handle:
-                if json.load(handle).get("clip") == os.path.abspath(clip):
-                    found.append(os.path.join(folder, other))
-        except (OSError, ValueError, AttributeError):
-            continue
+        record = read_record(os.path.join(folder, other))
+        if record.get("clip") == os.path.abspath(clip) and wanted & set(record.get("targets") or ()):
+            found.append(os.path.join(folder, other))
     return found
 
 
-def stale_record(path: str, clip: str) -> str | None:
+def stale_record(path: str, clip: str, named) -> str | None:
     """A done record of ``clip`` under another line or other inputs (the mesh, an option, the
-    clip itself changed) whose outputs are all still there: ``--resume`` would keep those files
-    (a sink's resume keeps complete files) and call the clip done. None when there is none."""
-    for other in _records_of(path, clip):
+    clip itself changed) that named one of the outputs ``named`` and whose outputs are all still
+    there: ``--resume`` would keep those files (a sink's resume keeps complete files) and call
+    the clip done. None when there is none."""
+    for other in _records_of(path, clip, named):
         if is_complete(other):
             return other
     return None

@@ -115,6 +115,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         read_record,
         record_path,
         stale_record,
+        targets,
     )
     from skinning.batch.summary import check_summary_path, write_summary
 
@@ -133,7 +134,7 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
     if options.resume and not options.force:
         stale = [clip.motion for clip in clips if not clip.problem
                  and not is_complete(record_path(cache, clip, recipe))
-                 and stale_record(record_path(cache, clip, recipe), clip.motion)]
+                 and stale_record(record_path(cache, clip, recipe), clip.motion, targets(clip, recipe))]
         if stale:
             more = f" (and {len(stale) - 1} more clips)" if len(stale) > 1 else ""
             raise MocapskinError(f"{stale[0]}{more}: finished before with another line or other inputs (the mesh, "
@@ -152,8 +153,8 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
             record = read_record(record_path(cache, clip, recipe))     # what it holds, for the summary
             sizes = list(record.get("outputs", {}).values())
             done(ClipResult(index=index, clip=clip.motion, skeleton=clip.skeleton or "", status="skipped",
-                            attempts=0, frames=int(record.get("frames", 0)), outputs=str(record.get("labels", "")),
-                            files=len(sizes), bytes=int(sum(sizes))))
+                            attempts=0, frames=int(record.get("frames", 0)),
+                            outputs="; ".join(record.get("labels") or ()), files=len(sizes), bytes=int(sum(sizes))))
         else:
             tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
                                   threads=threads))

@@ -8,6 +8,7 @@ rounding is not a tie within 1e-10 of a digit (then the last digit may differ by
 
 from __future__ import annotations
 
+import codecs
 import os
 import re
 
@@ -62,20 +63,32 @@ def format_rows(values: np.ndarray, prefix: bytes = b"v ", decimals: int = DECIM
     return out[:size].tobytes()
 
 
+def _single_bytes(error: UnicodeDecodeError) -> tuple:
+    """Codec error handler: each byte that is not UTF-8 read as Windows-1252 (else Latin-1), so
+    that a name written by an older Windows exporter (``H\u00fcfte``) comes through and distinct
+    bytes stay distinct, while the file's valid UTF-8 stays as it is."""
+    text = []
+    for byte in error.object[error.start:error.end]:
+        try:
+            text.append(bytes([byte]).decode("cp1252"))
+        except UnicodeDecodeError:
+            text.append(chr(byte))
+    return "".join(text), error.end
+
+
+codecs.register_error("mocapskin-single-bytes", _single_bytes)
+
+
 def read_text(path: str | os.PathLike) -> str:
     """Read a text file with universal newlines: UTF-8 (a leading byte-order mark, as Windows
-    editors write, dropped), else Windows-1252, else Latin-1, so that names written by older
-    Windows exporters (``H\u00fcfte``) come through, and distinct bytes stay distinct names (a
-    Shift-JIS name is not read right, but two of them do not both become U+FFFD); a missing or
-    unreadable file is a ParseError."""
-    for encoding in ("utf-8-sig", "cp1252", "latin-1"):
-        try:
-            with open(path, encoding=encoding, newline=None) as fh:
-                return fh.read()
-        except UnicodeDecodeError:
-            continue                    # (latin-1 decodes every byte)
-        except OSError as error:
-            raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
+    editors write, dropped), any byte that is not UTF-8 read on its own as Windows-1252, else
+    Latin-1 (:func:`_single_bytes`: a Shift-JIS name is not read right, but two of them do not
+    both become U+FFFD); a missing or unreadable file is a ParseError."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="mocapskin-single-bytes", newline=None) as fh:
+            return fh.read()
+    except OSError as error:
+        raise ParseError(str(path), None, f"cannot read file: {error.strerror or error}") from None
 
 
 def check_line_lengths(text: str, source: str, limit: int = MAX_LINE) -> None:

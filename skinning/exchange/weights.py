@@ -12,8 +12,10 @@ key                    shape, dtype      meaning
 ``cor_centres``        (V, 3) float      optional: centres of rotation for CoR skinning made
                                          with these weights (NaN rows: none); other readers
                                          ignore the extra array
-``mesh_faces_sha256``  () str            optional: digest of the mesh's faces (its vertex order):
-                                         a mesh with other faces is refused
+``mesh_faces_sha256``  () str            optional: digest of the mesh's faces: a mesh with other
+                                         faces and other positions is refused (its vertices
+                                         in another order; a re-triangulated or reshaped mesh
+                                         of the same vertices is not)
 ``mesh_points_sha256`` () str            optional: digest of the rest positions the centres
                                          were computed at: on a moved, scaled or reshaped mesh
                                          they are computed again
@@ -47,7 +49,7 @@ MAX_FILE_INFLUENCES = 64
 #: Longest joint name, in characters.
 MAX_NAME = 1024
 #: What reading an archive member can raise on a damaged or hostile file.
-_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError, RuntimeError,
+READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError, RuntimeError,
                 zlib.error, struct.error, SyntaxError, RecursionError)
 
 
@@ -162,7 +164,7 @@ def read_weight_arrays(path: str | os.PathLike, n_vertices: int, n_joints: int) 
         keys = REQUIRED + tuple(key for key in OPTIONAL if key in members)
         try:
             headers = {key: _header(archive, members[key]) for key in keys}
-        except _READ_ERRORS as error:
+        except READ_ERRORS as error:
             raise _not_a_weight_file(path, f"damaged array header ({_one_line(error)})") from None
         _check_headers(path, headers, n_vertices, n_joints)
         arrays = {}
@@ -170,7 +172,7 @@ def read_weight_arrays(path: str | os.PathLike, n_vertices: int, n_joints: int) 
             try:
                 with archive.open(members[key]) as handle:
                     arrays[key] = np.lib.format.read_array(handle, allow_pickle=False)
-            except _READ_ERRORS as error:
+            except READ_ERRORS as error:
                 raise _not_a_weight_file(path, f"cannot read {key} ({_one_line(error)})") from None
             if arrays[key].shape != headers[key][0]:
                 raise _not_a_weight_file(path, f"{key} is truncated")
@@ -184,16 +186,18 @@ def load_weights(path: str | os.PathLike, joint_names: tuple, n_vertices: int,
     records ``bone_metres`` must match the given ones (weights made for an arm fitted to the mesh
     do not fit the ASF's longer arm, nor the other way round); other tools' files need not, and
     load with ``bone_metres`` None. ``refitted`` names the bones whose lengths the binding may
-    have changed (for the message). A file that records its mesh's faces (``mesh_faces_sha256``)
-    is refused for a ``mesh`` with other faces: the same count of vertices in another order. Every
-    problem is a one-line MocapskinError naming the file.
+    have changed (for the message). A file that records its mesh (:func:`mesh_digests`) is
+    refused for a ``mesh`` with other faces and other positions: the same count of vertices in
+    another order. Every problem is a one-line MocapskinError naming the file.
     """
     path = os.fspath(path)
     arrays = read_weight_arrays(path, n_vertices, len(joint_names))
-    if mesh is not None and "mesh_faces_sha256" in arrays and \
-            str(arrays["mesh_faces_sha256"]) != mesh_digests(mesh)["mesh_faces_sha256"]:
-        raise MocapskinError(f"{path}: these weights were saved for a mesh with other faces than {mesh.source} "
-                             "(its vertices in another order); compute weights for this mesh")
+    if mesh is not None and "mesh_faces_sha256" in arrays and "mesh_points_sha256" in arrays:
+        digests = mesh_digests(mesh)        # other faces and other positions: the vertices in another order
+        if all(str(arrays[key]) != digests[key] for key in ("mesh_faces_sha256", "mesh_points_sha256")):
+            raise MocapskinError(f"{path}: these weights were saved for a mesh with other faces and positions "
+                                 f"than {mesh.source} (its vertices in another order?); compute weights for this "
+                                 "mesh")
     names = tuple(n.decode("utf-8", "replace") if isinstance(n, bytes) else str(n)
                   for n in np.atleast_1d(arrays["joint_names"]))
     joints = arrays["influence_joints"]
