@@ -867,3 +867,14 @@ def test_resume_after_a_changed_line_is_refused_and_long_clip_names_keep_their_r
     assert (out / f"{long_name}.pc2").exists()
     cli(*line("--resume", "--summary", summary, frames="1:5"), check=0)
     assert [r["status"] for r in summary_rows(summary).values()] == ["skipped"]
+
+
+def test_the_line_s_fingerprint_ignores_how_frames_are_chunked():
+    """--chunk-frames streams the same bytes: a batch interrupted with it resumes without it (the
+    resume was refused as a changed line); another method is another line."""
+    from dataclasses import replace
+
+    base = _recipe(("npz", "out/{stem}.npz"))
+    chunked = replace(base, skin=dict(base.skin, chunk_frames=4))
+    assert chunked.fingerprint() == base.fingerprint()
+    assert replace(base, skin=dict(base.skin, methods=("lbs",))).fingerprint() != base.fingerprint()

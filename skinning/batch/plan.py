@@ -100,12 +100,14 @@ class Recipe:
         return tuple(self.skin["methods"]) if self.skin else ()
 
     def fingerprint(self) -> str:
-        """A digest of the whole line (templates included): a done record applies to this line only."""
+        """A digest of the whole line (templates included): a done record applies to this line only.
+        ``skin --chunk-frames`` is left out: it changes how the frames are streamed, not a byte of
+        the outputs."""
         def name(obj):
             return f"{getattr(obj, '__module__', '')}.{getattr(obj, '__qualname__', repr(obj))}"
 
-        parts = [repr(self.clip_options), repr(sorted((self.bind or {}).items())),
-                 repr(sorted((self.skin or {}).items()))]
+        skin = {k: v for k, v in (self.skin or {}).items() if k != "chunk_frames"}
+        parts = [repr(self.clip_options), repr(sorted((self.bind or {}).items())), repr(sorted(skin.items()))]
         parts += [f"{name(s.factory)}{sorted(s.kwargs.items())!r}" for s in self.sinks]
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
 
