@@ -131,10 +131,11 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         if on_result is not None:
             on_result(result)
 
+    records = [None if clip.problem else record_path(cache, clip, recipe) for clip in clips]
+    complete = [options.resume and not options.force and path is not None and is_complete(path) for path in records]
     if options.resume and not options.force:
-        stale = [clip.motion for clip in clips if not clip.problem
-                 and not is_complete(record_path(cache, clip, recipe))
-                 and stale_record(record_path(cache, clip, recipe), clip.motion, targets(clip, recipe))]
+        stale = [clip.motion for clip, path, whole in zip(clips, records, complete) if path is not None
+                 and not whole and stale_record(path, clip.motion, targets(clip, recipe))]
         if stale:
             more = f" (and {len(stale) - 1} more clips)" if len(stale) > 1 else ""
             raise MocapskinError(f"{stale[0]}{more}: finished before with another line or other inputs (the mesh, "
@@ -149,8 +150,8 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
         if clip.problem:
             done(ClipResult(index=index, clip=clip.motion, skeleton="", status="failed", error=clip.problem,
                             attempts=0))
-        elif options.resume and not options.force and is_complete(record_path(cache, clip, recipe)):
-            record = read_record(record_path(cache, clip, recipe))     # what it holds, for the summary
+        elif complete[index]:
+            record = read_record(records[index])     # what it holds, for the summary
             sizes = list(record.get("outputs", {}).values())
             done(ClipResult(index=index, clip=clip.motion, skeleton=clip.skeleton or "", status="skipped",
                             attempts=0, frames=int(record.get("frames", 0)),
