@@ -204,6 +204,13 @@ def _first_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def _resume_or_force(resume: bool, force: bool) -> None:
+    """--resume keeps complete output and --force rewrites it: both at once is a usage error (one
+    of them silently won before)."""
+    if resume and force:
+        raise click.UsageError("--resume keeps complete output and --force rewrites it: give one of them")
+
+
 def _frames_option(ctx, param, text: str | None):
     """click callback: 'START:STOP:STEP' -> (start, stop, step) with None for empty parts."""
     if text is None:
@@ -336,6 +343,7 @@ def batch_cmd(clips, asf, frames, fps, units, rest, joint_map, workers, threads,
     """Run the stages after it (bind, skin, export, render, metrics) on every clip: AMC files, BVH
     files, or directories searched for them. Output paths take {stem} (the clip's name) and
     {subject} (its skeleton's); clips run on long-lived workers that share one binding per subject."""
+    _resume_or_force(resume, force)
     options = dict(clips=clips, asf=asf, clip_options=_clip_options(units, fps, frames, rest, joint_map),
                    workers=workers, threads=threads, scheduler=scheduler, summary=summary, cache=cache,
                    resume=resume, force=force)
@@ -555,6 +563,7 @@ def export_cmd(fmt, path, pattern, resume, force, normals, units, skel):
     file's joints and weights)."""
     from skinning.exchange.formats import export_sink, formats
 
+    _resume_or_force(resume, force)
     if fmt not in formats():       # a FORMAT given as an option default in a test
         raise click.BadParameter(f"unknown format {fmt!r}")
     if units is not None and fmt != "bvh":
@@ -631,6 +640,7 @@ def render_cmd(path, size, view, camera, focus, diff, diff_ref, diff_max, skelet
 
     from skinning.render.sink import RenderSink
 
+    _resume_or_force(resume, force)
     recipe = dict(path=path, size=size, view=view, camera=camera, focus=focus, diff=diff, skeleton=skeleton_overlay,
                   every=every, fps=fps, gl=gl, resume=resume, force=force, diff_max=diff_max,
                   diff_ref=diff_ref)

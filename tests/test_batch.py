@@ -537,18 +537,22 @@ def test_a_broken_clip_fails_alone_and_the_summary_names_it(tmp_path):
 
 
 def _children(pid: int) -> list:
-    """Worker processes under process ``pid``: spawned (the local pool's) or forked by
-    multiprocessing's fork server (a LocalCluster's), not the server itself."""
+    """Worker processes under process ``pid``: the local pool's (forked from it, so with its
+    command line, or spawned) or those multiprocessing's fork server forked (a LocalCluster's),
+    not the server itself."""
     import psutil
 
-    def worker(p):
+    def worker(p, batch):
         line = " ".join(p.cmdline())
         if "resource_tracker" in line:
             return False
+        if p.ppid() == pid and p.cmdline() == batch:
+            return True
         return "spawn_main" in line or ("forkserver" in line and "forkserver" in " ".join(p.parent().cmdline()))
 
     try:
-        return [p for p in psutil.Process(pid).children(recursive=True) if worker(p)]
+        batch = psutil.Process(pid).cmdline()
+        return [p for p in psutil.Process(pid).children(recursive=True) if worker(p, batch)]
     except psutil.Error:
         return []
 
@@ -878,3 +882,56 @@ def test_the_line_s_fingerprint_ignores_how_frames_are_chunked():
     chunked = replace(base, skin=dict(base.skin, chunk_frames=4))
     assert chunked.fingerprint() == base.fingerprint()
     assert replace(base, skin=dict(base.skin, methods=("lbs",))).fingerprint() != base.fingerprint()
+
+
+#: Run in a fresh interpreter (this test process runs other threads: the kernels' pool, Dask's):
+#: prints the start method of the local pool's workers, whether a worker has the chain imported,
+#: and the start method with a second thread running.
+_CONTEXT_PROBE = """
+import sys, threading
+from skinning.batch import executors
+import skinning._native as native
+context = executors.worker_context()
+with context.Pool(1) as pool:
+    loaded = pool.apply(eval, ("all(m in __import__('sys').modules for m in %r)" % (executors.WORKER_PRELOAD,),))
+print(context.get_start_method(), native._library is not None, loaded)
+stop = threading.Event()
+other = threading.Thread(target=stop.wait)
+other.start()
+print(executors.worker_context().get_start_method())
+stop.set()
+other.join()
+"""
+
+
+def test_local_workers_are_forked_ready_where_that_is_safe(tmp_path):
+    """On Linux, from a process running one thread, the local pool forks its workers with the
+    chain imported and the kernels loaded (each spawned worker started an interpreter and imported
+    it all again); with another thread running it spawns them (a fork copies no thread, so a lock
+    that thread held would stay held in the worker). A real batch's workers are forked."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("fork is used on Linux only")
+    probe = subprocess.run([sys.executable, "-c", _CONTEXT_PROBE], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.split() == ["fork", "True", "True", "spawn"], probe.stdout
+    # A batch from the command line: its workers carry its own command line (forked), none is a
+    # spawned interpreter.
+    import psutil
+
+    command = [sys.executable, "-m", "cli.main", "-q", "batch", WALK, str(SAMPLES / "stress.amc"), "--asf", ASF,
+               "--workers", "2", "bind", BODY, "skin", "export", "ply", str(tmp_path / "{stem}")]
+    process = subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    seen = []
+    deadline = time.monotonic() + 120
+    while process.poll() is None and not seen and time.monotonic() < deadline:
+        try:
+            seen = [p.cmdline() for p in psutil.Process(process.pid).children()
+                    if "resource_tracker" not in " ".join(p.cmdline())]
+        except psutil.Error:
+            pass
+        time.sleep(0.02)
+    _, stderr = process.communicate(timeout=600)
+    assert process.returncode == 0, stderr
+    assert seen, "no worker seen while the batch ran"
+    assert all(line == command for line in seen), seen

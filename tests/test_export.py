@@ -613,3 +613,19 @@ def test_formats_of_one_frame_rate_say_so_when_frames_are_missing(tmp_path):
     assert struct.unpack("<12siiffi", (tmp_path / "e.pc2").read_bytes()[:32])[3:5] == (1.0, 2.0)
     info = CliRunner().invoke(cli, ["info", ASF, str(gapped)]).output
     assert "5 (numbers 1..20, 15 missing) at 120 fps = 0.17 s" in info
+
+
+def test_resume_and_force_together_are_a_usage_error(tmp_path):
+    """--resume keeps complete files and --force rewrites them: given both, export, render and
+    batch refuse with exit status 2 before writing anything (one of them silently won before)."""
+    commands = [
+        [*SKIN, "export", "npz", tmp_path / "a.npz", "--resume", "--force"],
+        [*SKIN, "render", tmp_path / "r", "--force", "--resume"],
+        ["batch", WALK, "--asf", ASF, "--frames", "1:3", "--resume", "--force", "bind", BODY, "skin",
+         "export", "npz", tmp_path / "{stem}.npz"],
+    ]
+    for command in commands:
+        result = run(*command)
+        assert result.exit_code == 2, result.output
+        assert "--resume keeps complete output and --force rewrites it" in result.output
+    assert list(tmp_path.iterdir()) == []

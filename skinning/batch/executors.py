@@ -1,8 +1,10 @@
 """Executors: where the clips of a batch run. Both run :func:`.job.run_clip` on each task and
 hand every :class:`.job.ClipResult` to ``on_result`` as it arrives.
 
-* :class:`LocalPool` -- ``--workers N`` long-lived worker processes (``spawn``: a fresh
-  interpreter each, whose compiled kernels load once and serve every clip it runs). At most N clips
+* :class:`LocalPool` -- ``--workers N`` long-lived worker processes, forked from the batch
+  process where that is safe (:func:`worker_context`: they start with the chain imported and the
+  compiled kernels loaded), else spawned (a fresh interpreter each, whose kernels load once and
+  serve every clip it runs). At most N clips
   are in flight, so the clips in flight are the ones running. A worker that dies mid-clip
   breaks the pool: the pool is started again and the clips that were in flight run again
   (their finished files are kept, their temporaries swept), up to :data:`ATTEMPTS` times each.
@@ -96,8 +98,57 @@ def _start_worker(threads, stop, parent) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _terminated)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})   # (held at its start)
     set_threads(threads)
     threading.Thread(target=_watch, args=(stop, parent), daemon=True, name="batch-stop").start()
+
+
+#: What a clip needs, imported before local workers are forked (and by the LocalCluster's fork
+#: server, :data:`FORKSERVER_PRELOAD`): :func:`.job.run_clip` imports the rest as it runs.
+WORKER_PRELOAD = ("skinning.batch.job", "skinning.batch.executors", "skinning.sinks", "skinning.clips",
+                  "skinning.batch.cache", "skinning.bind", "skinning.stream", "skinning.deform")
+
+
+def worker_context():
+    """The multiprocessing context of :class:`LocalPool`'s workers: ``fork`` on Linux when this
+    process runs one thread (a fork copies no other thread, so a lock another one held would stay
+    held in the copy), with :data:`WORKER_PRELOAD` imported and the kernels' library loaded first
+    (built here once, not by each worker), so that every worker starts ready; ``spawn`` otherwise
+    (macOS, whose system libraries are not fork-safe; a caller with threads running).
+
+    Measured (11 shared clips, makehuman_body.obj, LBS + DQBS to npz, the forms in turn, best of
+    4 runs on this 2-core machine): spawned workers 8.35 s (``--workers 1``) and 5.80 s
+    (``--workers 2``), forked 7.09 s and 4.56 s. Each spawned worker started an interpreter and
+    imported numpy and the chain again, on the cores the other was skinning on."""
+    import importlib
+    import multiprocessing
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods() \
+            and threading.active_count() == 1:
+        for name in WORKER_PRELOAD:
+            importlib.import_module(name)
+        from skinning._native import library
+
+        library()
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back from this thread (and from processes it starts, which inherit
+    the mask) until leaving: a worker forked or spawned meanwhile unblocks them in
+    :func:`_start_worker` once its own handlers are in place, never running this process's."""
+    import signal
+
+    held = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _died(task, attempts: int, why: str) -> ClipResult:
@@ -114,11 +165,10 @@ class LocalPool:
     def run(self, tasks, on_result, cancelled) -> bool:
         """Run ``tasks``; False when cancelled (clips not started are left out)."""
         import ctypes
-        import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool, ProcessPoolExecutor
 
-        context = multiprocessing.get_context("spawn")
+        context = worker_context()
         stop = context.RawValue(ctypes.c_bool, False)         # no lock (see _watch)
         queue = list(tasks)[::-1]                 # popped from the end: in order
         position = {t.index: k for k, t in enumerate(tasks)}
@@ -133,7 +183,8 @@ class LocalPool:
                     while queue and len(running) < self.workers and not cancelled():
                         task = queue.pop()
                         attempts[task.index] += 1
-                        running[pool.submit(_run_clip, task)] = task
+                        with _signals_held():             # (a submit may start the workers)
+                            running[pool.submit(_run_clip, task)] = task
                     if cancelled():
                         stop.value = True
                         interrupted = True
@@ -304,8 +355,7 @@ def local_cluster_config() -> dict:
 #: What the fork server imports before it forks a LocalCluster's workers: distributed, and what a
 #: clip needs (:func:`.job.run_clip` imports the rest of the chain as it runs: 0.08-0.10 s of each
 #: worker's first clip before it was here).
-FORKSERVER_PRELOAD = ("distributed", "skinning.batch.job", "skinning.batch.executors", "skinning.sinks",
-                      "skinning.clips", "skinning.batch.cache")
+FORKSERVER_PRELOAD = ("distributed", *WORKER_PRELOAD)
 
 
 def start_forkserver(environ: dict) -> bool:
