@@ -912,9 +912,14 @@ def test_local_workers_are_forked_ready_where_that_is_safe(tmp_path):
     if not sys.platform.startswith("linux"):
         pytest.skip("fork is used on Linux only")
     probe = subprocess.run([sys.executable, "-c", _CONTEXT_PROBE], cwd=ROOT, capture_output=True, text=True,
-                           timeout=120)
+                           timeout=120, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})     # (as the CLI sets it)
     assert probe.returncode == 0, probe.stderr
     assert probe.stdout.split() == ["fork", "True", "True", "spawn"], probe.stdout
+    # Native threads count too: OpenBLAS asked for two runs one beside the main thread.
+    probe = subprocess.run([sys.executable, "-c", _CONTEXT_PROBE], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120, env={**os.environ, "OPENBLAS_NUM_THREADS": "2"})
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.split()[0] == "spawn", probe.stdout
     # A batch from the command line: its workers carry its own command line (forked), none is a
     # spawned interpreter.
     import psutil
@@ -935,3 +940,28 @@ def test_local_workers_are_forked_ready_where_that_is_safe(tmp_path):
     assert process.returncode == 0, stderr
     assert seen, "no worker seen while the batch ran"
     assert all(line == command for line in seen), seen
+
+
+def test_a_batch_without_a_compiler_runs_the_clips_that_need_no_kernels(tmp_path):
+    """The batch loads the compiled kernels before forking its workers; where they cannot be
+    built (no C compiler: a CC that does not exist, whose build is not on disk), the clips that
+    need no kernels (a BVH to npz) still run and a clip that needs them fails alone, named in the
+    summary, instead of the whole batch stopping before any summary (found by review)."""
+    bvh = tmp_path / "moved.bvh"
+    cli("parse", ASF, WALK, "--frames", "1:20", "export", "bvh", bvh, check=0)
+    env = {**os.environ, "CC": str(tmp_path / "no-such-cc")}
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "cli.main", "-q", "batch", str(bvh), "--workers", "1", "--summary",
+               str(tmp_path / "s.csv"), "export", "npz", str(out / "{stem}.npz")]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 0, result.stderr
+    with np.load(out / "moved.npz", allow_pickle=False) as data:
+        assert data["joint_world"].shape[0] == 19
+    command = [sys.executable, "-m", "cli.main", "-q", "batch", str(bvh), WALK, "--asf", ASF, "--frames", "1:20",
+               "--workers", "1", "--summary", str(tmp_path / "t.csv"), "bind", BODY, "skin", "export", "npz",
+               str(out / "skinned" / "{stem}.npz")]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 1, result.stderr
+    rows = summary_rows(tmp_path / "t.csv")
+    assert {r["status"] for r in rows.values()} == {"failed"}
+    assert all("C compiler" in r["error"] for r in rows.values()), rows

@@ -114,7 +114,9 @@ def worker_context():
     process runs one thread (a fork copies no other thread, so a lock another one held would stay
     held in the copy), with :data:`WORKER_PRELOAD` imported and the kernels' library loaded first
     (built here once, not by each worker), so that every worker starts ready; ``spawn`` otherwise
-    (macOS, whose system libraries are not fork-safe; a caller with threads running).
+    (macOS, whose system libraries are not fork-safe; a caller with threads running, native ones
+    included). A library that cannot be built here (no compiler; Ctrl-C killed the compiler) is
+    left to the workers, as before: a clip that needs it fails with the reason, the others run.
 
     Measured (11 shared clips, makehuman_body.obj, LBS + DQBS to npz, the forms in turn, best of
     4 runs on this 2-core machine): spawned workers 8.35 s (``--workers 1``) and 5.80 s
@@ -123,17 +125,29 @@ def worker_context():
     import importlib
     import multiprocessing
     import sys
+
+    if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    for name in WORKER_PRELOAD:
+        importlib.import_module(name)
+    from skinning._native import library
+
+    try:
+        library()
+    except MocapskinError:
+        pass            # (no compiler, or Ctrl-C killed the build: each clip that needs them says so)
+    return multiprocessing.get_context("fork" if _one_thread() else "spawn")
+
+
+def _one_thread() -> bool:
+    """True when this process runs one thread, native ones included (OpenBLAS's, where
+    ``OPENBLAS_NUM_THREADS`` asks for several), as the kernel counts them."""
     import threading
 
-    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods() \
-            and threading.active_count() == 1:
-        for name in WORKER_PRELOAD:
-            importlib.import_module(name)
-        from skinning._native import library
-
-        library()
-        return multiprocessing.get_context("fork")
-    return multiprocessing.get_context("spawn")
+    try:
+        return threading.active_count() == 1 and len(os.listdir("/proc/self/task")) == 1
+    except OSError:
+        return False
 
 
 @contextlib.contextmanager
