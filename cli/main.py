@@ -235,7 +235,12 @@ def _scheduler_option(ctx, param, text):
     one was an internal error from distributed's parser)."""
     import re
 
-    if text is None or text == "local":
+    if text is None:
+        return text
+    if text == "local":
+        from skinning.batch.executors import start_forkserver_early
+
+        start_forkserver_early()
         return text
     host = r"(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
     if not re.fullmatch(rf"((tcp|tls|ucx|ws|wss)://)?{host}:\d{{1,5}}", text) \

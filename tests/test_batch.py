@@ -965,3 +965,35 @@ def test_a_batch_without_a_compiler_runs_the_clips_that_need_no_kernels(tmp_path
     rows = summary_rows(tmp_path / "t.csv")
     assert {r["status"] for r in rows.values()} == {"failed"}
     assert all("C compiler" in r["error"] for r in rows.values()), rows
+
+
+_EARLY_SERVER_PROBE = """
+import os
+from multiprocessing import forkserver
+from cli.main import _scheduler_option
+from skinning.batch.executors import DaskPool
+
+_scheduler_option(None, None, "local")            # what the command line does while parsing
+server = forkserver._forkserver._forkserver_pid
+with DaskPool("local", 1).session() as (client, cluster):
+    env = client.submit(lambda: (os.getenv("OMP_NUM_THREADS", "unset"), os.getenv("MALLOC_TRIM_THRESHOLD_", "unset")),
+                        pure=False).result(timeout=120)
+    parent = client.submit(os.getppid, pure=False).result(timeout=120)
+print(server is not None, parent == server, *env)
+"""
+
+
+@pytest.mark.slow
+def test_scheduler_local_starts_its_fork_server_while_the_command_line_is_parsed():
+    """--scheduler local starts the fork server when the option is read (its import of distributed
+    then overlaps the command's parsing and planning); the cluster's workers are forked from that
+    server and still get Dask's pre-spawn environment from their nannies (OMP_NUM_THREADS=1),
+    without MALLOC_TRIM_THRESHOLD_. (In a fresh process that variable came back: distributed's
+    first import, inside the cluster's settings, merged its defaults into them again; a test
+    process that had imported distributed before did not show it.)"""
+    pytest.importorskip("distributed")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")}
+    probe = subprocess.run([sys.executable, "-c", _EARLY_SERVER_PROBE], cwd=ROOT, capture_output=True, text=True,
+                           timeout=300, env=env)
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.split() == ["True", "True", "1", "unset"], probe.stdout

@@ -266,11 +266,14 @@ class DaskPool:
             settings = local_cluster_config()
             if start_forkserver(settings["distributed.nanny.pre-spawn-environ"]):
                 settings["distributed.worker.multiprocessing-method"] = "forkserver"
+        import logging
+
+        # (imported before the settings are set: its first import merges distributed's defaults
+        # into the configuration again, which put MALLOC_TRIM_THRESHOLD_ back into the settings'
+        # pre-spawn environment)
+        from distributed import Client, LocalCluster
+
         with dask.config.set(settings):
-            import logging
-
-            from distributed import Client, LocalCluster
-
             if self.address == "local":
                 env = {"MOCAPSKIN_THREADS": str(self.threads)} if self.threads else {}
                 cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
@@ -408,6 +411,23 @@ def start_forkserver(environ: dict) -> bool:
         if main:
             signal.signal(signal.SIGINT, handler)
     return True
+
+
+def start_forkserver_early() -> None:
+    """Start the fork server of a ``--scheduler local`` batch as soon as the command line names
+    it, before the command parses its other stages, plans the clips and imports dask: the
+    server's own import of distributed and the chain (0.8-0.9 s) then overlaps them, and the
+    cluster no longer waits for it (measured, 11 shared clips to npz, 7 pairs of runs in turn: 0.2-0.7 s
+    less, 7.31-7.84 s before, 6.84-7.58 s after). Nothing where distributed is not installed (the batch says so).
+
+    It starts with this process's environment, without the nannies' pre-spawn variables, which
+    are not known before dask is imported: each nanny sets them in its worker's own environment
+    as the worker starts, and numpy's BLAS, loaded by the server, is held to one thread by the
+    CLI (``cli/__init__.py``). :meth:`DaskPool.session` then uses the running server."""
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is not None:
+        start_forkserver({})
 
 
 def register_distributed_defaults() -> None:
