@@ -202,8 +202,9 @@ def _hierarchy(lines: list, motion_at: int, source: str) -> list:
     return nodes
 
 
-def _motion_header(lines: list, at: int, source: str) -> tuple:
-    """(frames, frame time, first data line index) after the MOTION line at index ``at``."""
+def _motion_header(lines: list, at: int, source: str, frames_required: bool = True) -> tuple:
+    """(frames, frame time, first data line index) after the MOTION line at index ``at``
+    (``Frames: 0`` refused at its line unless not ``frames_required``)."""
     header = []
     i = at + 1
     while len(header) < 2 and i < len(lines):
@@ -219,6 +220,8 @@ def _motion_header(lines: list, at: int, source: str) -> tuple:
     if not (words[2].isascii() and words[2].isdigit()) or int(words[2]) > MAX_FRAMES:
         raise ParseError(source, n1, f"expected a whole number of frames, got {quote(words[2])}")
     n_frames = int(words[2])
+    if n_frames == 0 and frames_required:
+        raise ParseError(source, n1, "expected at least one frame (Frames: 0)")
     words = time_line.replace(":", " : ").split()
     if len(words) != 4 or [w.lower() for w in words[:3]] != ["frame", "time", ":"]:
         raise ParseError(source, n2, f"expected 'Frame Time: SECONDS', got {quote(time_line.strip())}")
@@ -315,7 +318,8 @@ def _main_child(node: _Node, subtree: dict):
     return int(np.argmax(sizes))
 
 
-def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None) -> tuple:
+def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None,
+              frames_required: bool = True) -> tuple:
     """Parse BVH text into a (:class:`Skeleton`, :class:`Motion`) pair, in metres.
 
     Parameters
@@ -323,6 +327,9 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
     units : str, float or None
         The file's length unit: a key of :data:`UNITS`, metres per unit, or None to guess it
         from the rest skeleton's height (see the module docstring).
+    frames_required : bool
+        Refuse ``Frames: 0`` (True: there is nothing to play); False reads such a file (a rig
+        without motion) as a Motion of no frames (``info``).
     """
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
@@ -336,11 +343,9 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
         last = max(1, len(lines) - (lines[-1] == ""))
         raise ParseError(source, last, "expected a MOTION section after the HIERARCHY")
     nodes = _hierarchy(lines, motion_at, source)
-    n_frames, frame_time, first = _motion_header(lines, motion_at, source)
+    n_frames, frame_time, first = _motion_header(lines, motion_at, source, frames_required)
     n_channels = sum(len(n.channels) for n in nodes)
     values = _values(lines, first, n_frames, n_channels, source)
-    if n_frames == 0:
-        raise ParseError(source, first, "expected at least one frame (Frames: 0)")
     if np.abs(values).max(initial=0.0) >= MAX_LENGTH:
         raise ParseError(source, first + 1, f"expected motion values below {MAX_LENGTH:g}")
     return _assemble(nodes, values, frame_time, source, units, first)
@@ -475,9 +480,9 @@ def _rest_extent(offsets, segments, order, index) -> float:
     return float((points.max(0) - points.min(0)).max())
 
 
-def load_bvh(path: str | os.PathLike, units: str | float | None = None) -> tuple:
+def load_bvh(path: str | os.PathLike, units: str | float | None = None, frames_required: bool = True) -> tuple:
     """Read and parse a BVH file (see :func:`parse_bvh`)."""
-    return parse_bvh(read_text(path), source=str(path), units=units)
+    return parse_bvh(read_text(path), source=str(path), units=units, frames_required=frames_required)
 
 
 def is_bvh(path: str | os.PathLike) -> bool:

@@ -46,9 +46,10 @@ class ClipOptions:
 
 
 def load_clip(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike | None = None,
-              options: ClipOptions = ClipOptions()) -> tuple:
+              options: ClipOptions = ClipOptions(), frames_required: bool = True) -> tuple:
     """(Skeleton, Motion) of one clip: a BVH file (``skeleton_path`` None), or an AMC motion read
     with the ASF ``skeleton_path``; frames selected, joints held and roles mapped as ``options`` say.
+    ``frames_required`` False lets a BVH of ``Frames: 0`` through (a Motion of no frames: ``info``).
 
     Raises MocapskinError (ParseError with file and line for a damaged file).
     """
@@ -56,7 +57,7 @@ def load_clip(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike |
     if skeleton_path is None:
         if not bvh.is_bvh(motion_path):
             raise MocapskinError(f"{motion_path}: an AMC motion needs its ASF skeleton (or give a BVH file)")
-        skeleton, motion = bvh.load_bvh(motion_path, units=options.units)
+        skeleton, motion = bvh.load_bvh(motion_path, units=options.units, frames_required=frames_required)
         if options.fps is not None:
             motion = replace(motion, fps=float(options.fps))
     else:
@@ -68,7 +69,7 @@ def load_clip(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike |
         motion = asfamc.load_amc(motion_path, skeleton, fps=120.0 if options.fps is None else options.fps)
     if options.joint_map:
         skeleton = replace(skeleton, joint_map=tuple(read_joint_map(options.joint_map, skeleton.names).items()))
-    if options.frames is not None:
+    if options.frames is not None and motion.n_frames:
         motion = motion.frames_between(*options.frames, source=motion_path)
     if options.rest:
         motion = hold_at_rest(motion, expand(options.rest, skeleton.names, skeleton.roles))
@@ -85,7 +86,7 @@ def hold_at_rest(motion: Motion, joints) -> Motion:
 def skeleton_only(path: str, options: ClipOptions = ClipOptions()) -> Skeleton:
     """The skeleton of an ASF or BVH file (``info`` with one file)."""
     if bvh.is_bvh(path):
-        return load_clip(path, None, options)[0]
+        return load_clip(path, None, options, frames_required=False)[0]
     skeleton = asfamc.load_asf(path, length_unit=options.units or "m")
     if options.joint_map:
         skeleton = replace(skeleton, joint_map=tuple(read_joint_map(options.joint_map, skeleton.names).items()))

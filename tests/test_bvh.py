@@ -331,6 +331,23 @@ def test_info_lists_every_channel_in_file_order(tmp_path):
     assert "(13 dof, root channels TX TY TZ RY RX RZ)" in result.output
 
 
+def test_a_rig_without_motion_is_described_by_info_and_refused_by_parse(tmp_path):
+    """``Frames: 0`` (a rig exported without motion): info shows its skeleton, as it does for an ASF
+    alone, and says it has no frames; parse, which has nothing to play, refuses it in one line
+    naming the line (info refused it too)."""
+    path = tmp_path / "rig.bvh"
+    path.write_text(PAPER.split("Frames: 2")[0] + "Frames: 0\nFrame Time: 0.04\n")
+    result = run("info", path, "--units", "m")
+    assert result.exit_code == 0, result.output
+    assert "(13 dof, root channels TX TY TZ RY RX RZ)" in result.output
+    assert "frames  0 (Frames: 0: a rig without motion)" in result.output
+    skeleton, motion = load_bvh(path, units="m", frames_required=False)
+    assert skeleton.names == ("Hips", "Chest", "Slider") and motion.n_frames == 0
+    result = run("parse", path, "export", "bvh", tmp_path / "out.bvh")
+    assert result.exit_code == 1 and "rig.bvh:22: expected at least one frame (Frames: 0)" in result.output
+    assert not (tmp_path / "out.bvh").exists()
+
+
 # ------------------------------------------------------------------------------------ export
 
 
