@@ -94,11 +94,15 @@ def run_batch(stages, state):
     frames = [0]
     warned: set = set()
     started = time.perf_counter()
-    where = f"Dask {options.scheduler}" if options.scheduler else "a local pool"
-    if options.scheduler in (None, "local"):         # a remote cluster has the workers it has
-        where += f", {workers} worker{'s' if workers > 1 else ''}"
-    if not state.quiet:
+    def on_start(to_run: int):           # (once the plan is accepted: a refused one prints only its error)
+        if state.quiet:
+            return
+        where = f"Dask {options.scheduler}" if options.scheduler else "a local pool"
+        if options.scheduler in (None, "local"):         # a remote cluster has the workers it has
+            started = workers if options.scheduler else max(1, min(workers, to_run))  # (the pool: one a clip at most)
+            where += f", {started} worker{'s' if started > 1 else ''}"
         click.echo(f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''} on {where}", err=True)
+
     with _bar(len(clips), state.progress) as bar:
         def on_result(result):
             counts[result.status] = counts.get(result.status, 0) + 1
@@ -113,7 +117,7 @@ def run_batch(stages, state):
             bar.update(1, f"{frames[0]} frames")
 
         results, finished = run_clips(clips, recipe, options, on_result=on_result,
-                                      cancelled=sinkmod.cancelled)
+                                      cancelled=sinkmod.cancelled, on_start=on_start)
     seconds = time.perf_counter() - started
     if not state.quiet:
         computed = sum(r.binding == "computed" for r in results)

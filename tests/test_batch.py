@@ -166,6 +166,12 @@ def test_two_clips_writing_one_file_are_refused_before_any_work(tmp_path):
                  tmp_path / "cli" / "{stem}.npz", check=1)
     assert result.stderr.count("\n") == 1 and "would both write" in result.stderr
     assert not (tmp_path / "cli").exists()
+    # Not quiet: still the error alone (the "batch: N clips on ..." line came first).
+    result = subprocess.run([sys.executable, "-m", "cli.main", "--no-progress", "batch", tmp_path / "x",
+                             tmp_path / "y", "--workers", "1", "bind", BODY, "skin", "export", "npz",
+                             tmp_path / "cli" / "{stem}.npz"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1 and result.stderr.startswith("Error: ") and result.stderr.count("\n") == 1, \
+        result.stderr
 
 
 def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_path):

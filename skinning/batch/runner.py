@@ -102,11 +102,13 @@ def dispatch_order(tasks: list, size=_size) -> list:
     return leaders + others
 
 
-def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=None) -> tuple:
+def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=None, on_start=None) -> tuple:
     """Run ``clips`` (:class:`.discovery.Clip`) with ``recipe``; returns (results in clip order,
-    finished: False when cancelled). ``on_result(result)`` is called as each clip ends (also for
-    clips skipped as complete and clips that cannot run). Raises MocapskinError before any work
-    when the plan fails (two clips on one file, existing outputs without resume/force)."""
+    finished: False when cancelled). ``on_start(n)`` is called once the plan is accepted, before any
+    clip runs (``n``: the clips to run; the others are complete or cannot run); ``on_result(result)``
+    as each clip ends (also for clips skipped as complete and clips that cannot run). Raises
+    MocapskinError before any work when the plan fails (two clips on one file, existing outputs
+    without resume/force)."""
     from skinning.batch.executors import DaskPool, LocalPool
     from skinning.batch.plan import (
         default_cache,
@@ -160,6 +162,8 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
             tasks.append(ClipTask(index=index, clip=clip, recipe=recipe, cache=cache, force=options.force,
                                   threads=threads))
     tasks = dispatch_order(tasks)
+    if on_start is not None:
+        on_start(len(tasks))
     finished = True
     if tasks:
         if options.scheduler is None:
