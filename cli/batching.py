@@ -12,6 +12,7 @@ from skinning.errors import MocapskinError
 
 def recipe_of(stages):
     """The stages after ``batch`` as a :class:`skinning.batch.plan.Recipe`."""
+    from cli.pipeline import CommandLineError
     from skinning.batch.plan import Recipe, SinkRecipe
 
     head = stages[0].options
@@ -21,16 +22,16 @@ def recipe_of(stages):
         if stage.kind == "bind":
             bind = dict(stage.options)
             if bind.pop("save_weights", None):
-                raise MocapskinError("bind --save-weights writes one file per command: in a batch the binding "
-                                     "cache keeps every subject's weights (--cache DIR)")
+                raise CommandLineError("bind --save-weights writes one file per command: in a batch the binding "
+                                       "cache keeps every subject's weights (--cache DIR)")
         elif stage.kind == "skin":
             skin = dict(stage.options)
         else:
             factory, kwargs, key = stage.options["recipe"]
             for flag in ("resume", "force"):
                 if kwargs.get(flag) and not head[flag]:
-                    raise MocapskinError(f"{stage.sink.label} --{flag}: in a batch --{flag} goes to batch itself "
-                                         f"('mocapskin batch CLIPS --{flag} ...'), for every clip's outputs")
+                    raise CommandLineError(f"{stage.sink.label} --{flag}: in a batch --{flag} goes to batch "
+                                           f"itself ('mocapskin batch CLIPS --{flag} ...'), for every clip's outputs")
             sinks.append(SinkRecipe(factory, dict(kwargs), key, stage.sink.label))
     return Recipe(clip_options=head["clip_options"], bind=bind, skin=skin, sinks=tuple(sinks))
 
@@ -75,13 +76,20 @@ def _bar(clips: int, show):
 
 def run_batch(stages, state):
     """Run a batch command line; exits 1 when a clip failed, 130 when interrupted."""
+    from cli.pipeline import CommandLineError
     from skinning import sinks as sinkmod
     from skinning.batch.discovery import discover
     from skinning.batch.runner import BatchOptions, cores
     from skinning.batch.runner import run_batch as run_clips
+    from skinning.batch.summary import check_summary_path
 
     head = stages[0].options
     recipe = recipe_of(stages)
+    if head["summary"]:
+        try:
+            check_summary_path(head["summary"])
+        except MocapskinError as error:           # (a usage error: exit 2)
+            raise CommandLineError(str(error)) from None
     for stage in stages[1:]:
         if stage.kind == "sink":
             stage.sink.check()

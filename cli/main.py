@@ -14,7 +14,7 @@ import sys
 
 import click
 
-from cli.pipeline import Stage, StageOrderError, State
+from cli.pipeline import CommandLineError, Stage, State
 from skinning.errors import MocapskinError
 from skinning.rates import FPS_RANGE
 
@@ -111,7 +111,7 @@ def run_stages(stages, quiet, progress):
             # condition that matters is checked and reported by mocapskin itself.
             warnings.simplefilter("ignore")
             run(list(stages), state)
-    except StageOrderError as error:
+    except CommandLineError as error:
         click.echo(f"Error: {error}", err=True)
         raise click.exceptions.Exit(2) from None
     except Interrupted as error:

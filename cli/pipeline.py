@@ -24,7 +24,11 @@ ORDER = "parse -> bind -> skin -> export/render/metrics"
 STANDALONE = ("info", "compare")
 
 
-class StageOrderError(MocapskinError):
+class CommandLineError(MocapskinError):
+    """The command line cannot run as it is written (a usage error: exit 2, one line)."""
+
+
+class StageOrderError(CommandLineError):
     """The stages of a command line are not in an order that can run (a usage error: exit 2)."""
 
 

@@ -186,14 +186,14 @@ def test_batch_takes_the_place_of_parse_and_refuses_what_a_batch_cannot_do(tmp_p
     assert result.exit_code == 2 and "'batch' takes the place of 'parse'" in result.output
     assert invoke("batch").exit_code == 2                                   # CLIPS required
     result = invoke("batch", WALK, "--asf", ASF, "bind", BODY, "--save-weights", tmp_path / "w.npz")
-    assert result.exit_code == 1 and "binding cache" in result.output and not (tmp_path / "w.npz").exists()
+    assert result.exit_code == 2 and "binding cache" in result.output and not (tmp_path / "w.npz").exists()
     result = invoke("batch", WALK, "--asf", ASF, "--summary", tmp_path / "s.txt", "export", "npz",
                     tmp_path / "{stem}.npz")
-    assert result.exit_code == 1 and ".csv or .json" in result.output and not list(tmp_path.iterdir())
+    assert result.exit_code == 2 and ".csv or .json" in result.output and not list(tmp_path.iterdir())
     for flag in ("--resume", "--force"):           # a sink's own flag: the batch's is meant
         result = invoke("batch", WALK, "--asf", ASF, "bind", BODY, "skin", "export", "npz", tmp_path / "{stem}.npz",
                         flag)
-        assert result.exit_code == 1 and f"in a batch {flag} goes to batch itself" in result.output, result.output
+        assert result.exit_code == 2 and f"in a batch {flag} goes to batch itself" in result.output, result.output
         assert len(result.output.strip().splitlines()) == 1 and not list(tmp_path.iterdir())
     # Found before any clip runs, in one line (they were found per clip, or after the whole batch):
     # a missing mesh, a summary whose folder is a file; a malformed scheduler address is a usage error.
