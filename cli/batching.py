@@ -105,11 +105,15 @@ def run_batch(stages, state):
     def on_start(to_run: int):           # (once the plan is accepted: a refused one prints only its error)
         if state.quiet:
             return
+        listed = f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''}"
+        if not to_run:
+            click.echo(f"{listed}, none to run (complete already, or unable to run)", err=True)
+            return
         where = f"Dask {options.scheduler}" if options.scheduler else "a local pool"
         if options.scheduler in (None, "local"):         # a remote cluster has the workers it has
-            started = workers if options.scheduler else max(1, min(workers, to_run))  # (the pool: one a clip at most)
+            started = min(workers, to_run)               # (no more workers than clips to run)
             where += f", {started} worker{'s' if started > 1 else ''}"
-        click.echo(f"batch: {len(clips)} clip{'s' if len(clips) > 1 else ''} on {where}", err=True)
+        click.echo(f"{listed} on {where}", err=True)
 
     with _bar(len(clips), state.progress) as bar:
         def on_result(result):

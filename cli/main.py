@@ -375,16 +375,12 @@ def info_cmd(files, fps, units, joint_map, extreme_deg):
         from skinning.bvh import is_bvh
         from skinning.clips import load_clip, skeleton_only
 
-        empty = ""
-        if len(files) == 2 or is_bvh(files[0]):
+        if len(files) == 2 or is_bvh(files[0]):     # (a BVH rig without motion: described, no frames)
             skeleton, motion = load_clip(files[-1], files[0] if len(files) == 2 else None, options,
                                          frames_required=False)
-            if not motion.n_frames:            # a BVH rig without motion (Frames: 0)
-                motion, empty = None, f"\nmotion  {files[-1]}\n  frames  0 (Frames: 0: a rig without motion)"
         else:
             skeleton, motion = skeleton_only(files[0], options), None
-        click.echo(describe(skeleton, files[0], motion, files[-1] if motion is not None else None, extreme_deg)
-                   + empty)
+        click.echo(describe(skeleton, files[0], motion, files[-1] if motion is not None else None, extreme_deg))
         return state
 
     return Stage("info", "info", stage)

@@ -35,6 +35,9 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     ]
     if missing:
         lines.append(f"  missing roles {', '.join(missing)}: binding needs them (give --joint-map)")
+    if motion is not None and not motion.n_frames:            # a BVH rig without motion
+        lines += [f"motion    {amc_path}", "  frames  0 (Frames: 0: a rig without motion)"]
+        motion = None
     if motion is not None:
         first, last = int(motion.frame_numbers[0]), int(motion.frame_numbers[-1])
         gaps = last - first + 1 - motion.n_frames

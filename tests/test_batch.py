@@ -739,6 +739,18 @@ def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     assert differences(tree(out), tree(ref)) == [] and not temporaries(out)
+    # SIGTERM to the group (timeout, a job's stop) likewise: the workers ignore it too (killed
+    # mid-write, they left temporaries behind while the batch said the rest was removed).
+    out = tmp_path / "term"
+    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2"), cwd=ROOT,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for_output(process, out)
+    os.killpg(process.pid, signal.SIGTERM)
+    _, stderr = process.communicate(timeout=180)
+    assert process.returncode == 130, stderr
+    assert not temporaries(out), temporaries(out)
+    expected = tree(ref)
+    assert all(expected[k] == v for k, v in tree(out).items())
 
 
 def _alive(process) -> bool:
@@ -1003,3 +1015,36 @@ def test_scheduler_local_starts_its_fork_server_while_the_command_line_is_parsed
                            timeout=300, env=env)
     assert probe.returncode == 0, probe.stderr
     assert probe.stdout.split() == ["True", "True", "1", "unset"], probe.stdout
+
+
+def test_a_scheduler_local_command_that_ends_early_leaves_no_process_behind(tmp_path):
+    """--scheduler local starts its fork server while the command line is read; a command that then
+    ends before any cluster (a mesh that cannot be read) ends that server with it. Left alone, the
+    server went on importing distributed for up to 3 s after the command had exited, holding the
+    caller's stdout and stderr (a ``$(...)`` waited for it)."""
+    pytest.importorskip("distributed")
+    import psutil
+
+    command = [sys.executable, "-m", "cli.main", "-q", "batch", WALK, "--asf", ASF, "--scheduler", "local",
+               "bind", tmp_path / "none.obj", "skin", "export", "npz", tmp_path / "{stem}.npz"]
+    process = subprocess.Popen([str(a) for a in command], cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    assert process.wait(timeout=120) == 1
+
+    def left():
+        found = []
+        for p in psutil.process_iter(["pid", "status"]):
+            try:
+                if os.getpgid(p.pid) == process.pid and p.info["status"] != psutil.STATUS_ZOMBIE:
+                    found.append(" ".join(p.cmdline())[:120])
+            except (OSError, psutil.Error):
+                pass
+        return found
+
+    # The server is gone at once; multiprocessing's resource tracker ends by itself when the
+    # server and the command have closed its pipe (a moment later).
+    assert not [line for line in left() if "forkserver" in line], left()
+    deadline = time.monotonic() + 5
+    while left() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert left() == [], left()

@@ -341,6 +341,7 @@ def test_a_rig_without_motion_is_described_by_info_and_refused_by_parse(tmp_path
     assert result.exit_code == 0, result.output
     assert "(13 dof, root channels TX TY TZ RY RX RZ)" in result.output
     assert "frames  0 (Frames: 0: a rig without motion)" in result.output
+    assert result.output.index("motion    ") < result.output.index("  parent")      # where a motion's lines go
     skeleton, motion = load_bvh(path, units="m", frames_required=False)
     assert skeleton.names == ("Hips", "Chest", "Slider") and motion.n_frames == 0
     result = run("parse", path, "export", "bvh", tmp_path / "out.bvh")

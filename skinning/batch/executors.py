@@ -387,8 +387,10 @@ def start_forkserver(environ: dict) -> bool:
     imports meanwhile; its workers are forked from it ready. Measured: start 0.17-0.20 s, close
     0.03 s, the whole of import, start and close 0.95 s against 1.56-1.62 s. Unlike forking this
     process (an event loop, threads), forking the server is safe: it runs one thread (numpy's
-    BLAS held to one thread by those variables) and nothing else. It is started with SIGINT
-    ignored (inherited through exec, and by the workers it forks): Ctrl-C is the batch's. A
+    BLAS held to one thread by those variables) and nothing else. It is started with SIGINT and
+    SIGTERM ignored (inherited through exec, and by the workers it forks): Ctrl-C and a process
+    group's SIGTERM are the batch's. (A server killed by SIGTERM took its workers' exit statuses
+    with it: their nannies took them for dead and stopped them mid-clip, temporaries left.) A
     server already running is used as it is. (With this method distributed's first worker
     start imports numpy, pandas and lz4 in this process where they are installed.)"""
     import multiprocessing
@@ -400,17 +402,35 @@ def start_forkserver(environ: dict) -> bool:
         return False
     added = {k: str(v) for k, v in environ.items() if v is not None and k not in os.environ}
     main = threading.current_thread() is threading.main_thread()
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    held = (signal.SIGINT, signal.SIGTERM)
+    handlers = {number: signal.signal(number, signal.SIG_IGN) for number in held} if main else {}
     os.environ.update(added)                          # the server's environment is its workers'
     try:
         forkserver.set_forkserver_preload(list(FORKSERVER_PRELOAD))
+        running = forkserver._forkserver._forkserver_pid
         forkserver.ensure_running()
+        if forkserver._forkserver._forkserver_pid != running:
+            import atexit
+
+            atexit.register(_end_forkserver, forkserver._forkserver._forkserver_pid)
     finally:
         for name in added:
             os.environ.pop(name, None)
-        if main:
-            signal.signal(signal.SIGINT, handler)
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
     return True
+
+
+def _end_forkserver(pid: int) -> None:
+    """At this process's exit: end the fork server it started. Left alone, it went on importing
+    distributed for up to 3 s after a command that ended early (a usage error, a refused plan),
+    holding the terminal's stdout and stderr, so a ``$(...)`` reading them waited for it. Its
+    workers are the cluster's, closed before."""
+    import contextlib
+    import signal
+
+    with contextlib.suppress(OSError):
+        os.kill(pid, signal.SIGKILL)
 
 
 def start_forkserver_early() -> None:
@@ -509,7 +529,7 @@ def _quiet_at_close(record) -> bool:
 def dask_setup(worker) -> None:
     """Dask preload hook (``LocalCluster(preload=["skinning.batch.executors"])``): a worker of a
     LocalCluster shares the terminal's process group, so Ctrl-C would reach it and kill it
-    mid-clip; it ignores SIGINT, and the batch's stop flag stops its clips instead. Its
+    mid-clip; it ignores SIGINT and SIGTERM, and the batch's stop flag stops its clips instead. Its
     heartbeat's failure at the cluster's close stays off the terminal (:data:`SHUTDOWN_NOISE`)."""
     import logging
     import signal
@@ -517,6 +537,10 @@ def dask_setup(worker) -> None:
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # SIGTERM to the process group (timeout, a job's stop) likewise: killed mid-write, a
+        # worker left its temporaries behind; the batch raises its stop flag. (Its nanny stops
+        # it with a message, then SIGKILL: never SIGTERM.)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     logger = logging.getLogger("distributed.worker")
     if _quiet_at_close not in logger.filters:
         logger.addFilter(_quiet_at_close)

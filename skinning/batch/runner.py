@@ -168,6 +168,8 @@ def run_batch(clips, recipe, options: BatchOptions, on_result=None, cancelled=No
     if tasks:
         if options.scheduler is None:
             executor = LocalPool(min(options.workers, len(tasks)), threads)
+        elif options.scheduler == "local":                 # (no more workers than clips, as the pool)
+            executor = DaskPool("local", min(options.workers, len(tasks)), threads)
         else:
             executor = DaskPool(options.scheduler, options.workers, threads)
         finished = executor.run(tasks, done, cancelled or (lambda: False))
