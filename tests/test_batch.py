@@ -719,6 +719,18 @@ def _wait_for_output(process, out, deadline=180) -> None:
     assert process.poll() is None, "the batch ended before it could be stopped"
 
 
+def _signalled_cluster_batch(out, number) -> str:
+    """Start a --scheduler local batch into ``out``, send ``number`` to its process group once a
+    clip writes, and return its stderr (the batch exited 130)."""
+    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2"), cwd=ROOT,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True)
+    _wait_for_output(process, out)
+    os.killpg(process.pid, number)
+    _, stderr = process.communicate(timeout=180)
+    assert process.returncode == 130, stderr
+    return stderr
+
+
 @pytest.mark.slow
 def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
     """The terminal's Ctrl-C reaches the whole process group, LocalCluster workers included: they
@@ -727,12 +739,7 @@ def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
     pytest.importorskip("distributed")
     ref, out = tmp_path / "ref", tmp_path / "out"
     subprocess.run(_ply_batch(ref, "--workers", "2"), cwd=ROOT, check=True, capture_output=True, timeout=600)
-    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2"), cwd=ROOT,
-                               stderr=subprocess.PIPE, text=True, start_new_session=True)
-    _wait_for_output(process, out)
-    os.killpg(process.pid, signal.SIGINT)
-    _, stderr = process.communicate(timeout=180)
-    assert process.returncode == 130, stderr
+    stderr = _signalled_cluster_batch(out, signal.SIGINT)
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert not temporaries(out)
     result = subprocess.run(_ply_batch(out, "--scheduler", "local", "--workers", "2", "--resume"), cwd=ROOT,
@@ -742,12 +749,7 @@ def test_ctrl_c_at_the_terminal_stops_a_local_cluster_batch_cleanly(tmp_path):
     # SIGTERM to the group (timeout, a job's stop) likewise: the workers ignore it too (killed
     # mid-write, they left temporaries behind while the batch said the rest was removed).
     out = tmp_path / "term"
-    process = subprocess.Popen(_ply_batch(out, "--scheduler", "local", "--workers", "2"), cwd=ROOT,
-                               stderr=subprocess.PIPE, text=True, start_new_session=True)
-    _wait_for_output(process, out)
-    os.killpg(process.pid, signal.SIGTERM)
-    _, stderr = process.communicate(timeout=180)
-    assert process.returncode == 130, stderr
+    _signalled_cluster_batch(out, signal.SIGTERM)
     assert not temporaries(out), temporaries(out)
     expected = tree(ref)
     assert all(expected[k] == v for k, v in tree(out).items())
