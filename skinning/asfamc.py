@@ -149,14 +149,21 @@ class _Bone:
     limits: list = field(default_factory=list)
 
 
+def _starts_section(raw: str) -> bool:
+    """True when ``raw`` opens one of the ASF's sections (``:root``, ``:BONEDATA`` ...): within
+    :documentation, the only lines that are not free text (which may hold ``:note`` of its own)."""
+    word = raw.split(None, 1)[0] if raw.strip() else ""
+    return word.startswith(":") and word[1:].lower() in _ASF_SECTIONS
+
+
 def _asf_sections(text: str, source: str) -> dict:
     """Split ASF text into ``{section: (line, header_tokens, [(line, tokens), ...])}``."""
     sections: dict = {}
     current = None
     split = _splitter(text)
     for number, raw in enumerate(_lines(text, source), start=1):
-        if current is not None and current[0] == "documentation" and not raw.lstrip().startswith(":"):
-            continue  # free text
+        if current is not None and current[0] == "documentation" and not _starts_section(raw):
+            continue  # free text, a ':' of its own included
         body = strip_comment(raw).translate(_WHITESPACE_TABLE)
         tokens = split(body)
         if not tokens:

@@ -163,6 +163,8 @@ def test_spec_syntax_variants_parse_the_same():
         _replace(ASF, "axis 0 0 90 XYZ", "axis 0 0 90 xyz"),
         _replace(ASF, "order TX TY TZ RX RY RZ", "order tx ty tz rx ry rz   # trailing comment"),
         _replace(ASF, "    limits (-180.0 180.0)", "    bodymass 3.0\n    cofmass 1.0\n    limits (-180.0, 180.0)"),
+        # free text of :documentation that opens with a colon, indented or not: not a section
+        _replace(ASF, "  free text:", "   :see also the notes\n:notes written by hand\n  free text:"),
     ]
     for text in variants:
         sk = parse_asf(text)
