@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import struct
 
 import numpy as np
 import pytest
@@ -764,3 +765,48 @@ def test_a_nul_after_the_last_line_or_in_a_comment_is_read_as_before(tmp_path):
     path.write_bytes("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n".encode("utf-16"))
     with pytest.raises(ParseError, match="pad.obj:1: UTF-16 text"):
         load_mesh(path)
+
+
+def _gltf_triangle(path, positions, component, normalized, scale=None, extensions=()):
+    """A one-triangle glTF of ``positions`` (3x3) stored as ``component`` (5126 float, 5122 int16)."""
+    import base64
+    import json
+
+    fmt = {5126: "<9f", 5122: "<9h"}[component]
+    values = np.ravel(positions)
+    data = struct.pack(fmt, *(values if component == 5126 else values.astype(int).tolist()))
+    data += b"\0" * (-len(data) % 4)
+    node = {"mesh": 0, **({"scale": list(scale)} if scale else {})}
+    accessor = {"bufferView": 0, "count": 3, "componentType": component, "type": "VEC3",
+                "min": np.min(positions, axis=0).tolist(), "max": np.max(positions, axis=0).tolist()}
+    if normalized:
+        accessor["normalized"] = True
+    primitive = {"attributes": {"POSITION": 0}}
+    if extensions:
+        primitive["extensions"] = {e: {"bufferView": 0, "attributes": {"POSITION": 0}} for e in extensions}
+    document = {"asset": {"version": "2.0"}, "extensionsUsed": list(extensions), "extensionsRequired": list(extensions),
+                "buffers": [{"byteLength": len(data),
+                             "uri": "data:application/octet-stream;base64," + base64.b64encode(data).decode()}],
+                "bufferViews": [{"buffer": 0, "byteLength": len(data)}], "accessors": [accessor],
+                "meshes": [{"primitives": [primitive]}], "nodes": [node], "scenes": [{"nodes": [0]}], "scene": 0}
+    path.write_text(json.dumps(document))
+    return path
+
+
+def test_compressed_or_normalized_gltf_geometry_is_refused_by_name(tmp_path, capfd):
+    """trimesh read a Draco-compressed glTF as zeros (printing two log lines of its own on stderr),
+    and normalized integer positions as the integers (32,767 times too large): both are refused
+    in one line. Integer positions that are not normalized, scaled by their node as
+    KHR_mesh_quantization does, read right."""
+    draco = _gltf_triangle(tmp_path / "draco.gltf", np.eye(3), 5126, False, extensions=("KHR_draco_mesh_compression",))
+    with pytest.raises(MocapskinError, match=r"draco\.gltf: cannot read mesh: its geometry is Draco-compressed"):
+        load_mesh(draco)
+    meshopt = _gltf_triangle(tmp_path / "mo.gltf", np.eye(3), 5126, False, extensions=("EXT_meshopt_compression",))
+    with pytest.raises(MocapskinError, match=r"mo\.gltf: .*meshoptimizer-compressed"):
+        load_mesh(meshopt)
+    quantized = _gltf_triangle(tmp_path / "q.gltf", np.eye(3) * 32767, 5122, True)
+    with pytest.raises(MocapskinError, match=r"q\.gltf: cannot read mesh: its POSITION are normalized integers"):
+        load_mesh(quantized)
+    scaled = _gltf_triangle(tmp_path / "s.gltf", np.eye(3) * 1000, 5122, False, scale=(0.001, 0.002, 0.001))
+    np.testing.assert_allclose(load_mesh(scaled).vertices, np.diag([1.0, 2.0, 1.0]), atol=1e-12)
+    assert capfd.readouterr().err == ""

@@ -14,6 +14,7 @@ negative or too large index through would otherwise fail later, or quietly add a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
@@ -131,24 +132,65 @@ def colour_warnings(mesh: Mesh, fmt: str) -> tuple:
             "(export obj keeps them)",)
 
 
-def gltf_skin_joints(path: str) -> int:
-    """Joints of the skins a glTF / GLB file declares (0 when none, or when its JSON cannot be
-    read: trimesh then says what is wrong with the file)."""
+def _gltf_document(path: str) -> dict | None:
+    """The JSON document of a glTF / GLB file (None when it cannot be read: trimesh then says
+    what is wrong with the file)."""
     try:
         with open(path, "rb") as handle:
             if path.lower().endswith(".glb"):
                 header = handle.read(20)
                 if len(header) < 20 or header[:4] != b"glTF" or header[16:20] != b"JSON":
-                    return 0
+                    return None
                 (length,) = struct.unpack("<I", header[12:16])
                 document = json.loads(handle.read(min(length, 64 << 20)))
             else:
                 document = json.loads(handle.read(64 << 20))
-        skins = document.get("skins") or [] if isinstance(document, dict) else []
-        return len({joint for skin in skins if isinstance(skin, dict)
-                    for joint in skin.get("joints", []) if isinstance(joint, int)})
     except (OSError, ValueError, RecursionError):
-        return 0
+        return None
+    return document if isinstance(document, dict) else None
+
+
+def gltf_skin_joints(document: dict | None) -> int:
+    """Joints of the skins a glTF document declares (0 when none)."""
+    skins = (document or {}).get("skins") or []
+    return len({joint for skin in skins if isinstance(skin, dict)
+                for joint in skin.get("joints", []) if isinstance(joint, int)})
+
+
+#: glTF extensions whose geometry trimesh cannot decode (it read zeros in their place).
+GLTF_COMPRESSION = {"KHR_draco_mesh_compression": "Draco", "EXT_meshopt_compression": "meshoptimizer",
+                    "KHR_meshopt_compression": "meshoptimizer"}
+#: Float accessors' component type; glTF's others are integers.
+_GLTF_FLOAT = 5126
+
+
+def check_gltf(path: str, document: dict | None) -> None:
+    """Raise MocapskinError for a glTF whose geometry trimesh would read wrong: compressed (Draco,
+    meshoptimizer: it read zeros in their place, and said so on stderr), or with positions,
+    normals or texture coordinates stored as normalized integers (KHR_mesh_quantization; the
+    core spec's integer UVs), whose values trimesh takes as they are, up to 65,535 times too large.
+    Integer attributes that are not normalized are read right (a quantizing node's scale applies)."""
+    if not document:
+        return
+    required = [e for e in document.get("extensionsRequired") or [] if e in GLTF_COMPRESSION]
+    if required:
+        raise MocapskinError(f"{path}: cannot read mesh: its geometry is {GLTF_COMPRESSION[required[0]]}-"
+                             f"compressed ({required[0]}), which this tool does not decode: export it "
+                             "uncompressed")
+    accessors = document.get("accessors") or []
+    for mesh in document.get("meshes") or []:
+        for primitive in (mesh.get("primitives") or []) if isinstance(mesh, dict) else []:
+            attributes = primitive.get("attributes") if isinstance(primitive, dict) else None
+            for name, index in (attributes or {}).items():
+                if not (name in ("POSITION", "NORMAL") or str(name).startswith("TEXCOORD_")):
+                    continue
+                accessor = accessors[index] if isinstance(index, int) and 0 <= index < len(accessors) else {}
+                if (isinstance(accessor, dict) and accessor.get("normalized")
+                        and accessor.get("componentType") != _GLTF_FLOAT):
+                    raise MocapskinError(
+                        f"{path}: cannot read mesh: its {name} are normalized integers (quantized: "
+                        "KHR_mesh_quantization, gltfpack), which this tool does not read: export it with "
+                        "float attributes (gltfpack -noq)")
 
 
 def _check_json(path: str) -> None:
@@ -194,6 +236,20 @@ def check_stl(path: str) -> None:
                          f"({84 + 50 * count:,} bytes), in a file of {size:,} bytes (truncated?)")
 
 
+@contextlib.contextmanager
+def _quiet(logger: str):
+    """A library's log records held back (trimesh logs what it cannot decode on stderr, where a
+    user read it beside the tool's own one-line error)."""
+    import logging
+
+    log = logging.getLogger(logger)
+    disabled, log.disabled = log.disabled, True
+    try:
+        yield
+    finally:
+        log.disabled = disabled
+
+
 def read_trimesh(path: str) -> Mesh:
     """A PLY / OFF / STL / GLB / glTF file through trimesh, vertex order kept."""
     import trimesh  # imported here: the CLI should not pay for it unless a mesh is loaded
@@ -204,10 +260,12 @@ def read_trimesh(path: str) -> Mesh:
         check_stl(path)
     if path.lower().endswith(".gltf"):
         _check_json(path)
+    document = _gltf_document(path) if path.lower().endswith((".glb", ".gltf")) else None
+    check_gltf(path, document)
     try:
         # trimesh's readers cast and divide whatever the file holds (NaN face indices, zero-length
         # normals): their numpy warnings are not the user's business, the checks below are.
-        with np.errstate(all="ignore"), warnings.catch_warnings():
+        with np.errstate(all="ignore"), warnings.catch_warnings(), _quiet("trimesh"):
             warnings.simplefilter("ignore")
             scene = trimesh.load_scene(path, process=False, maintain_order=True)
     except Exception as error:  # trimesh raises many types (ValueError, KeyError, struct.error, ...)
@@ -276,7 +334,7 @@ def read_trimesh(path: str) -> Mesh:
         normals=normals,
         face_normals=None if normals is None else face_vertices.copy(),
         source=path,
-        skin_joints=gltf_skin_joints(path) if path.lower().endswith((".glb", ".gltf")) else 0,
+        skin_joints=gltf_skin_joints(document),
     )
 
 
