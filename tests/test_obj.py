@@ -810,3 +810,40 @@ def test_compressed_or_normalized_gltf_geometry_is_refused_by_name(tmp_path, cap
     scaled = _gltf_triangle(tmp_path / "s.gltf", np.eye(3) * 1000, 5122, False, scale=(0.001, 0.002, 0.001))
     np.testing.assert_allclose(load_mesh(scaled).vertices, np.diag([1.0, 2.0, 1.0]), atol=1e-12)
     assert capfd.readouterr().err == ""
+
+
+def test_a_skinned_glb_nodes_transform_is_ignored_and_a_static_ones_applied(tmp_path):
+    """glTF 2.0 ("Skins"): the transform of a node that instances a skinned mesh MUST be ignored;
+    a viewer shows the stored positions (moved by the joints only). The loader applied it: the
+    quaternius body read 0.91 m tall at x = 2 with a translation (2, 0, 0) and scale 0.5 on its
+    node. A node without a skin keeps its transform. Checked against the POSITION accessor read
+    by pygltflib."""
+    import pygltflib
+
+    source = mesh_path("quaternius_superhero_male.glb")
+    original = load_mesh(source)
+
+    def variant(name, skinned):
+        gltf = pygltflib.GLTF2().load(str(source))
+        node = next(n for n in gltf.nodes if n.mesh is not None)
+        assert node.skin is not None
+        node.translation, node.scale = [2.0, 0.0, 0.0], [0.5, 0.5, 0.5]
+        if not skinned:
+            node.skin = None
+            gltf.skins = []
+            for primitive in gltf.meshes[node.mesh].primitives:
+                primitive.attributes.JOINTS_0 = primitive.attributes.WEIGHTS_0 = None
+        path = tmp_path / name
+        gltf.save(str(path))
+        return gltf, path
+
+    gltf, path = variant("skinned.glb", skinned=True)
+    accessor = gltf.accessors[gltf.meshes[0].primitives[0].attributes.POSITION]
+    view = gltf.bufferViews[accessor.bufferView]
+    stored = np.frombuffer(gltf.binary_blob(), np.float32, accessor.count * 3,
+                           (view.byteOffset or 0) + (accessor.byteOffset or 0)).reshape(-1, 3)
+    mesh = load_mesh(path)
+    np.testing.assert_allclose(mesh.vertices, stored, atol=1e-6)
+    np.testing.assert_allclose(mesh.vertices, original.vertices, atol=1e-6)
+    _, path = variant("static.glb", skinned=False)
+    np.testing.assert_allclose(load_mesh(path).vertices, 0.5 * original.vertices + [2.0, 0.0, 0.0], atol=1e-6)

@@ -157,6 +157,20 @@ def gltf_skin_joints(document: dict | None) -> int:
                 for joint in skin.get("joints", []) if isinstance(joint, int)})
 
 
+def gltf_skinned_frames(document: dict | None) -> set:
+    """The scene-graph frames (as trimesh names them: the node's name, or its index as text when
+    it has none) of the glTF nodes that instance a skinned mesh, where that name is the node's
+    alone. glTF 2.0 ("Skins"): such a node's transform, and its parents', MUST be ignored (only
+    the joints move a skinned mesh), so its vertices are read as they are stored."""
+    from collections import Counter
+
+    nodes = [n for n in (document or {}).get("nodes") or []]
+    keys = [str(n.get("name", i)) if isinstance(n, dict) else str(i) for i, n in enumerate(nodes)]
+    counts = Counter(keys)
+    return {key for key, node in zip(keys, nodes)
+            if isinstance(node, dict) and "skin" in node and "mesh" in node and counts[key] == 1}
+
+
 #: glTF extensions whose geometry trimesh cannot decode (it read zeros in their place).
 GLTF_COMPRESSION = {"KHR_draco_mesh_compression": "Draco", "EXT_meshopt_compression": "meshoptimizer",
                     "KHR_meshopt_compression": "meshoptimizer"}
@@ -277,8 +291,11 @@ def read_trimesh(path: str) -> Mesh:
         raise MocapskinError(f"{path}: cannot read mesh: {reason}") from None
 
     parts = []
+    skinned = gltf_skinned_frames(document)
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
+        if node in skinned or scene.graph.transforms.parents.get(node) in skinned:   # (a primitive's frame)
+            transform = np.eye(4)
         geometry = scene.geometry[name]
         if isinstance(geometry, trimesh.Trimesh) and len(geometry.faces):
             parts.append((np.asarray(transform, dtype=np.float64), geometry))
