@@ -219,10 +219,13 @@ def _hierarchy(lines: list, motion_at: int, source: str) -> list:
 RIG_FRAME_TIME = 1.0 / 120
 
 
-def _motion_header(lines: list, at: int, source: str, frames_required: bool = True, n_channels: int = 1) -> tuple:
+def _motion_header(lines: list, at: int, source: str, frames_required: bool = True, n_channels: int = 1,
+                   fps: float | None = None) -> tuple:
     """(frames, frame time, first data line index) after the MOTION line at index ``at``
     (``Frames: 0`` refused at its line unless not ``frames_required``; its Frame Time is not
-    checked against the frame rates, :data:`RIG_FRAME_TIME` where out of range)."""
+    checked against the frame rates, :data:`RIG_FRAME_TIME` where out of range). With ``fps``
+    (the user's ``--fps``) the frame time is ``1 / fps`` and the file's, which it replaces, need
+    only be a number (a 0 that an exporter wrote is not refused)."""
     header = []
     i = at + 1
     while len(header) < 2 and i < len(lines):
@@ -247,14 +250,16 @@ def _motion_header(lines: list, at: int, source: str, frames_required: bool = Tr
     if len(words) != 4 or [w.lower() for w in words[:3]] != ["frame", "time", ":"]:
         raise ParseError(source, n2, f"expected 'Frame Time: SECONDS', got {quote(time_line.strip())}")
     frame_time = _number(words[3], source, n2, "Frame Time")
+    if fps is not None:
+        return n_frames, 1.0 / float(fps), i
     if n_frames == 0:                   # a rig: no frame uses its Frame Time (exporters write 0 too)
         usable = 1.0 / FPS_RANGE[1] <= frame_time <= 1.0 / FPS_RANGE[0]
         return n_frames, frame_time if usable else RIG_FRAME_TIME, i
     if not frame_time > 0:
-        raise ParseError(source, n2, f"expected a positive Frame Time, got {quote(words[3])}")
+        raise ParseError(source, n2, f"expected a positive Frame Time, got {quote(words[3])} (or give --fps)")
     if not 1.0 / FPS_RANGE[1] <= frame_time <= 1.0 / FPS_RANGE[0]:
         raise ParseError(source, n2, f"expected a Frame Time of {1.0 / FPS_RANGE[1]:g} to {1.0 / FPS_RANGE[0]:g} "
-                                     f"seconds, got {quote(words[3])}")
+                                     f"seconds, got {quote(words[3])} (or give --fps)")
     return n_frames, frame_time, i
 
 
@@ -346,7 +351,7 @@ def _main_child(node: _Node, subtree: dict):
 
 
 def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None,
-              frames_required: bool = True) -> tuple:
+              frames_required: bool = True, fps: float | None = None) -> tuple:
     """Parse BVH text into a (:class:`Skeleton`, :class:`Motion`) pair, in metres.
 
     Parameters
@@ -357,6 +362,9 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
     frames_required : bool
         Refuse ``Frames: 0`` (True: there is nothing to play); False reads such a file (a rig
         without motion) as a Motion of no frames (``info``).
+    fps : float, optional
+        The frame rate to play at (``--fps``), in place of the file's Frame Time (which is then
+        not checked: exporters write 0 there).
     """
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
@@ -374,7 +382,7 @@ def parse_bvh(text: str, source: str = "<bvh>", units: str | float | None = None
         raise ParseError(source, last, "expected a MOTION section after the HIERARCHY")
     nodes = _hierarchy(lines, motion_at, source)
     n_channels = sum(len(n.channels) for n in nodes)
-    n_frames, frame_time, first = _motion_header(lines, motion_at, source, frames_required, n_channels)
+    n_frames, frame_time, first = _motion_header(lines, motion_at, source, frames_required, n_channels, fps)
     values = _values(lines, first, n_frames, n_channels, source)
     if np.abs(values).max(initial=0.0) >= MAX_LENGTH:
         raise ParseError(source, first + 1, f"expected motion values below {MAX_LENGTH:g}")
@@ -517,9 +525,10 @@ def _rest_extent(offsets, segments, order, index) -> float:
     return float((points.max(0) - points.min(0)).max())
 
 
-def load_bvh(path: str | os.PathLike, units: str | float | None = None, frames_required: bool = True) -> tuple:
+def load_bvh(path: str | os.PathLike, units: str | float | None = None, frames_required: bool = True,
+             fps: float | None = None) -> tuple:
     """Read and parse a BVH file (see :func:`parse_bvh`)."""
-    return parse_bvh(read_text(path), source=str(path), units=units, frames_required=frames_required)
+    return parse_bvh(read_text(path), source=str(path), units=units, frames_required=frames_required, fps=fps)
 
 
 def is_bvh(path: str | os.PathLike) -> bool:

@@ -57,8 +57,9 @@ def load_clip(motion_path: str | os.PathLike, skeleton_path: str | os.PathLike |
     if skeleton_path is None:
         if not bvh.is_bvh(motion_path):
             raise MocapskinError(f"{motion_path}: an AMC motion needs its ASF skeleton (or give a BVH file)")
-        skeleton, motion = bvh.load_bvh(motion_path, units=options.units, frames_required=frames_required)
-        if options.fps is not None:          # (the frame time too: export bvh writes it)
+        skeleton, motion = bvh.load_bvh(motion_path, units=options.units, frames_required=frames_required,
+                                        fps=options.fps)
+        if options.fps is not None:          # (as given, not snapped to a common rate; export bvh writes it)
             motion = replace(motion, fps=float(options.fps), frame_time=1.0 / float(options.fps))
     else:
         skeleton = asfamc.load_asf(skeleton_path, length_unit=asf_units(options))

@@ -580,6 +580,21 @@ def test_fps_sets_the_frame_time_export_bvh_writes(tmp_path):
     assert "at 50 fps" in result.output and "Frame Time 0.02 s" in result.output, result.output
 
 
+def test_fps_stands_in_for_a_frame_time_of_zero(tmp_path):
+    """An exporter's 'Frame Time: 0' (or one out of range) was refused even with --fps, which
+    replaces it; without --fps the message says that --fps would do."""
+    path = tmp_path / "zero.bvh"
+    path.write_text(PAPER.replace("Frame Time: 0.04", "Frame Time: 0"))
+    result = run("parse", path, "--units", "m", "--fps", "30", "export", "npz", tmp_path / "out.npz")
+    assert result.exit_code == 0, result.output
+    with np.load(tmp_path / "out.npz") as archive:
+        assert float(archive["fps"]) == 30.0
+    result = run("info", path, "--units", "m")
+    assert result.exit_code == 1 and "expected a positive Frame Time, got '0' (or give --fps)" in result.output
+    _, motion = parse_bvh(PAPER.replace("Frame Time: 0.04", "Frame Time: 5000"), units="m", fps=24.0)
+    assert motion.fps == 24.0 and motion.frame_time == pytest.approx(1 / 24.0)
+
+
 def test_a_bvh_given_with_a_second_file_is_a_usage_error(tmp_path):
     """Two files are an ASF and its AMC; a BVH among them was read as one ("expected a section
     keyword such as :version", exit 1)."""
