@@ -55,6 +55,15 @@ from skinning.types import Motion, Skeleton
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "asf": 0.0254 / 0.45}
 #: The rest skeleton's height, in metres, that makes a unit guess plausible.
 HUMAN_HEIGHT = (1.2, 2.2)
+#: A human skeleton's longest chain of bones (a toe tip over the hips and a shoulder to a
+#: fingertip) per its standing rest pose's height: 1.43-1.62 on the shared CMU BVH and Mixamo,
+#: MotionBuilder, Xsens, Perception Neuron, Rokoko and Bandai-Namco style rigs.
+CHAIN_PER_HEIGHT = 1.5
+#: Past this ratio of chain to rest height the rest pose is taken to be folded, not standing
+#: (LaFAN1's and 100STYLE's bones lie along their joints' own axes: at all angles zero the
+#: figure is a heap of about half its height, which read centimetres as inches), and the unit
+#: is guessed from the chain over :data:`CHAIN_PER_HEIGHT`.
+FOLDED = 2.5
 CHANNELS = ("xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation")
 _CHANNEL_NAMES = {"xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
                   "xrotation": "Xrotation", "yrotation": "Yrotation", "zrotation": "Zrotation"}
@@ -501,13 +510,35 @@ def _units(units, offsets, segments, attach, order, index, source) -> tuple:
     """(metres per file unit, how it was chosen)."""
     if units is not None:
         return unit_scale(units)
-    height = _rest_extent(offsets, segments, order, index)
-    for name, k in UNITS.items():
-        if HUMAN_HEIGHT[0] <= height * k <= HUMAN_HEIGHT[1]:
-            return k, f"{name} (guessed: {height * k:.2f} m tall)"
+    height, chain = _rest_extent(offsets, segments, order, index), _longest_chain(offsets, order, index)
+    guesses = [(height, "tall")]
+    if chain > FOLDED * height:          # folded, not standing: the chain first, the rest pose if it says nothing
+        guesses.insert(0, (chain / CHAIN_PER_HEIGHT, "from its longest chain of bones: the rest pose does not stand"))
+    for measure, how in guesses:
+        for name, k in UNITS.items():
+            if HUMAN_HEIGHT[0] <= measure * k <= HUMAN_HEIGHT[1]:
+                return k, f"{name} (guessed: {measure * k:.2f} m {how})"
     raise MocapskinError(f"{source}: cannot guess the length unit: the rest skeleton is {height:.4g} units "
                          f"tall, which is no human height ({HUMAN_HEIGHT[0]}-{HUMAN_HEIGHT[1]} m) in any of "
                          f"{', '.join(UNITS)}: give --units")
+
+
+def _longest_chain(offsets, order, index) -> float:
+    """Length (file units) of the skeleton's longest path of bones, end sites included: the
+    tree's diameter. The offsets that place several ROOTs under their point joint (line 0: made
+    by the reader) are no bones."""
+    down = np.zeros(len(order))                 # longest chain from each joint down to a tip
+    longest = 0.0
+    for j in range(len(order) - 1, -1, -1):
+        node = order[j]
+        placed = j == 0 and node.line == 0
+        branches = [float(np.linalg.norm(e)) for e in node.end]
+        branches += [down[index[id(c)]] + (0.0 if placed else float(np.linalg.norm(offsets[index[id(c)]])))
+                     for c in node.children]
+        branches.sort(reverse=True)
+        down[j] = branches[0] if branches else 0.0
+        longest = max(longest, sum(branches[:2]))
+    return longest
 
 
 def _rest_extent(offsets, segments, order, index) -> float:

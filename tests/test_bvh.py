@@ -144,6 +144,61 @@ def test_units_given_guessed_and_refused():
         assert sk.unit_note.startswith(f"{name} (guessed"), (name, sk.unit_note)
 
 
+def _humanoid_cm(folded: bool) -> str:
+    """A 1.7 m figure in centimetres, standing, or folded: each bone's OFFSET along +X or -X by
+    its depth (as LaFAN1's bones lie along their joints' own axes), the same lengths."""
+    spine = [("Spine", (0, 15, 0)), ("Spine1", (0, 15, 0)), ("Spine2", (0, 15, 0))]
+    limbs = {"Spine2": [("Neck", (0, 10, 0)), ("Head", (0, 10, 0), (0, 15, 0))]}
+    for side, x in (("Left", 1), ("Right", -1)):
+        limbs.setdefault("Hips", []).append(
+            [(f"{side}UpLeg", (9 * x, -6, 0)), (f"{side}Leg", (0, -44, 0)), (f"{side}Foot", (0, -42, 0)),
+             (f"{side}Toe", (0, -4, 12), (0, 0, 6))])
+        limbs["Spine2"].append([(f"{side}Shoulder", (12 * x, 5, 0)), (f"{side}Arm", (15 * x, 0, 0)),
+                                (f"{side}ForeArm", (27 * x, 0, 0)), (f"{side}Hand", (25 * x, 0, 0), (18 * x, 0, 0))])
+    limbs["Spine2"] = [limbs["Spine2"][:2]] + limbs["Spine2"][2:]
+    lines, count = [], [0]
+
+    def offset(vector, depth):
+        if not folded:
+            return vector
+        return ((-1) ** depth * float(np.linalg.norm(vector)), 0.0, 0.0)
+
+    def joint(chain, depth, indent):
+        name, vector, *end = chain[0]
+        pad = "  " * indent
+        lines.extend([f"{pad}JOINT {name}", f"{pad}{{", f"{pad}  OFFSET {' '.join(map(str, offset(vector, depth)))}",
+                      f"{pad}  CHANNELS 3 Zrotation Xrotation Yrotation"])
+        count[0] += 3
+        for branch in limbs.get(name, []):
+            joint(branch, depth + 1, indent + 1)
+        if len(chain) > 1:
+            joint(chain[1:], depth + 1, indent + 1)
+        elif end:
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {' '.join(map(str, offset(end[0], depth + 1)))}",
+                          f"{pad}  }}"])
+        lines.append(f"{pad}}}")
+
+    lines += ["HIERARCHY", "ROOT Hips", "{", "  OFFSET 0 95 0", "  CHANNELS 6 Xposition Yposition Zposition "
+              "Zrotation Xrotation Yrotation"]
+    count[0] += 6
+    for branch in limbs["Hips"]:
+        joint(branch, 1, 1)
+    joint(spine, 1, 1)
+    lines.append("}")
+    return "\n".join(lines) + f"\nMOTION\nFrames: 1\nFrame Time: 0.0333333\n{' '.join(['0'] * count[0])}\n"
+
+
+def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
+    """LaFAN1-style rest poses (bones along their joints' own axes) fold the figure into a heap
+    about a third of its height: the unit guess took its centimetres for inches. The longest chain
+    of bones (toe tip to fingertip) gives the height instead where the rest pose is that folded."""
+    standing, _ = parse_bvh(_humanoid_cm(folded=False))
+    folded, _ = parse_bvh(_humanoid_cm(folded=True))
+    assert standing.unit_note == "cm (guessed: 1.94 m tall)", standing.unit_note      # (its arm span)
+    assert folded.length_scale == 0.01, folded.unit_note
+    assert "longest chain of bones: the rest pose does not stand" in folded.unit_note
+
+
 def test_frame_time_rounds_to_a_usual_rate_and_keeps_the_exact_value():
     assert fps_of(0.0083333) == 120.0 and fps_of(1 / 30.0) == 30.0 and fps_of(0.0333667) == pytest.approx(29.97, 1e-3)
     assert fps_of(0.0123) == pytest.approx(81.30081, 1e-5)
