@@ -462,7 +462,8 @@ Examples:
 @click.option("--scale", type=Finite(min=0, min_open=True), default=None,
               help="Mesh units per skeleton unit (default: mesh height against skeleton height).")
 @click.option("--offset", metavar="X,Y,Z", default=None, callback=_offset_option,
-              help="Where the skeleton's origin lands, in mesh coordinates (default: measured).")
+              help="Where the skeleton's origin (the motion's floor under its root) lands, in mesh "
+                   "coordinates (default: measured: on the mesh's floor).")
 @click.option("--arm-angle", type=Finite(min=-90, max=90), default=None, metavar="DEG",
               help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
 @click.option("--leg-angle", type=Finite(min=-45, max=90), default=None, metavar="DEG",

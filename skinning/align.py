@@ -89,6 +89,13 @@ class Alignment:
         empty: the ASF's lengths.
     fit_note : str
         Why the arm lengths were not fitted although asked to ("" when they were, or were not asked).
+    lift : float
+        Skeleton units the bind pose is raised along the skeleton's up axis (Y) above the rest
+        pose (root at its ASF / BVH position) so that it stands on the motion's floor: its lowest
+        joint at height 0, where the feet of a capture are (:func:`floor_lift`). The offset then
+        maps that floor to the mesh's, so the skinned frames stand on the mesh's floor (with the
+        rest pose itself, whose root is at 0 and feet below it, they floated a hip height above
+        it). 0 with ``--align none``: the mesh is in the rest pose's own space.
     """
 
     up: str = "y"
@@ -100,6 +107,7 @@ class Alignment:
     aims: tuple = ()
     lengths: tuple = ()
     fit_note: str = ""
+    lift: float = 0.0
 
     @property
     def mesh_from_skeleton(self) -> np.ndarray:
@@ -154,14 +162,53 @@ def _with_lengths(skeleton: Skeleton, fitted) -> Skeleton:
     return replace(skeleton, lengths=lengths)
 
 
-def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None):
-    """The skeleton's rest pose with the arm and leg subtrees turned about their root joints so
-    that each arm points ``arm_angle`` degrees below horizontal and each leg ``leg_angle`` degrees
-    outward from vertical (in the skeleton's own frame: Y up, facing +Z, left +X).
+def body(skeleton: Skeleton) -> np.ndarray:
+    """(n,) int: the joints of the figure, the subtree of the deepest joint above all its limbs
+    (:data:`skinning.roles.REQUIRED`; the whole skeleton when a limb has no role). A BVH of
+    several ROOTs (a figure and a prop, each its own ROOT under the point joint ``world``) is
+    measured by its figure: the prop's joints made the skeleton taller (its scale 0.84x)."""
+    limbs = [skeleton.role(r) for r in REQUIRED]
+    if any(j is None for j in limbs):
+        return np.arange(skeleton.n_joints)
+
+    def chain(j):
+        out = []
+        while j >= 0:
+            out.append(j)
+            j = int(skeleton.parents[j])
+        return out[::-1]                              # root first
+
+    chains = [chain(j) for j in limbs]
+    top = 0
+    for level in zip(*chains):
+        if len(set(level)) > 1:
+            break
+        top = level[0]
+    return subtree(skeleton, top)
+
+
+def floor_lift(skeleton: Skeleton) -> float:
+    """How far (skeleton units, along Y) the rest pose must rise to stand on the floor of its
+    captures: minus the height of its lowest joint or bone end (a toe tip). A capture's root
+    translation holds the root's height above a floor at 0 (CMU's AMC root ~17 ASF units up, a
+    BVH's hips ~90 cm), whereas the rest pose has the root at its ASF position or BVH offset
+    (for CMU at 0, the feet a hip height below)."""
+    world, ends = bind_pose(skeleton)
+    figure = body(skeleton)
+    return -float(min(world[figure, 1, 3].min(), ends[figure, 1].min()))
+
+
+def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None,
+                      lift: float = 0.0):
+    """The skeleton's rest pose raised by ``lift`` along Y (:attr:`Alignment.lift`), with the arm
+    and leg subtrees turned about their root joints so that each arm points ``arm_angle`` degrees
+    below horizontal and each leg ``leg_angle`` degrees outward from vertical (in the skeleton's
+    own frame: Y up, facing +Z, left +X).
 
     Returns (J, 4, 4) float64 world transforms.
     """
     world, _ = bind_pose(skeleton)
+    world[:, 1, 3] += lift
     for names, angle, vertical in ((ARMS, arm_angle, False), (LEGS, leg_angle, True)):
         if angle is None:
             continue
@@ -211,13 +258,13 @@ def aligned_bind_pose(skeleton: Skeleton, alignment: Alignment) -> np.ndarray:
     the limb bones re-aimed (``alignment.aims``), with the fitted lengths (``alignment.lengths``;
     use :func:`fitted_skeleton` for the bone ends of this pose)."""
     world = _aimed_pose(fitted_skeleton(skeleton, alignment), alignment.arm_angle, alignment.leg_angle,
-                        alignment.aims)
+                        alignment.aims, alignment.lift)
     return alignment.mesh_from_skeleton @ world
 
 
-def _aimed_pose(skeleton: Skeleton, arm_angle, leg_angle, aims) -> np.ndarray:
+def _aimed_pose(skeleton: Skeleton, arm_angle, leg_angle, aims, lift: float = 0.0) -> np.ndarray:
     """(J, 4, 4) :func:`adapted_bind_pose` with ``aims`` applied in order (skeleton frame)."""
-    world = adapted_bind_pose(skeleton, arm_angle, leg_angle)
+    world = adapted_bind_pose(skeleton, arm_angle, leg_angle, lift)
     for name, direction in aims:
         world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
     return world
@@ -265,13 +312,14 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
     leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
+    lift, figure = floor_lift(skeleton), body(skeleton)
     for _ in range(3):                                   # scale <-> limb angles settle in 2-3 rounds
-        world = adapted_bind_pose(skeleton, arm, leg)
-        joints = np.concatenate([world[:, :3, 3], bone_ends(skeleton, world)])
+        world = adapted_bind_pose(skeleton, arm, leg, lift)
+        joints = np.concatenate([world[figure, :3, 3], bone_ends(skeleton, world)[figure]])
         low, high = _joint_extent(joints)
         s = scale if scale is not None else height / ((high - low) * HEIGHT_FACTOR)
         if offset is None:
-            o = _offset(P, joints, s, skeleton, world, height)
+            o = _offset(P, joints, s, world[figure[0], :3, 3], height)
         else:
             o = np.asarray(offset, dtype=np.float64) @ mesh_from_canonical(up, facing)
         canon = s * world[:, :3, 3] + o                                  # joints in canonical mesh frame
@@ -282,7 +330,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     o_mesh = o @ mesh_from_canonical(up, facing).T if offset is None else np.asarray(offset, float)
     chains = tuple(c for c in _CHAINS if (auto_leg or _part(c[0]) not in _LEG_PARTS)
                    and (auto_arm or _part(c[0]) not in ("clavicle", "upper_arm", "forearm")))
-    pose = adapted_bind_pose(skeleton, arm, leg)
+    pose = adapted_bind_pose(skeleton, arm, leg, lift)
     fit = limbs == "fit" and aim and arm is not None and all(skeleton.role(f"{side}_{b}") is not None
                                                               for side in SIDES for b in ARM_NEEDS)
     aims, fits = _aim_limbs(P, skeleton, pose, s, o, height, chains, arm if fit and auto_arm else None) \
@@ -299,12 +347,12 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
     if aim and auto_leg:                  # toes: at the front of the mesh's feet (no longer, with fit)
         fitted = _with_lengths(skeleton, lengths)
-        toe_aims, toe_lengths = _fit_toes(P, fitted, _aimed_pose(fitted, arm, leg, aims), s, o, height,
+        toe_aims, toe_lengths = _fit_toes(P, fitted, _aimed_pose(fitted, arm, leg, aims, lift), s, o, height,
                                           shorten=limbs == "fit")
         aims, lengths = aims + toe_aims, lengths + toe_lengths
     if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
         fitted = _with_lengths(skeleton, lengths)
-        final = _aimed_pose(fitted, arm, leg, aims)
+        final = _aimed_pose(fitted, arm, leg, aims, lift)
         wrists = tuple(f"{side}_forearm_twist" if skeleton.role(f"{side}_forearm_twist") is not None
                        else f"{side}_forearm" for side in SIDES)
         arm = _limb_angles(fitted, final, ARMS, wrists, vertical=False) if auto_arm else arm
@@ -312,7 +360,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
             if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
-                     aims=aims, lengths=lengths, fit_note=fit_note)
+                     aims=aims, lengths=lengths, fit_note=fit_note, lift=lift)
 
 
 #: Chains re-aimed at the mesh, by role: (bone, the bones whose summed length reach its far end).
@@ -721,10 +769,10 @@ def _up_axis(vertices: np.ndarray) -> str:
     return "y" if middle(1) <= middle(2) else "z"
 
 
-def _offset(P, joints, s, skeleton, world, height) -> np.ndarray:
-    """Feet on the floor, root centred left-right on the mesh and front-back on its pelvis."""
+def _offset(P, joints, s, root, height) -> np.ndarray:
+    """Feet (the lowest of ``joints``) on the floor, ``root`` (the figure's top joint) centred
+    left-right on the mesh and front-back on its pelvis."""
     low = joints[:, 1].min()
-    root = world[0, :3, 3]
     y = P[:, 1].min() + SOLE * height - s * low
     centre_x = 0.5 * (P[:, 0].min() + P[:, 0].max())
     pelvis_y = s * root[1] + y

@@ -54,7 +54,11 @@ def test_sample_body_aligns_to_its_own_skeleton():
     # The body was built around this skeleton's rest pose: identity, T-pose, CMU leg spread.
     assert a.up == "y" and a.facing == 1
     assert abs(a.scale - 1.0) < 0.02
-    assert np.abs(a.offset).max() < 0.01
+    # The skeleton's origin is the motion's floor: it lands on the body's floor, a rest pose's
+    # hip height (the lift) below the body's origin, which is its root.
+    floor = mesh.vertices[:, 1].min()
+    np.testing.assert_allclose(a.offset, [0.0, -a.scale * a.lift, 0.0], atol=0.01)
+    assert abs(a.offset[1] - floor) < 0.03
     assert abs(a.arm_angle) < 3 and abs(a.leg_angle - 20) < 2
     assert outside_bones(sk, mesh, a, LEGS + SPINE + ARMS) == []
 
@@ -366,6 +370,28 @@ def test_binding_quality_edge_stretch(name, subject, clip):
     print(f"{name} {clip}: p99.9 edge stretch projection {scores['projection']:.2f}, "
           f"nearest {scores['nearest']:.2f}")
     assert scores["projection"] < STRETCH_BOUND < scores["nearest"]
+
+
+@pytest.mark.parametrize("name,subject,clip", [("makehuman_body.obj", "07", "07_05"),
+                                               ("quaternius_superhero_male_body.obj", "09", "09_06")])
+def test_skinned_frames_stand_on_the_meshs_floor(name, subject, clip):
+    """A capture's feet are on its floor (y = 0; its root translation holds the hip height), and
+    the output stays in the mesh's space: the skinned feet must be on the mesh's floor. They
+    floated a hip height above it (0.88 m on makehuman, 0.93 m on quaternius): the mesh was
+    aligned to the rest pose, whose root is at 0 and feet below it. Measured independently of the
+    alignment: the lowest toe joint of the capture above its floor (FK, metres) against the lowest
+    skinned vertex above the mesh's lowest vertex (metres)."""
+    sk = load_asf(cmu_path(f"{subject}.asf"))
+    motion = load_amc(cmu_path(f"{clip}.amc"), sk).frames_between(step=10)
+    mesh = load_mesh(mesh_path(name))
+    b = bind(sk, mesh)
+    captured = motion_world(sk, motion)[0][:, :, 1, 3].min(axis=1) * sk.metres_per_unit      # (F,) toe joints
+    world = b.mesh_from_skeleton @ motion_world(b.rig(sk), motion)[0]
+    points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights, skinning_transforms(world, b.bind_world))
+    metres_per_mesh_unit = sk.metres_per_unit / np.linalg.norm(b.mesh_from_skeleton[:3, 1])      # (1 / scale)
+    lowest = (points[..., 1].min(axis=1) - mesh.vertices[:, 1].min()) * metres_per_mesh_unit
+    assert np.abs(captured).max() < 0.15                          # (the capture's own floor: CMU's toes)
+    assert np.abs(lowest - captured).max() < 0.1, (lowest.min(), lowest.max())
 
 
 @pytest.mark.parametrize("vertices,message", [

@@ -199,6 +199,28 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
     assert "longest chain of bones: the rest pose does not stand" in folded.unit_note
 
 
+def test_a_prop_of_its_own_root_does_not_size_the_figure():
+    """A BVH of two ROOTs, a figure and a prop (a point joint 'world' above them): the prop's
+    joints counted in the skeleton's height (scale 0.84x of the figure's alone) and in its centre."""
+    from skinning.align import estimate_alignment
+    from skinning.exchange.meshes import load_mesh
+
+    figure = _humanoid_cm(folded=False)
+    hierarchy, motion = figure.split("MOTION\n")
+    prop = "ROOT Prop\n{\n  OFFSET 50 100 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation " \
+           "Yrotation\n  JOINT Stick\n  {\n    OFFSET 0 60 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n" \
+           "    End Site\n    {\n      OFFSET 0 40 0\n    }\n  }\n}\n"
+    count, time, values = motion.strip().split("\n")
+    both = f"{hierarchy}{prop}MOTION\n{count}\n{time}\n{values} 50 100 0 0 0 0 0 0 0\n"
+    mesh = load_mesh(SAMPLES / "body.obj")
+    alone = estimate_alignment(parse_bvh(figure, units="cm")[0], mesh.vertices)
+    two = parse_bvh(both, units="cm")[0]
+    assert two.names[0] == "world" and "Stick" in two.names
+    with_prop = estimate_alignment(two, mesh.vertices)
+    assert with_prop.scale == pytest.approx(alone.scale, rel=1e-9)
+    np.testing.assert_allclose(with_prop.offset, alone.offset, atol=1e-9)
+
+
 def test_frame_time_rounds_to_a_usual_rate_and_keeps_the_exact_value():
     assert fps_of(0.0083333) == 120.0 and fps_of(1 / 30.0) == 30.0 and fps_of(0.0333667) == pytest.approx(29.97, 1e-3)
     assert fps_of(0.0123) == pytest.approx(81.30081, 1e-5)
