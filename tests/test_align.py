@@ -387,7 +387,8 @@ def test_skinned_frames_stand_on_the_meshs_floor(name, subject, clip):
     b = bind(sk, mesh)
     captured = motion_world(sk, motion)[0][:, :, 1, 3].min(axis=1) * sk.metres_per_unit      # (F,) toe joints
     world = b.mesh_from_skeleton @ motion_world(b.rig(sk), motion)[0]
-    points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights, skinning_transforms(world, b.bind_world))
+    points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights,
+                     skinning_transforms(world, b.bind_world))
     metres_per_mesh_unit = sk.metres_per_unit / np.linalg.norm(b.mesh_from_skeleton[:3, 1])      # (1 / scale)
     lowest = (points[..., 1].min(axis=1) - mesh.vertices[:, 1].min()) * metres_per_mesh_unit
     assert np.abs(captured).max() < 0.15                          # (the capture's own floor: CMU's toes)

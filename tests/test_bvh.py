@@ -174,8 +174,8 @@ def _humanoid_cm(folded: bool) -> str:
         if len(chain) > 1:
             joint(chain[1:], depth + 1, indent + 1)
         elif end:
-            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {' '.join(map(str, offset(end[0], depth + 1)))}",
-                          f"{pad}  }}"])
+            tip = " ".join(map(str, offset(end[0], depth + 1)))
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {tip}", f"{pad}  }}"])
         lines.append(f"{pad}}}")
 
     lines += ["HIERARCHY", "ROOT Hips", "{", "  OFFSET 0 95 0", "  CHANNELS 6 Xposition Yposition Zposition "
