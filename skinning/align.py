@@ -96,6 +96,11 @@ class Alignment:
         maps that floor to the mesh's, so the skinned frames stand on the mesh's floor (with the
         rest pose itself, whose root is at 0 and feet below it, they floated a hip height above
         it). 0 with ``--align none``: the mesh is in the rest pose's own space.
+    turn : (3, 3) float
+        Rotation from the skeleton's axes to the canonical frame (Y up, facing +Z, left +X),
+        measured on its rest pose by :func:`skeleton_turn` (a BVH from a Z-up tool, or one whose
+        figure faces -Z or +X); the identity for CMU skeletons and most BVH, and with
+        ``--align none``. The bind pose is turned by it before anything is measured.
     """
 
     up: str = "y"
@@ -108,15 +113,23 @@ class Alignment:
     lengths: tuple = ()
     fit_note: str = ""
     lift: float = 0.0
+    turn: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    @property
+    def mesh_from_canonical(self) -> np.ndarray:
+        """(4, 4) similarity: the canonical frame (the skeleton's world turned by ``turn``) ->
+        mesh coordinates."""
+        M = np.eye(4)
+        M[:3, :3] = self.scale * mesh_from_canonical(self.up, self.facing)
+        M[:3, 3] = self.offset
+        return M
 
     @property
     def mesh_from_skeleton(self) -> np.ndarray:
         """(4, 4) similarity: skeleton world -> mesh coordinates."""
-        R = mesh_from_canonical(self.up, self.facing)
-        M = np.eye(4)
-        M[:3, :3] = self.scale * R
-        M[:3, 3] = self.offset
-        return M
+        turn = np.eye(4)
+        turn[:3, :3] = self.turn
+        return self.mesh_from_canonical @ turn
 
     def describe(self) -> str:
         arm = "as rest" if self.arm_angle is None else f"{self.arm_angle:.1f} deg below horizontal"
@@ -127,6 +140,8 @@ class Alignment:
                   -2: "turned 90 deg (from facing -X) to face as the skeleton"}[self.facing]
         text = (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
+        if not np.allclose(self.turn, np.eye(3)):
+            text += f", skeleton turned from {_axis_name(self.turn[1])} up, facing {_axis_name(self.turn[2])}"
         if self.fit_note:
             text += f", ASF arm lengths ({self.fit_note})"
         return f"{text}, {self.fitted}" if self.lengths else text
@@ -144,6 +159,12 @@ class Alignment:
             if factors:
                 parts.append(f"{label} x{np.mean(factors):.2f}")
         return ", ".join(parts)
+
+
+def _axis_name(axis) -> str:
+    """``(0, 0, -1)`` -> ``"-Z"``."""
+    k = int(np.argmax(np.abs(axis)))
+    return ("+" if axis[k] > 0 else "-") + "XYZ"[k]
 
 
 def fitted_skeleton(skeleton: Skeleton, alignment: Alignment) -> Skeleton:
@@ -187,7 +208,49 @@ def body(skeleton: Skeleton) -> np.ndarray:
     return subtree(skeleton, top)
 
 
-def floor_lift(skeleton: Skeleton) -> float:
+#: Degrees the rest pose's head-over-ankles and left-of-right may lean off the axes they are
+#: taken for (:func:`skeleton_turn`); past it the rest pose does not stand (LaFAN1's, at all
+#: angles zero), and nothing is turned.
+STANDING_DEG = 35.0
+
+
+def skeleton_turn(skeleton: Skeleton) -> tuple:
+    """(turn, lean): the rotation (3, 3) from the skeleton's axes to the canonical frame (Y up,
+    facing +Z, left +X), by the roles in its rest pose: up from between the ankles (the shins'
+    ends) to the head (or neck), left from the right thigh's start to the left's, each taken as
+    the nearest axis, forward their cross product; and the larger of the degrees by which the two
+    lean off those axes. The identity (with the lean) when a role is missing or the rest pose
+    does not stand (a lean past :data:`STANDING_DEG`, or up and left along one axis).
+
+    CMU skeletons and most BVH releases are in the canonical frame; a BVH written Z-up (turned
+    about X) or with its figure facing -Z or +X bound with legs 180 deg from vertical, or crossed."""
+    head = skeleton.role("head") if skeleton.role("head") is not None else skeleton.role("neck")
+    needs = [skeleton.role(r) for r in ("left_shin", "right_shin", "left_thigh", "right_thigh")]
+    if head is None or any(j is None for j in needs):
+        return np.eye(3), 0.0
+    world, ends = bind_pose(skeleton)
+    ankles = 0.5 * (ends[needs[0]] + ends[needs[1]])
+    up = world[head, :3, 3] - ankles
+    left = world[needs[2], :3, 3] - world[needs[3], :3, 3]
+    axes, lean = [], 0.0
+    for vector in (up, left):
+        size = float(np.linalg.norm(vector))
+        if not size > 0:                          # head on the ankles, or hip on hip
+            return np.eye(3), 90.0
+        k = int(np.argmax(np.abs(vector)))
+        axis = np.zeros(3)
+        axis[k] = np.sign(vector[k])
+        lean = max(lean, float(np.degrees(np.arccos(np.clip(abs(vector[k]) / size, -1.0, 1.0)))))
+        axes.append(axis)
+    if abs(axes[0] @ axes[1]) > 0.5:              # up and left along one axis: no standing figure
+        return np.eye(3), 90.0
+    if lean > STANDING_DEG:
+        return np.eye(3), lean
+    up_axis, left_axis = axes
+    return np.array([left_axis, up_axis, np.cross(left_axis, up_axis)]), lean
+
+
+def floor_lift(skeleton: Skeleton, turn=np.eye(3)) -> float:
     """How far (skeleton units, along Y) the rest pose must rise to stand on the floor of its
     captures: minus the height of its lowest joint or bone end (a toe tip). A capture's root
     translation holds the root's height above a floor at 0 (CMU's AMC root ~17 ASF units up, a
@@ -195,12 +258,14 @@ def floor_lift(skeleton: Skeleton) -> float:
     (for CMU at 0, the feet a hip height below)."""
     world, ends = bind_pose(skeleton)
     figure = body(skeleton)
-    return -float(min(world[figure, 1, 3].min(), ends[figure, 1].min()))
+    heights = np.concatenate([world[figure, :3, 3], ends[figure]]) @ np.asarray(turn)[1]
+    return -float(heights.min())
 
 
 def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None,
-                      lift: float = 0.0):
-    """The skeleton's rest pose raised by ``lift`` along Y (:attr:`Alignment.lift`), with the arm
+                      lift: float = 0.0, turn=None):
+    """The skeleton's rest pose turned by ``turn`` into the canonical frame and raised by ``lift``
+    along its Y (:attr:`Alignment.turn`, :attr:`Alignment.lift`), with the arm
     and leg subtrees turned about their root joints so that each arm points ``arm_angle`` degrees
     below horizontal and each leg ``leg_angle`` degrees outward from vertical (in the skeleton's
     own frame: Y up, facing +Z, left +X).
@@ -208,6 +273,8 @@ def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_an
     Returns (J, 4, 4) float64 world transforms.
     """
     world, _ = bind_pose(skeleton)
+    if turn is not None:
+        world = _turned(world, turn)
     world[:, 1, 3] += lift
     for names, angle, vertical in ((ARMS, arm_angle, False), (LEGS, leg_angle, True)):
         if angle is None:
@@ -226,6 +293,13 @@ def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_an
             target = target * np.linalg.norm(current[:2]) + np.array([0.0, 0.0, current[2]])
             world = _turn_subtree(skeleton, world, j, target)
     return world
+
+
+def _turned(world: np.ndarray, turn) -> np.ndarray:
+    """(J, 4, 4) ``world`` turned by the (3, 3) rotation ``turn`` about the origin."""
+    T = np.eye(4)
+    T[:3, :3] = turn
+    return T @ world
 
 
 def _turn_subtree(skeleton: Skeleton, world: np.ndarray, joint: int, direction: np.ndarray) -> np.ndarray:
@@ -258,13 +332,13 @@ def aligned_bind_pose(skeleton: Skeleton, alignment: Alignment) -> np.ndarray:
     the limb bones re-aimed (``alignment.aims``), with the fitted lengths (``alignment.lengths``;
     use :func:`fitted_skeleton` for the bone ends of this pose)."""
     world = _aimed_pose(fitted_skeleton(skeleton, alignment), alignment.arm_angle, alignment.leg_angle,
-                        alignment.aims, alignment.lift)
-    return alignment.mesh_from_skeleton @ world
+                        alignment.aims, alignment.lift, alignment.turn)
+    return alignment.mesh_from_canonical @ world
 
 
-def _aimed_pose(skeleton: Skeleton, arm_angle, leg_angle, aims, lift: float = 0.0) -> np.ndarray:
-    """(J, 4, 4) :func:`adapted_bind_pose` with ``aims`` applied in order (skeleton frame)."""
-    world = adapted_bind_pose(skeleton, arm_angle, leg_angle, lift)
+def _aimed_pose(skeleton: Skeleton, arm_angle, leg_angle, aims, lift: float = 0.0, turn=None) -> np.ndarray:
+    """(J, 4, 4) :func:`adapted_bind_pose` with ``aims`` applied in order (canonical frame)."""
+    world = adapted_bind_pose(skeleton, arm_angle, leg_angle, lift, turn)
     for name, direction in aims:
         world = _turn_subtree(skeleton, world, skeleton.index(name), np.asarray(direction))
     return world
@@ -312,9 +386,10 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
     leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
-    lift, figure = floor_lift(skeleton), body(skeleton)
+    turn, _ = skeleton_turn(skeleton)
+    lift, figure = floor_lift(skeleton, turn), body(skeleton)
     for _ in range(3):                                   # scale <-> limb angles settle in 2-3 rounds
-        world = adapted_bind_pose(skeleton, arm, leg, lift)
+        world = adapted_bind_pose(skeleton, arm, leg, lift, turn)
         joints = np.concatenate([world[figure, :3, 3], bone_ends(skeleton, world)[figure]])
         low, high = _joint_extent(joints)
         s = scale if scale is not None else height / ((high - low) * HEIGHT_FACTOR)
@@ -330,7 +405,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     o_mesh = o @ mesh_from_canonical(up, facing).T if offset is None else np.asarray(offset, float)
     chains = tuple(c for c in _CHAINS if (auto_leg or _part(c[0]) not in _LEG_PARTS)
                    and (auto_arm or _part(c[0]) not in ("clavicle", "upper_arm", "forearm")))
-    pose = adapted_bind_pose(skeleton, arm, leg, lift)
+    pose = adapted_bind_pose(skeleton, arm, leg, lift, turn)
     fit = limbs == "fit" and aim and arm is not None and all(skeleton.role(f"{side}_{b}") is not None
                                                               for side in SIDES for b in ARM_NEEDS)
     aims, fits = _aim_limbs(P, skeleton, pose, s, o, height, chains, arm if fit and auto_arm else None) \
@@ -347,12 +422,12 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
         aims, _ = _aim_limbs(P, skeleton, pose, s, o, height, chains, None)
     if aim and auto_leg:                  # toes: at the front of the mesh's feet (no longer, with fit)
         fitted = _with_lengths(skeleton, lengths)
-        toe_aims, toe_lengths = _fit_toes(P, fitted, _aimed_pose(fitted, arm, leg, aims, lift), s, o, height,
+        toe_aims, toe_lengths = _fit_toes(P, fitted, _aimed_pose(fitted, arm, leg, aims, lift, turn), s, o, height,
                                           shorten=limbs == "fit")
         aims, lengths = aims + toe_aims, lengths + toe_lengths
     if aims:   # report the angles the limbs ended with: shoulder to wrist, and hip to ankle
         fitted = _with_lengths(skeleton, lengths)
-        final = _aimed_pose(fitted, arm, leg, aims, lift)
+        final = _aimed_pose(fitted, arm, leg, aims, lift, turn)
         wrists = tuple(f"{side}_forearm_twist" if skeleton.role(f"{side}_forearm_twist") is not None
                        else f"{side}_forearm" for side in SIDES)
         arm = _limb_angles(fitted, final, ARMS, wrists, vertical=False) if auto_arm else arm
@@ -360,7 +435,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
             if auto_leg else leg
     return Alignment(up=up, facing=int(facing), scale=float(s), offset=np.asarray(o_mesh, dtype=np.float64),
                      arm_angle=None if arm is None else float(arm), leg_angle=None if leg is None else float(leg),
-                     aims=aims, lengths=lengths, fit_note=fit_note, lift=lift)
+                     aims=aims, lengths=lengths, fit_note=fit_note, lift=lift, turn=turn)
 
 
 #: Chains re-aimed at the mesh, by role: (bone, the bones whose summed length reach its far end).

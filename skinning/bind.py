@@ -9,6 +9,7 @@ import numpy as np
 from skinning import weights as skin_weights
 from skinning.align import (
     INSIDE_WARN,
+    STANDING_DEG,
     TURN_WARN_DEG,
     Alignment,
     aligned_bind_pose,
@@ -16,6 +17,7 @@ from skinning.align import (
     estimate_alignment,
     fitted_skeleton,
     shoulder_turn,
+    skeleton_turn,
     turn_residual,
 )
 from skinning.errors import MocapskinError
@@ -125,6 +127,12 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
             warnings += (f"{source}: its shoulders run {turn:.0f} deg from the left-right axis (X; up "
                          f"{alignment.up.upper()}): bind turns a mesh by quarter turns only, so this one is not "
                          "aligned right; turn it to face +Z, -Z, +X or -X",)
+        _, lean = skeleton_turn(skeleton)
+        if lean > STANDING_DEG:
+            warnings += (f"{skeleton.source}: its rest pose (all angles zero) does not stand: head over ankles or "
+                         f"hip beside hip lean {lean:.0f} deg off their axes (bones along their joints' own axes, "
+                         "as LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh "
+                         "does not fit; give the motion a standing rest pose (a T- or A-pose)",)
     triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
     with np.errstate(all="ignore"):
         inside, looked = bones_inside(rig, bind_world, mesh.vertices, triangles)

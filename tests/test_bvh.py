@@ -197,6 +197,14 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
     assert standing.unit_note == "cm (guessed: 1.94 m tall)", standing.unit_note      # (its arm span)
     assert folded.length_scale == 0.01, folded.unit_note
     assert "longest chain of bones: the rest pose does not stand" in folded.unit_note
+    # bind says so too (it bound such a rest pose to a standing mesh without a word)
+    from skinning.bind import bind
+    from skinning.exchange.meshes import load_mesh
+
+    mesh = load_mesh(SAMPLES / "body.obj")
+    said = [w for w in bind(folded, mesh).warnings if "rest pose (all angles zero) does not stand" in w]
+    assert len(said) == 1 and "deg off their axes" in said[0], bind(folded, mesh).warnings
+    assert not [w for w in bind(standing, mesh).warnings if "does not stand" in w]
 
 
 def test_a_prop_of_its_own_root_does_not_size_the_figure():
@@ -219,6 +227,59 @@ def test_a_prop_of_its_own_root_does_not_size_the_figure():
     with_prop = estimate_alignment(two, mesh.vertices)
     assert with_prop.scale == pytest.approx(alone.scale, rel=1e-9)
     np.testing.assert_allclose(with_prop.offset, alone.offset, atol=1e-9)
+
+
+def _turned_bvh(text: str, turn: np.ndarray) -> str:
+    """``text`` (a BVH whose motion has zero rotations) with every OFFSET and root position turned
+    by ``turn``: the same figure and motion written in other axes (Z up, facing -Z ...)."""
+    def offset(match):
+        vector = turn @ np.array([float(v) for v in match.group(2).split()])
+        return match.group(1) + " ".join(f"{v:.10g}" for v in vector)
+
+    hierarchy, motion = text.split("MOTION\n")
+    hierarchy = re.sub(r"(OFFSET )([-0-9. e]+)", offset, hierarchy)
+    head, time, *rows = motion.strip().split("\n")
+    moved = []
+    for row in rows:
+        values = row.split()
+        values[:3] = [f"{v:.10g}" for v in turn @ np.array([float(v) for v in values[:3]])]
+        moved.append(" ".join(values))
+    return hierarchy + "MOTION\n" + "\n".join([head, time, *moved]) + "\n"
+
+
+@pytest.mark.parametrize("label,turn", [
+    ("Z up", np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])),           # +90 deg about X: Y -> Z
+    ("facing -Z", np.diag([-1.0, 1, -1])),                                # 180 deg about Y
+    ("facing +X", np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])),        # 90 deg about Y
+])
+def test_a_skeleton_in_other_axes_binds_and_skins_as_the_canonical_one(label, turn):
+    """A BVH written Z-up, or with its figure facing -Z or +X, bound with "legs 180 deg from
+    vertical" or crossed legs, without a word. Its rest pose's roles say which way is up and left:
+    the bind pose, the skinned frames (in the mesh's space) and the alignment equal those of the
+    same figure and motion written in the canonical axes (Y up, facing +Z)."""
+    from skinning.bind import bind
+    from skinning.deform import skin, skinning_transforms
+    from skinning.exchange.meshes import load_mesh
+
+    standing = _humanoid_cm(folded=False)
+    standing = standing.rstrip("\n").replace("Frames: 1", "Frames: 2") + "\n"
+    rows = standing.strip().split("\n")
+    lifted = rows[-1].split()
+    lifted[1] = "95"
+    standing = "\n".join(rows + [" ".join(lifted)]) + "\n"
+    mesh = load_mesh(SAMPLES / "body.obj")
+    results = []
+    for text in (standing, _turned_bvh(standing, turn)):
+        sk, motion = parse_bvh(text, units="cm")
+        b = bind(sk, mesh)
+        world = b.mesh_from_skeleton @ motion_world(b.rig(sk), motion)[0]
+        points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights,
+                         skinning_transforms(world, b.bind_world))
+        results.append((b, points))
+    (ref, ref_points), (other, points) = results
+    np.testing.assert_allclose(other.bind_world[:, :3, 3], ref.bind_world[:, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(points, ref_points, atol=1e-6)
+    np.testing.assert_allclose(other.weights.weights, ref.weights.weights, atol=1e-9)
 
 
 def test_frame_time_rounds_to_a_usual_rate_and_keeps_the_exact_value():
