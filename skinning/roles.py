@@ -63,7 +63,7 @@ _CMU_ASF = {
 }
 # The CMU BVH release in ../shared/data/bvh ("3dsMax-friendly", B. Hahne).
 _CMU_BVH_MAX = {
-    "pelvis": ("hips",), "spine": ("lowerback", "chest", "chest2"), "neck": ("lowerneck", "neck"),
+    "pelvis": ("hips",), "spine": ("lowerback", "chest", "chest2", "chest3", "chest4"), "neck": ("lowerneck", "neck"),
     "head": ("head",), "hip": ("{l}hipjoint",), "thigh": ("{Left}hip",), "shin": ("{Left}knee",),
     "foot": ("{Left}ankle",), "toes": ("{Left}toe",), "clavicle": ("{Left}collar",),
     "upper_arm": ("{Left}shoulder",), "forearm": ("{Left}elbow",), "forearm_twist": ("{Left}wrist",),
@@ -87,7 +87,15 @@ _GAME = {
     "upper_arm": ("upperarm_{l}",), "forearm": ("lowerarm_{l}",), "forearm_twist": ("lowerarm_twist_01_{l}",),
     "hand": ("hand_{l}",), "fingers": ("middle_01_{l}",), "thumb": ("thumb_01_{l}",),
 }
-FAMILIES = {"cmu-asf": _CMU_ASF, "cmu-bvh": _CMU_BVH_MAX, "motionbuilder": _MOTIONBUILDER, "game": _GAME}
+# Xsens MVN's own segment names (its BVH export): Pelvis, L5 ... T8, RightUpperLeg, LeftForeArm ...
+_XSENS = {
+    "pelvis": ("pelvis",), "spine": ("l5", "l3", "t12", "t8"), "neck": ("neck",), "head": ("head",),
+    "thigh": ("{Left}upperleg",), "shin": ("{Left}lowerleg",), "foot": ("{Left}foot",), "toes": ("{Left}toe",),
+    "clavicle": ("{Left}shoulder",), "upper_arm": ("{Left}upperarm",), "forearm": ("{Left}forearm",),
+    "hand": ("{Left}hand",),
+}
+FAMILIES = {"cmu-asf": _CMU_ASF, "cmu-bvh": _CMU_BVH_MAX, "motionbuilder": _MOTIONBUILDER, "game": _GAME,
+            "xsens": _XSENS}
 _SIDE_WORDS = {"{l}": ("l", "r"), "{Left}": ("left", "right")}
 #: Namespace prefixes dropped before matching: ``mixamorig:Hips``, ``mixamorig_Hips``, ``Character1_Hips``.
 _PREFIX = re.compile(r"^(?:.*[:|]|mixamorig\d*_|character\d*_|bip\d*[ _])", re.IGNORECASE)
@@ -140,6 +148,12 @@ def find_roles(names: tuple, parents: np.ndarray, rest_positions: np.ndarray, jo
         if hits > best_hits:
             best, best_hits = found, hits
     roles = {r: tuple(v) if r in CHAINS else (v[0],) for r, v in best.items()}
+    for side in SIDES:
+        # A wrist with nothing below it is the hand (Xsens-style and other exports end the arm
+        # at LeftWrist with an End Site): as a twist bone, the arm had no hand.
+        twist = roles.get(f"{side}_forearm_twist")
+        if twist and f"{side}_hand" not in roles and not np.any(np.asarray(parents) == twist[0]):
+            roles[f"{side}_hand"] = roles.pop(f"{side}_forearm_twist")
     if any(f"{s}_{r}" not in roles for s in SIDES for r in ("thigh", "shin", "upper_arm", "forearm")):
         guessed = _by_structure(parents, rest_positions)
         for role, joints in guessed.items():

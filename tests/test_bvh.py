@@ -423,6 +423,31 @@ def test_roles_of_the_naming_families():
     assert roles["left_shin"] == (2,) and roles["right_forearm"] == (6,) and roles["left_toes"] == (4,)
 
 
+def test_xsens_names_and_an_arm_that_ends_at_its_wrist():
+    """Xsens MVN's segment names (Pelvis, L5 ... T8, LeftUpperLeg, LeftForeArm, LeftHand) had no
+    family; an arm that ends at LeftWrist (an End Site below it, no hand joint) had its wrist taken
+    for a twist bone and no hand, so bind fell back to the ASF's arm lengths."""
+    names = ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head", "LeftShoulder", "LeftUpperArm", "LeftForeArm",
+             "LeftHand", "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand", "LeftUpperLeg",
+             "LeftLowerLeg", "LeftFoot", "LeftToe", "RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe")
+    parents = np.array([-1, 0, 1, 2, 3, 4, 5, 4, 7, 8, 9, 4, 11, 12, 13, 0, 15, 16, 17, 0, 19, 20, 21])
+    roles = find_roles(names, parents, np.zeros((len(names), 2, 3)))
+    assert roles["spine"] == (1, 2, 3, 4) and roles["left_upper_arm"] == (8,) and roles["right_hand"] == (14,)
+    assert roles["left_thigh"] == (15,) and roles["right_shin"] == (20,) and roles["left_toes"] == (18,)
+    # CMU-BVH-style names whose arms end at the wrist: the wrist is the hand
+    names = ("Hips", "Chest", "Chest2", "Chest3", "Neck", "Head", "LeftCollar", "LeftShoulder", "LeftElbow",
+             "LeftWrist", "RightCollar", "RightShoulder", "RightElbow", "RightWrist", "LeftHip", "LeftKnee",
+             "LeftAnkle", "RightHip", "RightKnee", "RightAnkle")
+    parents = np.array([-1, 0, 1, 2, 3, 4, 3, 6, 7, 8, 3, 10, 11, 12, 0, 14, 15, 0, 17, 18])
+    roles = find_roles(names, parents, np.zeros((len(names), 2, 3)))
+    assert roles["left_hand"] == (9,) and roles["right_hand"] == (13,) and "left_forearm_twist" not in roles
+    assert roles["spine"] == (1, 2, 3)
+    # a wrist with a hand below it stays the twist bone
+    with_hand = names + ("LHand",)
+    roles = find_roles(with_hand, np.append(parents, 9), np.zeros((len(with_hand), 2, 3)))
+    assert roles["left_forearm_twist"] == (9,) and roles["left_hand"] == (20,) and roles["right_hand"] == (13,)
+
+
 def _rest(sk):
     world, ends = bind_pose(sk)
     return np.stack([world[:, :3, 3], ends], axis=1)
