@@ -14,7 +14,9 @@ How a BVH skeleton maps onto the project's bones (:class:`Skeleton`, the ASF mod
   joint or End Site that continues the chain: the one most in line with j's own offset, or
   with the largest subtree), its rotation channels turn that segment and everything below.
   Other children start ``attach`` away from the segment's end. The root is a point (length 0),
-  as in ASF. Every joint's ``axis`` is the identity: BVH rotations are about the parent's axes.
+  as in ASF. A joint with neither child nor End Site (some exporters end the head, hands and toes
+  so) gets a segment in line with its own offset, :data:`NUB` of its length: a point, it carried
+  no skin and left the figure short by its head (the mesh bound 13 % too large). Every joint's ``axis`` is the identity: BVH rotations are about the parent's axes.
 * Rotation channels listed ``c1 c2 c3`` compose ``R = R(c1) R(c2) R(c3)`` (column vectors: the
   reading of Blender's importer and the CMU BVH releases); they are stored as ``dofs`` in the
   reverse order, the ASF convention.
@@ -73,6 +75,8 @@ MAX_FRAMES = 100_000_000
 #: Deepest nesting of joints accepted (a human has about 10; this bounds the recursion).
 MAX_DEPTH = 200
 WORLD = "world"
+#: A leaf joint without End Site: its segment, as a fraction of its own offset from its parent.
+NUB = 0.5
 
 
 class _Node:
@@ -433,7 +437,10 @@ def _assemble(nodes: list, values: np.ndarray, frame_time: float, source: str, u
     for j, node in enumerate(order):
         targets = [np.asarray(c.offset, dtype=np.float64) for c in node.children] + \
                   [np.asarray(e, dtype=np.float64) for e in node.end]
-        if j == 0 or not targets:
+        if j == 0:
+            continue
+        if not targets:                      # a leaf without End Site: a nub in line with its offset
+            segments[j] = NUB * offsets[j]
             continue
         segments[j] = targets[_main_child(node, subtree)]
     for j, node in enumerate(order[1:], start=1):

@@ -207,6 +207,27 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
     assert not [w for w in bind(standing, mesh).warnings if "does not stand" in w]
 
 
+def test_a_leaf_joint_without_end_site_gets_a_nub_in_line_with_it():
+    """Head, hands and toes written as joints with neither child nor End Site were points: no
+    skin of their own, and the figure a head short (the mesh bound 13 % too large). Each gets a
+    segment along its own offset, half as long."""
+    from skinning.align import estimate_alignment
+    from skinning.bvh import NUB
+    from skinning.exchange.meshes import load_mesh
+
+    whole = _humanoid_cm(folded=False)
+    bare = re.sub(r"\n *End Site\n *\{\n *OFFSET [^\n]*\n *\}", "", whole)
+    assert "End Site" not in bare
+    sk, _ = parse_bvh(bare, units="cm")
+    offsets = {"Head": (0, 10, 0), "LeftHand": (25, 0, 0), "RightToe": (0, -4, 12)}
+    for name, offset in offsets.items():
+        j = sk.index(name)
+        np.testing.assert_allclose(sk.directions[j] * sk.lengths[j], NUB * 0.01 * np.array(offset), atol=1e-12)
+    mesh = load_mesh(SAMPLES / "body.obj")
+    full = estimate_alignment(parse_bvh(whole, units="cm")[0], mesh.vertices).scale
+    assert abs(estimate_alignment(sk, mesh.vertices).scale / full - 1) < 0.08
+
+
 def test_a_prop_of_its_own_root_does_not_size_the_figure():
     """A BVH of two ROOTs, a figure and a prop (a point joint 'world' above them): the prop's
     joints counted in the skeleton's height (scale 0.84x of the figure's alone) and in its centre."""
