@@ -250,7 +250,7 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     return np.array([left_axis, up_axis, np.cross(left_axis, up_axis)]), lean
 
 
-def floor_lift(skeleton: Skeleton, turn=np.eye(3)) -> float:
+def floor_lift(skeleton: Skeleton, turn=None) -> float:
     """How far (skeleton units, along Y) the rest pose must rise to stand on the floor of its
     captures: minus the height of its lowest joint or bone end (a toe tip). A capture's root
     translation holds the root's height above a floor at 0 (CMU's AMC root ~17 ASF units up, a
@@ -258,7 +258,8 @@ def floor_lift(skeleton: Skeleton, turn=np.eye(3)) -> float:
     (for CMU at 0, the feet a hip height below)."""
     world, ends = bind_pose(skeleton)
     figure = body(skeleton)
-    heights = np.concatenate([world[figure, :3, 3], ends[figure]]) @ np.asarray(turn)[1]
+    up = np.eye(3)[1] if turn is None else np.asarray(turn, dtype=np.float64)[1]     # canonical Y, in skeleton axes
+    heights = np.concatenate([world[figure, :3, 3], ends[figure]]) @ up
     return -float(heights.min())
 
 

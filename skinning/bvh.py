@@ -16,7 +16,8 @@ How a BVH skeleton maps onto the project's bones (:class:`Skeleton`, the ASF mod
   Other children start ``attach`` away from the segment's end. The root is a point (length 0),
   as in ASF. A joint with neither child nor End Site (some exporters end the head, hands and toes
   so) gets a segment in line with its own offset, :data:`NUB` of its length: a point, it carried
-  no skin and left the figure short by its head (the mesh bound 13 % too large). Every joint's ``axis`` is the identity: BVH rotations are about the parent's axes.
+  no skin and left the figure short by its head (the mesh bound 13 % too large). Every joint's
+  ``axis`` is the identity: BVH rotations are about the parent's axes.
 * Rotation channels listed ``c1 c2 c3`` compose ``R = R(c1) R(c2) R(c3)`` (column vectors: the
   reading of Blender's importer and the CMU BVH releases); they are stored as ``dofs`` in the
   reverse order, the ASF convention.
