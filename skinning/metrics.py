@@ -628,13 +628,12 @@ def _checked_methods(methods) -> tuple:
 
 
 def metres_per_mesh_unit(skeleton: Skeleton, binding: Binding) -> float:
-    """Metres per mesh unit: the rig's metres per skeleton unit over the binding's scale (mesh
-    units per skeleton unit); e.g. 0.1 for a mesh in decimetres."""
+    """:meth:`Binding.metres_per_mesh_unit`, its scale checked."""
     scale = float(binding.scale)
     if not (math.isfinite(scale) and scale > 0):
         raise MocapskinError(f"the binding's scale must be a positive number of mesh units per skeleton unit, "
                              f"got {scale}")
-    return float(binding.rig(skeleton).metres_per_unit) / scale
+    return binding.metres_per_mesh_unit(skeleton)
 
 
 @dataclass(frozen=True)

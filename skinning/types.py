@@ -257,6 +257,9 @@ class Mesh:
     skin_joints : int
         Joints of the skin (skeleton and weights) the file carries itself (a rigged glTF's
         ``skins``), 0 when none; the binding computes its own weights and says so.
+    metres_per_unit : float or None
+        Metres per coordinate unit where the file's format states it (glTF: metres), else None
+        (OBJ, PLY, OFF and STL carry no unit: the binding infers it from the skeleton's size).
     """
 
     vertices: np.ndarray
@@ -270,6 +273,7 @@ class Mesh:
     vertex_extras: np.ndarray | None = None
     source: str = "<mesh>"
     skin_joints: int = 0
+    metres_per_unit: float | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -358,3 +362,11 @@ class Binding:
     def rig(self, parsed: Skeleton) -> Skeleton:
         """The skeleton whose bones drive this binding: its own, else ``parsed``."""
         return self.skeleton if self.skeleton is not None else parsed
+
+    def metres_per_mesh_unit(self, parsed: Skeleton) -> float:
+        """Metres per mesh unit: the mesh file's own (glTF's metres), else the rig's metres per
+        skeleton unit over the scale (mesh units per skeleton unit; e.g. 0.1 for a mesh in
+        decimetres): the figure is then as tall as the capture's subject."""
+        if self.mesh.metres_per_unit is not None:
+            return float(self.mesh.metres_per_unit)
+        return float(self.rig(parsed).metres_per_unit) / float(self.scale)

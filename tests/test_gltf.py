@@ -184,6 +184,31 @@ def test_real_clip_and_mesh_gltf(tmp_path):
     assert len(trimesh.load(tmp_path / "run.glb").geometry) == 1
 
 
+def test_a_gltf_mesh_keeps_its_metres_and_an_obj_takes_the_captures(tmp_path):
+    """glTF states its unit (metres): the quaternius GLB, 1.82 m tall, was declared at 0.82 m per
+    unit (the capture's 1.49 m subject over the mesh), so USD and glTF importers showed it 1.49 m
+    tall. The same body as OBJ (no unit) still takes the capture's size. Read back with pxr and
+    pygltflib."""
+    pxr = pytest.importorskip("pxr")
+    glb, obj = MESHES / "quaternius_superhero_male.glb", MESHES / "quaternius_superhero_male_body.obj"
+    if not (glb.exists() and obj.exists()):
+        pytest.skip("../shared is absent")
+    declared = {}
+    for name, mesh in (("glb", glb), ("obj", obj)):
+        ok("parse", cmu_path("09.asf"), cmu_path("09_06.amc"), "--frames", "1:20", "bind", mesh, "skin",
+           "--method", "lbs", "export", "usd", tmp_path / f"{name}.usda", "export", "gltf", tmp_path / f"{name}.glb",
+           "export", "npz", tmp_path / f"{name}.npz")
+        stage = pxr.Usd.Stage.Open(str(tmp_path / f"{name}.usda"))
+        gltf = pygltflib.GLTF2().load(str(tmp_path / f"{name}.glb"))
+        units = next(n for n in gltf.nodes if n.name == "mocapskin_units")
+        with np.load(tmp_path / f"{name}.npz") as archive:
+            declared[name] = (pxr.UsdGeom.GetStageMetersPerUnit(stage), (units.scale or [1.0])[0],
+                              float(archive["metres_per_unit"]))
+    assert declared["glb"] == (1.0, 1.0, 1.0)
+    usd, scale, npz = declared["obj"]
+    assert usd == pytest.approx(npz) and scale == pytest.approx(npz) and not 0.95 < npz < 1.05
+
+
 def test_a_z_up_mesh_plays_y_up(tmp_path):
     """The sample body turned Z up (x, y, z) -> (x, -z, y): its glTF shows the same as the Y-up one
     (with 6 influences: JOINTS_1 / WEIGHTS_1 too)."""

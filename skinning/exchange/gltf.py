@@ -25,7 +25,8 @@ What the asset holds:
 * one animation: per joint a rotation and a translation sampler (LINEAR) at the clip's frame
   times, ``(frame - first frame) / fps`` seconds;
 * above the joints, a node ``mocapskin_units`` taking the mesh's coordinates to glTF's (metres,
-  Y up): uniform scale ``metres per mesh unit`` (from the alignment, as USD's ``metersPerUnit``)
+  Y up): uniform scale ``metres per mesh unit`` (:meth:`Binding.metres_per_mesh_unit`, as USD's
+  ``metersPerUnit``)
   and, for a Z-up mesh, -90 degrees about X. The player's skinned vertex is that node's transform
   times the project's LBS vertex (the skinned mesh node itself is a root without a transform, as
   glTF asks).
@@ -258,7 +259,7 @@ class GltfSink(FileSink):
         first = 2                                      # nodes: 0 the mesh, 1 mocapskin_units, then the joints
         nodes = [lib.Node(name=rigs.usd_identifier(job.stem) if job.stem else "mesh", mesh=0, skin=0)]
         units = lib.Node(name="mocapskin_units", children=[first + j for j in range(J) if self.parents[j] < 0])
-        metres = float(rig.metres_per_unit / binding.scale)
+        metres = binding.metres_per_mesh_unit(self.context.skeleton)
         if metres != 1.0:
             units.scale = [metres] * 3
         if binding.up == "z":

@@ -352,6 +352,7 @@ def read_trimesh(path: str) -> Mesh:
         face_normals=None if normals is None else face_vertices.copy(),
         source=path,
         skin_joints=gltf_skin_joints(document),
+        metres_per_unit=1.0 if document is not None else None,           # (glTF 2.0: "units ... are meters")
     )
 
 

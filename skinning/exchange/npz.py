@@ -226,7 +226,7 @@ class NpzSink(FileSink):
             bind_world, lengths, unit, metres = bind_pose(rig)[0], rig.lengths, rig.length_unit, rig.metres_per_unit
         else:
             bind_world, lengths, unit = binding.bind_world, np.asarray(rig.lengths) * binding.scale, "mesh"
-            metres = rig.metres_per_unit / binding.scale
+            metres = binding.metres_per_mesh_unit(context.skeleton)
         arrays = skeleton_arrays(rig.names, rig.parents, bind_world, job.frame_numbers, job.fps, unit, lengths, metres)
         streamed = {"joint_world": (np.float64, (F, rig.n_joints, 4, 4))}
         self.methods = job.methods if binding is not None else ()

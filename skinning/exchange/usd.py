@@ -14,7 +14,7 @@ The stage (``/ROOT`` is the clip's name made a USD identifier, the default prim)
         motion          SkelAnimation: per-frame joint-local ``translations``, ``rotations``
         mesh            Mesh: the rest points, ``primvars:skel:jointIndices``/``jointWeights``
 
-Stage metadata: ``upAxis`` the mesh's, ``metersPerUnit`` from the alignment (the mesh's units),
+Stage metadata: ``upAxis`` the mesh's, ``metersPerUnit`` the mesh's units (:meth:`Binding.metres_per_mesh_unit`),
 ``timeCodesPerSecond`` = ``framesPerSecond`` = the clip's fps, a time code per AMC frame number
 (``startTimeCode``/``endTimeCode`` the first and last frame numbers).
 
@@ -131,7 +131,7 @@ class UsdSink(FileSink):
         mesh = binding.mesh
         rig = binding.rig(context.skeleton)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if binding.up == "z" else UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, float(rig.metres_per_unit / binding.scale))
+        UsdGeom.SetStageMetersPerUnit(stage, binding.metres_per_mesh_unit(context.skeleton))
         stage.SetTimeCodesPerSecond(float(job.fps))
         stage.SetFramesPerSecond(float(job.fps))
         stage.SetStartTimeCode(float(numbers[0]))

@@ -248,7 +248,7 @@ class RenderSink(Sink):
         self._largest_mm = 0.0
         self._first_box = None
         self._ready = not self.needs_prepass
-        self._unit_to_mm = 1000.0 * skeleton.metres_per_unit / binding.scale
+        self._unit_to_mm = 1000.0 * binding.metres_per_mesh_unit(skeleton)
         mesh = binding.mesh
         stack = contextlib.ExitStack()
         self._stack = stack
