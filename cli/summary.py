@@ -10,6 +10,9 @@ JOINTS_NAMED = 6
 def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, extreme_deg: float = 150.0) -> str:
     """A multi-line summary of a skeleton and optionally a motion (with the joints past
     ``extreme_deg`` or the skeleton's limits: :func:`skinning.extremes.find_extremes`)."""
+    import numpy as np
+
+    from skinning.align import STANDING_DEG, axis_name, skeleton_turn
     from skinning.kinematics import rest_height
     from skinning.roles import REQUIRED, ROLES
 
@@ -23,6 +26,8 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     else:
         units = (f"  units   length x{skeleton.length_scale:.6g} -> {unit}, angle {skeleton.angle_unit}, "
                  f"mass {skeleton.mass:g}")
+    turn, lean = skeleton_turn(skeleton)
+    up = int(np.argmax(np.abs(turn[1])))
     roles = skeleton.roles
     missing = [r for r in REQUIRED if r not in roles]
     found = f"{len(roles)} of {len(ROLES)} found (in brackets below)" if roles else "none found"
@@ -30,9 +35,16 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
         f"skeleton  {asf_path}",
         f"  joints  {skeleton.n_joints} ({n_dof} dof, root channels {' '.join(root_channels).upper() or '-'})",
         units,
-        f"  height  {rest_height(skeleton):.3f} {skeleton.length_unit} in the rest pose (joint extent along Y)",
+        f"  height  {rest_height(skeleton, up):.3f} {skeleton.length_unit} in the rest pose (joint extent along "
+        f"{'XYZ'[up]})",
         f"  roles   {found}",
     ]
+    if lean > STANDING_DEG:
+        lines.append(f"  rest    does not stand (head over ankles or hip beside hip {lean:.0f} deg off their axes): "
+                     "a standing mesh does not fit it")
+    elif not np.allclose(turn, np.eye(3)):
+        lines.append(f"  axes    up {axis_name(turn[1])}, facing {axis_name(turn[2])} "
+                     "(bind turns it to Y up, facing +Z)")
     if missing:
         lines.append(f"  missing roles {', '.join(missing)}: binding needs them (give --joint-map)")
     if motion is not None and not motion.n_frames:            # a BVH rig without motion
@@ -108,3 +120,4 @@ def extremes_line(extremes) -> str:
     return (f"past the limits in {extremes.n_flagged} of {len(extremes.flagged)} frames: rotated over "
             f"{extremes.threshold_deg:g} deg from the parent: {named(rotations)}; outside the skeleton's limits: "
             f"{named(limits)} ('mocapskin info' lists the frame ranges)")
+

@@ -141,7 +141,7 @@ class Alignment:
         text = (f"up {self.up.upper()}, {facing}, scale {self.scale:.4g}, "
                 f"offset {offset}, arms {arm}, legs {leg}")
         if not np.allclose(self.turn, np.eye(3)):
-            text += f", skeleton turned from {_axis_name(self.turn[1])} up, facing {_axis_name(self.turn[2])}"
+            text += f", skeleton turned from {axis_name(self.turn[1])} up, facing {axis_name(self.turn[2])}"
         if self.fit_note:
             text += f", ASF arm lengths ({self.fit_note})"
         return f"{text}, {self.fitted}" if self.lengths else text
@@ -161,7 +161,7 @@ class Alignment:
         return ", ".join(parts)
 
 
-def _axis_name(axis) -> str:
+def axis_name(axis) -> str:
     """``(0, 0, -1)`` -> ``"-Z"``."""
     k = int(np.argmax(np.abs(axis)))
     return ("+" if axis[k] > 0 else "-") + "XYZ"[k]

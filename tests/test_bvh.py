@@ -303,6 +303,25 @@ def test_a_skeleton_in_other_axes_binds_and_skins_as_the_canonical_one(label, tu
     np.testing.assert_allclose(other.weights.weights, ref.weights.weights, atol=1e-9)
 
 
+def test_info_says_which_way_a_skeleton_stands(tmp_path):
+    """info measured the height along Y whatever the skeleton's axes ("1.76 m tall" beside
+    "height 0.180 m ... along Y" for a Z-up file) and said nothing of a rest pose that does not
+    stand."""
+    standing = _humanoid_cm(folded=False)
+    cases = {"zup.bvh": (_turned_bvh(standing, np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])),
+                         "axes    up +Z, facing -Y (bind turns it to Y up, facing +Z)", "along Z"),
+             "folded.bvh": (_humanoid_cm(folded=True), "rest    does not stand", "along Y"),
+             "standing.bvh": (standing, None, "along Y")}
+    for name, (text, line, axis) in cases.items():
+        (tmp_path / name).write_text(text)
+        result = run("info", tmp_path / name)
+        assert result.exit_code == 0, result.output
+        said = [marker for marker in ("  axes  ", "  rest  ") if marker in result.output]
+        assert (line in result.output) if line else not said
+        assert f"in the rest pose (joint extent {axis})" in result.output, result.output
+    assert "  height  1.760 m" in run("info", tmp_path / "zup.bvh").output
+
+
 def test_frame_time_rounds_to_a_usual_rate_and_keeps_the_exact_value():
     assert fps_of(0.0083333) == 120.0 and fps_of(1 / 30.0) == 30.0 and fps_of(0.0333667) == pytest.approx(29.97, 1e-3)
     assert fps_of(0.0123) == pytest.approx(81.30081, 1e-5)
