@@ -462,8 +462,9 @@ Examples:
 @click.option("--scale", type=Finite(min=0, min_open=True), default=None,
               help="Mesh units per skeleton unit (default: mesh height against skeleton height).")
 @click.option("--offset", metavar="X,Y,Z", default=None, callback=_offset_option,
-              help="Where the skeleton's origin (the motion's floor under its root) lands, in mesh "
-                   "coordinates (default: measured: on the mesh's floor).")
+              help="Where the skeleton's origin lands, in mesh coordinates: with --align auto the motion's "
+                   "floor under its root, the bind pose standing on it (default: measured: on the mesh's floor); "
+                   "with --align none the rest pose's own origin (default 0,0,0).")
 @click.option("--arm-angle", type=Finite(min=-90, max=90), default=None, metavar="DEG",
               help="Arms in the bind pose, degrees below horizontal (default: measured; T-pose 0).")
 @click.option("--leg-angle", type=Finite(min=-45, max=90), default=None, metavar="DEG",

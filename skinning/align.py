@@ -217,7 +217,8 @@ STANDING_DEG = 35.0
 def skeleton_turn(skeleton: Skeleton) -> tuple:
     """(turn, lean): the rotation (3, 3) from the skeleton's axes to the canonical frame (Y up,
     facing +Z, left +X), by the roles in its rest pose: up from between the ankles (the shins'
-    ends) to the head (or neck), left from the right thigh's start to the left's, each taken as
+    ends) to the head (or neck, else between the shoulders), left from the right thigh's start to
+    the left's, each taken as
     the nearest axis, forward their cross product; and the larger of the degrees by which the two
     lean off those axes. The identity (with the lean) when a role is missing or the rest pose
     does not stand (a lean past :data:`STANDING_DEG`, or up and left along one axis).
@@ -225,12 +226,15 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     CMU skeletons and most BVH releases are in the canonical frame; a BVH written Z-up (turned
     about X) or with its figure facing -Z or +X bound with legs 180 deg from vertical, or crossed."""
     head = skeleton.role("head") if skeleton.role("head") is not None else skeleton.role("neck")
-    needs = [skeleton.role(r) for r in ("left_shin", "right_shin", "left_thigh", "right_thigh")]
-    if head is None or any(j is None for j in needs):
+    needs = [skeleton.role(r) for r in ("left_shin", "right_shin", "left_thigh", "right_thigh",
+                                         "left_upper_arm", "right_upper_arm")]
+    if any(j is None for j in needs):
         return np.eye(3), 0.0
     world, ends = bind_pose(skeleton)
     ankles = 0.5 * (ends[needs[0]] + ends[needs[1]])
-    up = world[head, :3, 3] - ankles
+    # the head (or neck), else between the shoulders (the upper arms' starts: roles bind needs)
+    top = world[head, :3, 3] if head is not None else 0.5 * (world[needs[4], :3, 3] + world[needs[5], :3, 3])
+    up = top - ankles
     left = world[needs[2], :3, 3] - world[needs[3], :3, 3]
     axes, lean = [], 0.0
     for vector in (up, left):

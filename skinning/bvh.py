@@ -545,7 +545,7 @@ def _longest_chain(offsets, order, index) -> float:
                      for c in node.children]
         branches.sort(reverse=True)
         down[j] = branches[0] if branches else 0.0
-        longest = max(longest, sum(branches[:2]))
+        longest = max(longest, branches[0] if placed and branches else sum(branches[:2]))   # (not across figures)
     return longest
 
 

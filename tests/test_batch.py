@@ -452,6 +452,21 @@ def test_the_binding_cache_computes_once_reuses_and_recomputes_on_change(tmp_pat
         assert entry.stat().st_size > 3000
 
 
+def test_the_binding_cache_key_covers_the_joint_map_and_the_role_and_mesh_code():
+    """Two batches with different --joint-map files (other roles: another alignment and binding)
+    shared one cache key; so did the code of the roles and the mesh reader, which decide a binding
+    too."""
+    from dataclasses import replace
+
+    from skinning import asfamc
+
+    skeleton = asfamc.load_asf(ASF)
+    mapped = replace(skeleton, joint_map=(("rhumerus", "left_upper_arm"),))
+    assert bcache.skeleton_digest(mapped) != bcache.skeleton_digest(skeleton)
+    assert bcache.skeleton_digest(asfamc.load_asf(ASF)) == bcache.skeleton_digest(skeleton)
+    assert {"skinning.roles", "skinning.exchange.meshes"} <= set(bcache._CODE)
+
+
 def test_the_binding_cache_sweeps_the_temporaries_of_a_worker_killed_while_it_wrote_the_entry(tmp_path, monkeypatch):
     """A worker killed while writing an entry leaves its temporaries (seen in CI: the killed-worker
     test found one); the next worker that takes the entry's lock removes them, and keeps a live

@@ -270,6 +270,7 @@ def _turned_bvh(text: str, turn: np.ndarray) -> str:
 
 @pytest.mark.parametrize("label,turn", [
     ("Z up", np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])),           # +90 deg about X: Y -> Z
+    ("Z up, no head", np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])),  # up then between the shoulders
     ("facing -Z", np.diag([-1.0, 1, -1])),                                # 180 deg about Y
     ("facing +X", np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])),        # 90 deg about Y
 ])
@@ -290,8 +291,13 @@ def test_a_skeleton_in_other_axes_binds_and_skins_as_the_canonical_one(label, tu
     standing = "\n".join(rows + [" ".join(lifted)]) + "\n"
     mesh = load_mesh(SAMPLES / "body.obj")
     results = []
-    for text in (standing, _turned_bvh(standing, turn)):
+    turned = _turned_bvh(standing, turn)
+    if "no head" in label:
+        turned = turned.replace("JOINT Neck", "JOINT Nk").replace("JOINT Head", "JOINT Hd")
+        standing = standing.replace("JOINT Neck", "JOINT Nk").replace("JOINT Head", "JOINT Hd")
+    for text in (standing, turned):
         sk, motion = parse_bvh(text, units="cm")
+        assert ("head" in sk.roles) == ("no head" not in label)
         b = bind(sk, mesh)
         world = b.mesh_from_skeleton @ motion_world(b.rig(sk), motion)[0]
         points, _ = skin("lbs", mesh.vertices, b.weights.joints, b.weights.weights,

@@ -847,3 +847,20 @@ def test_a_skinned_glb_nodes_transform_is_ignored_and_a_static_ones_applied(tmp_
     np.testing.assert_allclose(mesh.vertices, original.vertices, atol=1e-6)
     _, path = variant("static.glb", skinned=False)
     np.testing.assert_allclose(load_mesh(path).vertices, 0.5 * original.vertices + [2.0, 0.0, 0.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("document", [
+    {"meshes": [{"primitives": [{"attributes": [0]}]}]},
+    {"accessors": {"0": {}}, "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}]},
+    {"meshes": {"primitives": []}, "nodes": {"0": {}}, "skins": {"joints": 1}, "extensionsRequired": "x"},
+    {"skins": [{"joints": 5}], "nodes": [None, 3, {"skin": 0}], "meshes": [None, {"primitives": None}]},
+])
+def test_malformed_gltf_json_is_left_to_the_reader_not_an_internal_error(document):
+    """The glTF checks met JSON of the wrong shapes (a list of attributes, accessors as an object):
+    'internal error' (AttributeError, KeyError). They now pass such a document on, and the reader
+    refuses it in one line."""
+    from skinning.exchange.meshes import check_gltf, gltf_skin_joints, gltf_skinned_frames
+
+    check_gltf("bad.gltf", document)
+    assert gltf_skin_joints(document) == 0
+    assert gltf_skinned_frames(document) == set()

@@ -25,8 +25,10 @@ from skinning.errors import MocapskinError
 
 #: Bump when the entry layout changes.
 VERSION = 1
-#: Modules whose code decides a binding's numbers.
-_CODE = ("skinning.bind", "skinning.align", "skinning.weights", "skinning.kinematics", "skinning.geometry")
+#: Modules whose code decides a binding's numbers (the roles the alignment asks for, the mesh as
+#: read, the weights, the bind pose).
+_CODE = ("skinning.bind", "skinning.align", "skinning.weights", "skinning.kinematics", "skinning.geometry",
+         "skinning.roles", "skinning.exchange.meshes", "skinning.exchange.obj", "skinning.heat", "skinning.cor")
 #: Options of :func:`skinning.bind.bind` that the key covers (besides the mesh).
 BIND_KEYS = ("align", "up", "scale", "offset", "arm_angle", "leg_angle", "limbs", "weights", "smooth",
              "influences")
@@ -61,13 +63,16 @@ def _code_digest() -> str:
 
 
 def skeleton_digest(skeleton) -> str:
-    """A digest of everything in a Skeleton but its source name."""
+    """A digest of everything in a Skeleton but its source name (its ``--joint-map`` included:
+    other roles, another binding)."""
     digest = hashlib.sha256()
     for value in (skeleton.names, skeleton.axis_orders, skeleton.dofs, skeleton.root_order, skeleton.length_unit,
-                  skeleton.length_scale, skeleton.metres_per_unit, skeleton.mass, skeleton.angle_unit):
+                  skeleton.length_scale, skeleton.metres_per_unit, skeleton.mass, skeleton.angle_unit,
+                  skeleton.joint_map, skeleton.channels):
         digest.update(repr(value).encode())
+    attach = skeleton.attach if skeleton.attach is not None else np.zeros(0)
     for array in (skeleton.parents, skeleton.directions, skeleton.lengths, skeleton.axis_angles,
-                  skeleton.root_position, *skeleton.limits):
+                  skeleton.root_position, attach, *skeleton.limits):
         array = np.ascontiguousarray(array)
         digest.update(f"{array.dtype.str}{array.shape}".encode())
         digest.update(array.tobytes())
@@ -138,7 +143,7 @@ def _load(folder: str, key: str, skeleton, mesh):
         rig = replace(skeleton, lengths=arrays["lengths"])
         metres = np.asarray(rig.lengths, dtype=np.float64) * rig.metres_per_unit
         path = os.path.join(folder, f"{key}.weights.npz")
-        weights = load_weights(path, skeleton.names, mesh.n_vertices, metres)
+        weights = load_weights(path, skeleton.names, mesh.n_vertices, metres, mesh=mesh)
         centres = load_centres(path, mesh.n_vertices, len(skeleton.names), mesh=mesh)
     except (*READ_ERRORS, MocapskinError):
         return None                     # damaged (empty, truncated, garbage): computed again and rewritten

@@ -152,9 +152,8 @@ def _gltf_document(path: str) -> dict | None:
 
 def gltf_skin_joints(document: dict | None) -> int:
     """Joints of the skins a glTF document declares (0 when none)."""
-    skins = (document or {}).get("skins") or []
-    return len({joint for skin in skins if isinstance(skin, dict)
-                for joint in skin.get("joints", []) if isinstance(joint, int)})
+    return len({joint for skin in _list((document or {}).get("skins")) if isinstance(skin, dict)
+                for joint in _list(skin.get("joints")) if isinstance(joint, int)})
 
 
 def gltf_skinned_frames(document: dict | None) -> set:
@@ -164,7 +163,8 @@ def gltf_skinned_frames(document: dict | None) -> set:
     the joints move a skinned mesh), so its vertices are read as they are stored."""
     from collections import Counter
 
-    nodes = [n for n in (document or {}).get("nodes") or []]
+    nodes = (document or {}).get("nodes")
+    nodes = nodes if isinstance(nodes, list) else []
     keys = [str(n.get("name", i)) if isinstance(n, dict) else str(i) for i, n in enumerate(nodes)]
     counts = Counter(keys)
     return {key for key, node in zip(keys, nodes)
@@ -178,6 +178,11 @@ GLTF_COMPRESSION = {"KHR_draco_mesh_compression": "Draco", "EXT_meshopt_compress
 _GLTF_FLOAT = 5126
 
 
+def _list(value) -> list:
+    """``value`` where it is a JSON array, else [] (a malformed file: trimesh then names what is wrong)."""
+    return value if isinstance(value, list) else []
+
+
 def check_gltf(path: str, document: dict | None) -> None:
     """Raise MocapskinError for a glTF whose geometry trimesh would read wrong: compressed (Draco,
     meshoptimizer: it read zeros in their place, and said so on stderr), or with positions,
@@ -186,16 +191,16 @@ def check_gltf(path: str, document: dict | None) -> None:
     Integer attributes that are not normalized are read right (a quantizing node's scale applies)."""
     if not document:
         return
-    required = [e for e in document.get("extensionsRequired") or [] if e in GLTF_COMPRESSION]
+    required = [e for e in _list(document.get("extensionsRequired")) if isinstance(e, str) and e in GLTF_COMPRESSION]
     if required:
         raise MocapskinError(f"{path}: cannot read mesh: its geometry is {GLTF_COMPRESSION[required[0]]}-"
                              f"compressed ({required[0]}), which this tool does not decode: export it "
                              "uncompressed")
-    accessors = document.get("accessors") or []
-    for mesh in document.get("meshes") or []:
-        for primitive in (mesh.get("primitives") or []) if isinstance(mesh, dict) else []:
+    accessors = _list(document.get("accessors"))
+    for mesh in _list(document.get("meshes")):
+        for primitive in _list(mesh.get("primitives")) if isinstance(mesh, dict) else []:
             attributes = primitive.get("attributes") if isinstance(primitive, dict) else None
-            for name, index in (attributes or {}).items():
+            for name, index in (attributes.items() if isinstance(attributes, dict) else ()):
                 if not (name in ("POSITION", "NORMAL") or str(name).startswith("TEXCOORD_")):
                     continue
                 accessor = accessors[index] if isinstance(index, int) and 0 <= index < len(accessors) else {}
