@@ -847,6 +847,17 @@ def test_a_skinned_glb_nodes_transform_is_ignored_and_a_static_ones_applied(tmp_
     np.testing.assert_allclose(mesh.vertices, original.vertices, atol=1e-6)
     _, path = variant("static.glb", skinned=False)
     np.testing.assert_allclose(load_mesh(path).vertices, 0.5 * original.vertices + [2.0, 0.0, 0.0], atol=1e-6)
+    # What moves a skinned mesh is its joints: their world transform times their inverse bind
+    # matrix (the identity in the shared file: it reads as stored). The joints' root scaled by
+    # 0.01, its inverse bind matrices left as they were, shows the figure at 0.01.
+    gltf = pygltflib.GLTF2().load(str(source))
+    parent = {c: k for k, n in enumerate(gltf.nodes) for c in (n.children or [])}
+    top = gltf.skins[0].joints[0]
+    while top in parent:
+        top = parent[top]
+    gltf.nodes[top].scale = [0.01, 0.01, 0.01]
+    gltf.save(str(tmp_path / "armature.glb"))
+    np.testing.assert_allclose(load_mesh(tmp_path / "armature.glb").vertices, 0.01 * original.vertices, atol=1e-7)
 
 
 @pytest.mark.parametrize("document", [
@@ -859,8 +870,8 @@ def test_malformed_gltf_json_is_left_to_the_reader_not_an_internal_error(documen
     """The glTF checks met JSON of the wrong shapes (a list of attributes, accessors as an object):
     'internal error' (AttributeError, KeyError). They now pass such a document on, and the reader
     refuses it in one line."""
-    from skinning.exchange.meshes import check_gltf, gltf_skin_joints, gltf_skinned_frames
+    from skinning.exchange.gltf_scene import check_gltf, gltf_skin_joints, gltf_skinned_frames
 
     check_gltf("bad.gltf", document)
     assert gltf_skin_joints(document) == 0
-    assert gltf_skinned_frames(document) == set()
+    assert not gltf_skinned_frames(document)

@@ -15,14 +15,19 @@ negative or too large index through would otherwise fail later, or quietly add a
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import struct
 import warnings
 
 import numpy as np
 
 from skinning.errors import MocapskinError, ParseError
+from skinning.exchange.gltf_scene import (
+    check_gltf,
+    gltf_document,
+    gltf_skin_joints,
+    gltf_skinned_frames,
+    skin_transform,
+)
 from skinning.exchange.obj import read_obj
 from skinning.types import Mesh
 
@@ -132,86 +137,6 @@ def colour_warnings(mesh: Mesh, fmt: str) -> tuple:
             "(export obj keeps them)",)
 
 
-def _gltf_document(path: str) -> dict | None:
-    """The JSON document of a glTF / GLB file (None when it cannot be read: trimesh then says
-    what is wrong with the file)."""
-    try:
-        with open(path, "rb") as handle:
-            if path.lower().endswith(".glb"):
-                header = handle.read(20)
-                if len(header) < 20 or header[:4] != b"glTF" or header[16:20] != b"JSON":
-                    return None
-                (length,) = struct.unpack("<I", header[12:16])
-                document = json.loads(handle.read(min(length, 64 << 20)))
-            else:
-                document = json.loads(handle.read(64 << 20))
-    except (OSError, ValueError, RecursionError):
-        return None
-    return document if isinstance(document, dict) else None
-
-
-def gltf_skin_joints(document: dict | None) -> int:
-    """Joints of the skins a glTF document declares (0 when none)."""
-    return len({joint for skin in _list((document or {}).get("skins")) if isinstance(skin, dict)
-                for joint in _list(skin.get("joints")) if isinstance(joint, int)})
-
-
-def gltf_skinned_frames(document: dict | None) -> set:
-    """The scene-graph frames (as trimesh names them: the node's name, or its index as text when
-    it has none) of the glTF nodes that instance a skinned mesh, where that name is the node's
-    alone. glTF 2.0 ("Skins"): such a node's transform, and its parents', MUST be ignored (only
-    the joints move a skinned mesh), so its vertices are read as they are stored."""
-    from collections import Counter
-
-    nodes = (document or {}).get("nodes")
-    nodes = nodes if isinstance(nodes, list) else []
-    keys = [str(n.get("name", i)) if isinstance(n, dict) else str(i) for i, n in enumerate(nodes)]
-    counts = Counter(keys)
-    return {key for key, node in zip(keys, nodes)
-            if isinstance(node, dict) and "skin" in node and "mesh" in node and counts[key] == 1}
-
-
-#: glTF extensions whose geometry trimesh cannot decode (it read zeros in their place).
-GLTF_COMPRESSION = {"KHR_draco_mesh_compression": "Draco", "EXT_meshopt_compression": "meshoptimizer",
-                    "KHR_meshopt_compression": "meshoptimizer"}
-#: Float accessors' component type; glTF's others are integers.
-_GLTF_FLOAT = 5126
-
-
-def _list(value) -> list:
-    """``value`` where it is a JSON array, else [] (a malformed file: trimesh then names what is wrong)."""
-    return value if isinstance(value, list) else []
-
-
-def check_gltf(path: str, document: dict | None) -> None:
-    """Raise MocapskinError for a glTF whose geometry trimesh would read wrong: compressed (Draco,
-    meshoptimizer: it read zeros in their place, and said so on stderr), or with positions,
-    normals or texture coordinates stored as normalized integers (KHR_mesh_quantization; the
-    core spec's integer UVs), whose values trimesh takes as they are, up to 65,535 times too large.
-    Integer attributes that are not normalized are read right (a quantizing node's scale applies)."""
-    if not document:
-        return
-    required = [e for e in _list(document.get("extensionsRequired")) if isinstance(e, str) and e in GLTF_COMPRESSION]
-    if required:
-        raise MocapskinError(f"{path}: cannot read mesh: its geometry is {GLTF_COMPRESSION[required[0]]}-"
-                             f"compressed ({required[0]}), which this tool does not decode: export it "
-                             "uncompressed")
-    accessors = _list(document.get("accessors"))
-    for mesh in _list(document.get("meshes")):
-        for primitive in _list(mesh.get("primitives")) if isinstance(mesh, dict) else []:
-            attributes = primitive.get("attributes") if isinstance(primitive, dict) else None
-            for name, index in (attributes.items() if isinstance(attributes, dict) else ()):
-                if not (name in ("POSITION", "NORMAL") or str(name).startswith("TEXCOORD_")):
-                    continue
-                accessor = accessors[index] if isinstance(index, int) and 0 <= index < len(accessors) else {}
-                if (isinstance(accessor, dict) and accessor.get("normalized")
-                        and accessor.get("componentType") != _GLTF_FLOAT):
-                    raise MocapskinError(
-                        f"{path}: cannot read mesh: its {name} are normalized integers (quantized: "
-                        "KHR_mesh_quantization, gltfpack), which this tool does not read: export it with "
-                        "float attributes (gltfpack -noq)")
-
-
 def _check_json(path: str) -> None:
     """A .gltf is JSON: a file that is not says where (trimesh said "FileNotFoundError: model.gltf")."""
     import json
@@ -279,7 +204,7 @@ def read_trimesh(path: str) -> Mesh:
         check_stl(path)
     if path.lower().endswith(".gltf"):
         _check_json(path)
-    document = _gltf_document(path) if path.lower().endswith((".glb", ".gltf")) else None
+    document = gltf_document(path) if path.lower().endswith((".glb", ".gltf")) else None
     check_gltf(path, document)
     try:
         # trimesh's readers cast and divide whatever the file holds (NaN face indices, zero-length
@@ -299,8 +224,9 @@ def read_trimesh(path: str) -> Mesh:
     skinned = gltf_skinned_frames(document)
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
-        if node in skinned or scene.graph.transforms.parents.get(node) in skinned:   # (a primitive's frame)
-            transform = np.eye(4)
+        frame = node if node in skinned else scene.graph.transforms.parents.get(node)   # (a primitive's frame)
+        if frame in skinned:
+            transform = skin_transform(path, document, skinned[frame])
         geometry = scene.geometry[name]
         if isinstance(geometry, trimesh.Trimesh) and len(geometry.faces):
             parts.append((np.asarray(transform, dtype=np.float64), geometry))
