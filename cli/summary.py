@@ -40,7 +40,7 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
         f"  roles   {found}",
     ]
     if lean > STANDING_DEG:
-        lines.append(f"  rest    does not stand (head over ankles or hip beside hip {lean:.0f} deg off their axes): "
+        lines.append(f"  rest    does not stand (its spine, legs or hips lie {lean:.0f} deg off a standing figure's): "
                      "a standing mesh does not fit it")
     elif not np.allclose(turn, np.eye(3)):
         lines.append(f"  axes    up {axis_name(turn[1])}, facing {axis_name(turn[2])} "

@@ -218,10 +218,11 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     """(turn, lean): the rotation (3, 3) from the skeleton's axes to the canonical frame (Y up,
     facing +Z, left +X), by the roles in its rest pose: up from between the ankles (the shins'
     ends) to the head (or neck, else between the shoulders), left from the right thigh's start to
-    the left's, each taken as
-    the nearest axis, forward their cross product; and the larger of the degrees by which the two
-    lean off those axes. The identity (with the lean) when a role is missing or the rest pose
-    does not stand (a lean past :data:`STANDING_DEG`, or up and left along one axis).
+    the left's, each taken as the nearest axis, forward their cross product; and the largest of
+    the degrees by which the two lean off those axes and the body (hips to head) off the legs
+    (ankles to hips). The identity (with the lean) when a role is missing or the rest pose does
+    not stand: a lean past :data:`STANDING_DEG` (a figure whose legs and spine run the same way,
+    as LaFAN1's bones along their joints' X axes), or up and left along one axis (90).
 
     CMU skeletons and most BVH releases are in the canonical frame; a BVH written Z-up (turned
     about X) or with its figure facing -Z or +X bound with legs 180 deg from vertical, or crossed."""
@@ -236,7 +237,12 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     top = world[head, :3, 3] if head is not None else 0.5 * (world[needs[4], :3, 3] + world[needs[5], :3, 3])
     up = top - ankles
     left = world[needs[2], :3, 3] - world[needs[3], :3, 3]
-    axes, lean = [], 0.0
+    pelvis = 0.5 * (world[needs[2], :3, 3] + world[needs[3], :3, 3])
+    body, legs = top - pelvis, pelvis - ankles                 # both up, in a standing figure
+    if not (np.linalg.norm(body) > 0 and np.linalg.norm(legs) > 0):
+        return np.eye(3), 90.0
+    bent = float(np.degrees(np.arccos(np.clip(body @ legs / (np.linalg.norm(body) * np.linalg.norm(legs)), -1, 1))))
+    axes, lean = [], bent
     for vector in (up, left):
         size = float(np.linalg.norm(vector))
         if not size > 0:                          # head on the ankles, or hip on hip

@@ -129,10 +129,10 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                          "aligned right; turn it to face +Z, -Z, +X or -X",)
         _, lean = skeleton_turn(skeleton)
         if lean > STANDING_DEG:
-            warnings += (f"{skeleton.source}: its rest pose (all angles zero) does not stand: head over ankles or "
-                         f"hip beside hip lean {lean:.0f} deg off their axes (bones along their joints' own axes, "
-                         "as LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh "
-                         "does not fit; give the motion a standing rest pose (a T- or A-pose)",)
+            warnings += (f"{skeleton.source}: its rest pose (all angles zero) does not stand: its spine, legs or "
+                         f"hips lie {lean:.0f} deg off a standing figure's (bones along their joints' own axes, as "
+                         "LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh does "
+                         "not fit; give the motion a standing rest pose (a T- or A-pose)",)
     triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
     with np.errstate(all="ignore"):
         inside, looked = bones_inside(rig, bind_world, mesh.vertices, triangles)

@@ -66,7 +66,7 @@ CHAIN_PER_HEIGHT = 1.5
 #: (LaFAN1's and 100STYLE's bones lie along their joints' own axes: at all angles zero the
 #: figure is a heap of about half its height, which read centimetres as inches), and the unit
 #: is guessed from the chain over :data:`CHAIN_PER_HEIGHT`.
-FOLDED = 2.5
+FOLDED = 2.2
 CHANNELS = ("xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation")
 _CHANNEL_NAMES = {"xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
                   "xrotation": "Xrotation", "yrotation": "Yrotation", "zrotation": "Zrotation"}

@@ -203,7 +203,7 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
 
     mesh = load_mesh(SAMPLES / "body.obj")
     said = [w for w in bind(folded, mesh).warnings if "rest pose (all angles zero) does not stand" in w]
-    assert len(said) == 1 and "deg off their axes" in said[0], bind(folded, mesh).warnings
+    assert len(said) == 1 and "deg off a standing figure's" in said[0], bind(folded, mesh).warnings
     assert not [w for w in bind(standing, mesh).warnings if "does not stand" in w]
 
 
