@@ -144,9 +144,10 @@ def test_units_given_guessed_and_refused():
         assert sk.unit_note.startswith(f"{name} (guessed"), (name, sk.unit_note)
 
 
-def _humanoid_cm(folded: bool) -> str:
+def _humanoid_cm(folded: bool | str) -> str:
     """A 1.7 m figure in centimetres, standing, or folded: each bone's OFFSET along +X or -X by
-    its depth (as LaFAN1's bones lie along their joints' own axes), the same lengths."""
+    its depth, the same lengths; or ``"x"``: every bone along +X but the hips, apart along Z (as
+    LaFAN1's bones lie along their joints' own X axes)."""
     spine = [("Spine", (0, 15, 0)), ("Spine1", (0, 15, 0)), ("Spine2", (0, 15, 0))]
     limbs = {"Spine2": [("Neck", (0, 10, 0)), ("Head", (0, 10, 0), (0, 15, 0))]}
     for side, x in (("Left", 1), ("Right", -1)):
@@ -158,15 +159,20 @@ def _humanoid_cm(folded: bool) -> str:
     limbs["Spine2"] = [limbs["Spine2"][:2]] + limbs["Spine2"][2:]
     lines, count = [], [0]
 
-    def offset(vector, depth):
+    def offset(vector, depth, name=""):
         if not folded:
             return vector
+        if folded == "x":
+            side = 1.0 if name.startswith("Left") else -1.0
+            length = float(np.linalg.norm(vector))
+            return (0.0, 0.0, side * length) if name.endswith("UpLeg") else (length, 0.0, 0.0)
         return ((-1) ** depth * float(np.linalg.norm(vector)), 0.0, 0.0)
 
     def joint(chain, depth, indent):
         name, vector, *end = chain[0]
         pad = "  " * indent
-        lines.extend([f"{pad}JOINT {name}", f"{pad}{{", f"{pad}  OFFSET {' '.join(map(str, offset(vector, depth)))}",
+        placed = " ".join(map(str, offset(vector, depth, name)))
+        lines.extend([f"{pad}JOINT {name}", f"{pad}{{", f"{pad}  OFFSET {placed}",
                       f"{pad}  CHANNELS 3 Zrotation Xrotation Yrotation"])
         count[0] += 3
         for branch in limbs.get(name, []):
@@ -202,8 +208,9 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
     from skinning.exchange.meshes import load_mesh
 
     mesh = load_mesh(SAMPLES / "body.obj")
-    said = [w for w in bind(folded, mesh).warnings if "rest pose (all angles zero) does not stand" in w]
-    assert len(said) == 1 and "deg off a standing figure's" in said[0], bind(folded, mesh).warnings
+    for rest in (folded, parse_bvh(_humanoid_cm(folded="x"), units="cm")[0]):
+        said = [w for w in bind(rest, mesh).warnings if "rest pose (all angles zero) does not stand" in w]
+        assert len(said) == 1 and "deg off a standing figure's" in said[0], bind(rest, mesh).warnings
     assert not [w for w in bind(standing, mesh).warnings if "does not stand" in w]
 
 
