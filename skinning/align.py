@@ -90,12 +90,13 @@ class Alignment:
     fit_note : str
         Why the arm lengths were not fitted although asked to ("" when they were, or were not asked).
     lift : float
-        Skeleton units the bind pose is raised along the skeleton's up axis (Y) above the rest
-        pose (root at its ASF / BVH position) so that it stands on the motion's floor: its lowest
-        joint at height 0, where the feet of a capture are (:func:`floor_lift`). The offset then
-        maps that floor to the mesh's, so the skinned frames stand on the mesh's floor (with the
-        rest pose itself, whose root is at 0 and feet below it, they floated a hip height above
-        it). 0 with ``--align none``: the mesh is in the rest pose's own space.
+        Skeleton units the bind pose is raised along the canonical up axis (Y) above the rest
+        pose (root at its ASF / BVH position) so that it stands on the motion's floor, height 0,
+        where a capture's feet are: its lowest joint :data:`SOLE` of the mesh's height above it,
+        as the mesh's sole is below that joint. The offset maps that floor to the mesh's, so the
+        skinned frames stand on the mesh's floor (with the rest pose itself, whose root is at 0
+        and feet below it, they floated a hip height above it). 0 with ``--align none``: the mesh
+        is in the rest pose's own space.
     turn : (3, 3) float
         Rotation from the skeleton's axes to the canonical frame (Y up, facing +Z, left +X),
         measured on its rest pose by :func:`skeleton_turn` (a BVH from a Z-up tool, or one whose
@@ -260,19 +261,6 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     return np.array([left_axis, up_axis, np.cross(left_axis, up_axis)]), lean
 
 
-def floor_lift(skeleton: Skeleton, turn=None) -> float:
-    """How far (skeleton units, along Y) the rest pose must rise to stand on the floor of its
-    captures: minus the height of its lowest joint or bone end (a toe tip). A capture's root
-    translation holds the root's height above a floor at 0 (CMU's AMC root ~17 ASF units up, a
-    BVH's hips ~90 cm), whereas the rest pose has the root at its ASF position or BVH offset
-    (for CMU at 0, the feet a hip height below)."""
-    world, ends = bind_pose(skeleton)
-    figure = body(skeleton)
-    up = np.eye(3)[1] if turn is None else np.asarray(turn, dtype=np.float64)[1]     # canonical Y, in skeleton axes
-    heights = np.concatenate([world[figure, :3, 3], ends[figure]]) @ up
-    return -float(heights.min())
-
-
 def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None,
                       lift: float = 0.0, turn=None):
     """The skeleton's rest pose turned by ``turn`` into the canonical frame and raised by ``lift``
@@ -398,12 +386,17 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
     leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
     turn, _ = skeleton_turn(skeleton)
-    lift, figure = floor_lift(skeleton, turn), body(skeleton)
+    figure = body(skeleton)
     for _ in range(3):                                   # scale <-> limb angles settle in 2-3 rounds
-        world = adapted_bind_pose(skeleton, arm, leg, lift, turn)
+        world = adapted_bind_pose(skeleton, arm, leg, 0.0, turn)
         joints = np.concatenate([world[figure, :3, 3], bone_ends(skeleton, world)[figure]])
         low, high = _joint_extent(joints)
         s = scale if scale is not None else height / ((high - low) * HEIGHT_FACTOR)
+        # Raised to stand on the motion's floor, its lowest joint as high above it as the mesh's
+        # sole is below that joint (SOLE): the offset then puts that floor on the mesh's.
+        lift = SOLE * height / s - low
+        world[:, 1, 3] += lift
+        joints[:, 1] += lift
         if offset is None:
             o = _offset(P, joints, s, world[figure[0], :3, 3], height)
         else:

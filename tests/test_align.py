@@ -393,6 +393,9 @@ def test_skinned_frames_stand_on_the_meshs_floor(name, subject, clip):
     lowest = (points[..., 1].min(axis=1) - mesh.vertices[:, 1].min()) * metres_per_mesh_unit
     assert np.abs(captured).max() < 0.15                          # (the capture's own floor: CMU's toes)
     assert np.abs(lowest - captured).max() < 0.1, (lowest.min(), lowest.max())
+    # In a walk a foot is always down: the sole on the floor, to a few cm (the capture's toe
+    # joints are 5 cm up, the mesh's 1.5 % of its height; with the lowest joint at 0 it was 9.5 cm).
+    assert abs(float(np.median(lowest))) < 0.03, np.median(lowest)
 
 
 @pytest.mark.parametrize("vertices,message", [
