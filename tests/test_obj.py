@@ -875,3 +875,22 @@ def test_malformed_gltf_json_is_left_to_the_reader_not_an_internal_error(documen
     check_gltf("bad.gltf", document)
     assert gltf_skin_joints(document) == 0
     assert not gltf_skinned_frames(document)
+
+
+def test_a_gltf_whose_buffer_is_cut_short_says_so(tmp_path):
+    """A .gltf whose .bin is half its declared length, or a GLB cut off in its BIN chunk: trimesh
+    raised a bare AssertionError ("cannot read mesh: AssertionError")."""
+    body = trimesh.Trimesh(np.eye(3) * [1.0, 2.0, 3.0], [[0, 1, 2]], process=False)
+    folder = tmp_path / "split"
+    folder.mkdir()
+    body.export(folder / "body.gltf")
+    bins = sorted(folder.glob("*.bin"))
+    data = bins[0].read_bytes()
+    bins[0].write_bytes(data[: len(data) // 2])
+    with pytest.raises(MocapskinError, match=rf"body\.gltf: cannot read mesh: buffer \d \({bins[0].name}\) holds "
+                                             rf"{len(data) // 2} bytes, the file declares {len(data)} \(truncated\?\)"):
+        load_mesh(folder / "body.gltf")
+    glb = bytes(body.export(file_type="glb"))
+    (tmp_path / "cut.glb").write_bytes(glb[:-8])
+    with pytest.raises(MocapskinError, match=r"cut\.glb: cannot read mesh: buffer 0 \(its BIN chunk\) holds"):
+        load_mesh(tmp_path / "cut.glb")

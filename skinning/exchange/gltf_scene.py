@@ -170,8 +170,25 @@ def _list(value) -> list:
     return value if isinstance(value, list) else []
 
 
+def _buffer_size(path: str, document: dict, index: int) -> int | None:
+    """Bytes buffer ``index`` holds (a file beside ``path``: its size, unread), None where it is
+    not there (a missing file is the reader's to name)."""
+    entry = _list(document.get("buffers"))[index]
+    uri = entry.get("uri") if isinstance(entry, dict) else None
+    if isinstance(uri, str) and not uri.startswith("data:"):
+        from urllib.parse import unquote
+
+        try:
+            return os.path.getsize(os.path.join(os.path.dirname(path), unquote(uri)))
+        except OSError:
+            return None
+    data = _buffer(path, document, index)
+    return None if data is None else len(data)
+
+
 def check_gltf(path: str, document: dict | None) -> None:
-    """Raise MocapskinError for a glTF whose geometry trimesh would read wrong: compressed (Draco,
+    """Raise MocapskinError for a glTF whose buffers are shorter than it declares (trimesh raised
+    a bare AssertionError), or whose geometry trimesh would read wrong: compressed (Draco,
     meshoptimizer: it read zeros in their place, and said so on stderr), or with positions,
     normals or texture coordinates stored as normalized integers (KHR_mesh_quantization; the
     core spec's integer UVs), whose values trimesh takes as they are, up to 65,535 times too large.
@@ -183,6 +200,14 @@ def check_gltf(path: str, document: dict | None) -> None:
         raise MocapskinError(f"{path}: cannot read mesh: its geometry is {GLTF_COMPRESSION[required[0]]}-"
                              f"compressed ({required[0]}), which this tool does not decode: export it "
                              "uncompressed")
+    for k, entry in enumerate(_list(document.get("buffers"))):
+        declared = entry.get("byteLength") if isinstance(entry, dict) else None
+        held = _buffer_size(path, document, k) if isinstance(declared, int) else None
+        if held is not None and held < declared:
+            name = entry.get("uri") if isinstance(entry.get("uri"), str) and not entry["uri"].startswith("data:") \
+                else ("its BIN chunk" if entry.get("uri") is None else "its data URI")
+            raise MocapskinError(f"{path}: cannot read mesh: buffer {k} ({name}) holds {held:,} bytes, the file "
+                                 f"declares {declared:,} (truncated?)")
     accessors = _list(document.get("accessors"))
     for mesh in _list(document.get("meshes")):
         for primitive in _list(mesh.get("primitives")) if isinstance(mesh, dict) else []:
