@@ -805,6 +805,11 @@ def _across(P: np.ndarray) -> int:
     return 2 if abs(angle) > 45.0 and elongation >= QUARTER_ELONGATION else 0
 
 
+def up_axis(vertices: np.ndarray) -> str:
+    """The mesh's up axis as the alignment measures it (``"y"`` or ``"z"``)."""
+    return _up_axis(np.asarray(vertices, dtype=np.float64))
+
+
 def turn_residual(turn: float, facing: int) -> float:
     """Degrees from the shoulders' line (:func:`shoulder_turn`) to the axis the alignment took as
     left-right: X for ``facing`` ±1, Z for ±2 (bind warns past :data:`TURN_WARN_DEG`)."""
@@ -828,6 +833,56 @@ def _facing(P: np.ndarray, across: int = 0) -> int:
 #: Two axes' extents within this factor of each other do not tell the up axis from the arm span
 #: (a T-pose, or a wide A-pose, turned a quarter about its up axis).
 UP_AMBIGUOUS = 1.3
+
+
+#: A ground part (:func:`ground_parts`): a piece of the mesh no taller than this fraction of the
+#: mesh's height, at its bottom, and at least :data:`GROUND_WIDE` of it across (the widest stance
+#: of the shared meshes' feet: 0.26).
+GROUND_FLAT, GROUND_WIDE = 0.08, 0.4
+
+
+def ground_parts(vertices: np.ndarray, triangles: np.ndarray, up: str) -> np.ndarray:
+    """(V,) bool: the vertices of the mesh's ground parts, pieces of it (connected through its
+    triangles, positions that coincide welded) that lie flat at the bottom and reach wider than
+    feet do (:data:`GROUND_FLAT`, :data:`GROUND_WIDE`): a floor, a plinth, a base the figure
+    stands on. The alignment leaves them out: a plinth's symmetric footprint turned the figure
+    180 deg (the toes are found as the lowest vertices), its height and a floor's width moved
+    the scale, and a floor's vertices at the soles twisted the toe bones."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from skinning.heat import welded
+
+    P = np.asarray(vertices, dtype=np.float64) @ CANONICAL_FROM_MESH[up].T
+    positions, tris, inverse = welded(P, triangles)
+    out = np.zeros(len(P), dtype=bool)
+    if len(tris) == 0:
+        return out
+    n = len(positions)
+    rows = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
+    cols = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    count, piece = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
+    if count < 2:
+        return out
+    used = np.zeros(n, dtype=bool)
+    used[tris.ravel()] = True
+    low, height = positions[used, 1].min(), np.ptp(positions[used, 1])
+    if not height > 0:
+        return out
+    order = np.argsort(piece)
+    starts = np.searchsorted(piece[order], np.arange(count + 1))
+    ground = np.zeros(count, dtype=bool)
+    for k in range(count):
+        members = order[starts[k]:starts[k + 1]]
+        members = members[used[members]]
+        if len(members) == 0:
+            continue
+        box_low, box_high = positions[members].min(axis=0), positions[members].max(axis=0)
+        ground[k] = (box_high[1] - box_low[1] <= GROUND_FLAT * height and box_low[1] - low <= 0.01 * height
+                     and max(box_high[0] - box_low[0], box_high[2] - box_low[2]) >= GROUND_WIDE * height)
+    if ground.all():
+        return out
+    return ground[piece][inverse]
 
 
 def _up_axis(vertices: np.ndarray) -> str:

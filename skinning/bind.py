@@ -16,9 +16,11 @@ from skinning.align import (
     bones_inside,
     estimate_alignment,
     fitted_skeleton,
+    ground_parts,
     shoulder_turn,
     skeleton_turn,
     turn_residual,
+    up_axis,
 )
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import check_mesh
@@ -33,14 +35,16 @@ WEIGHT_METHODS = ("projection", "nearest", "heat")
 MAX_SCALE = 1e12
 
 
-def surface_points(mesh) -> np.ndarray:
+def surface_points(mesh, leave_out: np.ndarray | None = None) -> np.ndarray:
     """(S, 3) the positions a mesh's faces use, each once, in file order: what the alignment
     measures. A vertex no face uses (a stray point at 100 m) or the copies of a position that a UV
     seam splits (a glTF's) would move its extents and centres; for a mesh with neither, the
-    vertices as they are."""
+    vertices as they are. ``leave_out`` (V,) bool: vertices not measured (ground parts)."""
     vertices = np.asarray(mesh.vertices)
     used = np.zeros(len(vertices), dtype=bool)
     used[np.asarray(mesh.face_vertices)] = True
+    if leave_out is not None:
+        used &= ~np.asarray(leave_out, dtype=bool)
     rows = np.flatnonzero(used)
     _, first = np.unique(vertices[rows], axis=0, return_index=True)
     if len(first) == len(vertices):
@@ -101,9 +105,14 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     source = mesh.source
     # Absurd inputs (a stray vertex at 1e200, --scale 1e-200) overflow on the way; the bones are
     # checked below (weights.bone_segments) and named in one error instead of numpy warnings.
+    triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
+    grounded = None
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         surface = surface_points(mesh)
         if align == "auto":
+            grounded = ground_parts(mesh.vertices, triangles, up or up_axis(surface))
+            if grounded.any():
+                surface = surface_points(mesh, leave_out=grounded)
             alignment = estimate_alignment(skeleton, surface, up=up, scale=scale, offset=offset,
                                            arm_angle=arm_angle, leg_angle=leg_angle, limbs=limbs or "fit",
                                            source=source)
@@ -133,7 +142,10 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                          f"hips lie {lean:.0f} deg off a standing figure's (bones along their joints' own axes, as "
                          "LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh does "
                          "not fit; give the motion a standing rest pose (a T- or A-pose)",)
-    triangles = triangulate(mesh.face_offsets, mesh.face_vertices)
+    if grounded is not None and grounded.any():
+        warnings += (f"{source}: {int(grounded.sum())} of its vertices are a floor or base the figure stands on (a "
+                     "flat piece at the bottom, wider than feet): the alignment leaves them out, but they are "
+                     "skinned with the feet; keep only the figure in the file",)
     with np.errstate(all="ignore"):
         inside, looked = bones_inside(rig, bind_world, mesh.vertices, triangles)
     if looked and inside < INSIDE_WARN * looked:

@@ -525,3 +525,54 @@ def test_a_binding_whose_bones_leave_the_mesh_is_warned_about(case, warned):
     assert bool(said) == warned, said
     if warned:
         assert "the alignment is likely wrong" in said[0] and "\n" not in said[0]
+
+
+def _with_parts(mesh, parts):
+    """``mesh`` with extra pieces: (vertices (n, 3), faces as lists of corners) each."""
+    from dataclasses import replace as _replace
+
+    vertices, offsets, corners = [mesh.vertices], list(mesh.face_offsets), [mesh.face_vertices]
+    base = mesh.n_vertices
+    for points, faces in parts:
+        vertices.append(np.asarray(points, dtype=np.float64))
+        for face in faces:
+            corners.append(np.asarray(face, dtype=np.int64) + base)
+            offsets.append(offsets[-1] + len(face))
+        base += len(points)
+    return _replace(mesh, vertices=np.concatenate(vertices), face_offsets=np.asarray(offsets, dtype=np.int64),
+                    face_vertices=np.concatenate(corners), uvs=None, face_uvs=None, normals=None, face_normals=None,
+                    obj_segments=None)
+
+
+def _box(low, high):
+    x0, y0, z0 = low
+    x1, y1, z1 = high
+    points = [(x, y, z) for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    return points, faces
+
+
+@pytest.mark.parametrize("name", ["makehuman_body.obj", "quaternius_superhero_male_body.obj"])
+def test_a_floor_or_plinth_under_the_figure_is_left_out_of_the_alignment(name):
+    """A plinth 0.5 of the height wide under the feet turned makehuman 180 deg (the lowest
+    vertices, where the toes are looked for, were the plinth's) and a flat floor twisted the toe
+    bones, without a word. Such flat, wide pieces at the bottom are left out: the alignment and
+    the bind pose are the figure's alone, and a warning says so."""
+    sk = load_asf(cmu_path("07.asf"))
+    mesh = load_mesh(mesh_path(name))
+    plain = bind(sk, mesh)
+    low, high = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    h = high[1] - low[1]
+    centre = 0.5 * (low + high)
+    plinth = _box((centre[0] - 0.25 * h, low[1] - 0.05 * h, centre[2] - 0.25 * h),
+                  (centre[0] + 0.25 * h, low[1], centre[2] + 0.25 * h))
+    floor = ([(centre[0] - 0.5 * h, low[1], centre[2] - 0.5 * h), (centre[0] + 0.5 * h, low[1], centre[2] - 0.5 * h),
+              (centre[0] + 0.5 * h, low[1], centre[2] + 0.5 * h), (centre[0] - 0.5 * h, low[1], centre[2] + 0.5 * h)],
+             [(0, 3, 2, 1)])
+    for extra in (plinth, floor):
+        b = bind(sk, _with_parts(mesh, [extra]))
+        said = [w for w in b.warnings if "a floor or base the figure stands on" in w]
+        assert len(said) == 1, b.warnings
+        assert b.facing == plain.facing and b.scale == pytest.approx(plain.scale, rel=1e-6)
+        np.testing.assert_allclose(b.bind_world, plain.bind_world, atol=1e-6 * h)
+    assert not [w for w in plain.warnings if "floor or base" in w]
