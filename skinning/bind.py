@@ -25,7 +25,7 @@ from skinning.align import (
 from skinning.errors import MocapskinError
 from skinning.exchange.meshes import check_mesh
 from skinning.exchange.weights import load_centres, load_weights
-from skinning.geometry import triangulate
+from skinning.geometry import CANONICAL_FROM_MESH, triangulate
 from skinning.kinematics import bone_ends
 from skinning.types import Binding, Mesh, Skeleton
 
@@ -33,6 +33,11 @@ WEIGHT_METHODS = ("projection", "nearest", "heat")
 #: Largest mesh units per skeleton unit (mm per m is 1e3): with the mesh's coordinates and the
 #: motion's lengths below 1e12, skinned frames then stay far inside float32's range.
 MAX_SCALE = 1e12
+
+
+#: A mesh less tall than this fraction of its width is no whole standing figure (a T-pose is
+#: about 1; an upper body in T-pose 0.5).
+FIGURE_ASPECT = 0.7
 
 
 def surface_points(mesh, leave_out: np.ndarray | None = None) -> np.ndarray:
@@ -142,6 +147,14 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                          f"hips lie {lean:.0f} deg off a standing figure's (bones along their joints' own axes, as "
                          "LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh does "
                          "not fit; give the motion a standing rest pose (a T- or A-pose)",)
+    if align == "auto":
+        canonical = surface @ CANONICAL_FROM_MESH[alignment.up].T
+        tall, wide = np.ptp(canonical[:, 1]), max(np.ptp(canonical[:, 0]), np.ptp(canonical[:, 2]))
+        if tall < FIGURE_ASPECT * wide:
+            warnings += (f"{source}: it is {wide / tall:.1f} times as wide as it is tall (up "
+                         f"{alignment.up.upper()}): a whole standing figure, feet to head, is about as tall as its "
+                         "arm span or taller, and bind sizes the skeleton by the mesh's height; a part of a figure "
+                         "(an upper body) binds the whole skeleton into it",)
     if grounded is not None and grounded.any():
         warnings += (f"{source}: {int(grounded.sum())} of its vertices are a floor or base the figure stands on (a "
                      "flat piece at the bottom, wider than feet): the alignment leaves them out, but they are "

@@ -576,3 +576,22 @@ def test_a_floor_or_plinth_under_the_figure_is_left_out_of_the_alignment(name):
         assert b.facing == plain.facing and b.scale == pytest.approx(plain.scale, rel=1e-6)
         np.testing.assert_allclose(b.bind_world, plain.bind_world, atol=1e-6 * h)
     assert not [w for w in plain.warnings if "floor or base" in w]
+
+
+def test_an_upper_body_alone_is_said_to_be_no_whole_figure():
+    """Only the faces above the hips of the quaternius body: bound at half the scale, the whole
+    skeleton in the torso, without a word."""
+    from dataclasses import replace as _replace
+
+    sk = load_asf(cmu_path("07.asf"))
+    mesh = load_mesh(mesh_path("quaternius_superhero_male_body.obj"))
+    cut = mesh.vertices[:, 1].min() + 0.5 * np.ptp(mesh.vertices[:, 1])
+    sizes = np.diff(mesh.face_offsets)
+    keep = np.array([(mesh.vertices[mesh.face_vertices[a:a + n], 1] > cut).all()
+                     for a, n in zip(mesh.face_offsets[:-1], sizes)])
+    corners = np.concatenate([mesh.face_vertices[a:a + n] for a, n in zip(mesh.face_offsets[:-1][keep], sizes[keep])])
+    upper = _replace(mesh, face_offsets=np.concatenate([[0], np.cumsum(sizes[keep])]), face_vertices=corners,
+                     uvs=None, face_uvs=None, normals=None, face_normals=None, obj_segments=None)
+    said = [w for w in bind(sk, upper).warnings if "times as wide as it is tall" in w]
+    assert len(said) == 1
+    assert not [w for w in bind(sk, mesh).warnings if "times as wide as it is tall" in w]
