@@ -848,14 +848,22 @@ def ground_parts(vertices: np.ndarray, triangles: np.ndarray, up: str) -> np.nda
     stands on. The alignment leaves them out: a plinth's symmetric footprint turned the figure
     180 deg (the toes are found as the lowest vertices), its height and a floor's width moved
     the scale, and a floor's vertices at the soles twisted the toe bones."""
+    P = np.asarray(vertices, dtype=np.float64) @ CANONICAL_FROM_MESH[up].T
+    out = np.zeros(len(P), dtype=bool)
+    corners = np.unique(np.asarray(triangles, dtype=np.int64).ravel())
+    if not len(corners):
+        return out
+    used = P[corners]
+    height = np.ptp(used[:, 1])
+    band = used[used[:, 1] <= used[:, 1].min() + GROUND_FLAT * height]
+    if not (height > 0 and max(np.ptp(band[:, 0]), np.ptp(band[:, 2])) >= GROUND_WIDE * height):
+        return out                          # (feet: nothing wide at the bottom; no pieces to look at)
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     from skinning.heat import welded
 
-    P = np.asarray(vertices, dtype=np.float64) @ CANONICAL_FROM_MESH[up].T
     positions, tris, inverse = welded(P, triangles)
-    out = np.zeros(len(P), dtype=bool)
     if len(tris) == 0:
         return out
     n = len(positions)
