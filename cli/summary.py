@@ -12,7 +12,7 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     ``extreme_deg`` or the skeleton's limits: :func:`skinning.extremes.find_extremes`)."""
     import numpy as np
 
-    from skinning.align import STANDING_DEG, axis_name, skeleton_turn
+    from skinning.align import axis_name, stance, stance_notes
     from skinning.kinematics import rest_height
     from skinning.roles import REQUIRED, ROLES
 
@@ -26,7 +26,8 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     else:
         units = (f"  units   length x{skeleton.length_scale:.6g} -> {unit}, angle {skeleton.angle_unit}, "
                  f"mass {skeleton.mass:g}")
-    turn, lean = skeleton_turn(skeleton)
+    standing = stance(skeleton)
+    turn = standing.turn
     up = int(np.argmax(np.abs(turn[1])))
     roles = skeleton.roles
     missing = [r for r in REQUIRED if r not in roles]
@@ -39,10 +40,8 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
         f"{'XYZ'[up]})",
         f"  roles   {found}",
     ]
-    if lean > STANDING_DEG:
-        lines.append(f"  rest    does not stand (its spine, legs or hips lie {lean:.0f} deg off a standing figure's): "
-                     "a standing mesh does not fit it")
-    elif not np.allclose(turn, np.eye(3)):
+    lines += [f"  rest    {note}" for note in stance_notes(standing)]
+    if standing.stands and not np.allclose(turn, np.eye(3)):
         lines.append(f"  axes    up {axis_name(turn[1])}, facing {axis_name(turn[2])} "
                      "(bind turns it to Y up, facing +Z)")
     if missing:

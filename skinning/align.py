@@ -99,7 +99,7 @@ class Alignment:
         is in the rest pose's own space.
     turn : (3, 3) float
         Rotation from the skeleton's axes to the canonical frame (Y up, facing +Z, left +X),
-        measured on its rest pose by :func:`skeleton_turn` (a BVH from a Z-up tool, or one whose
+        measured on its rest pose by :func:`stance` (a BVH from a Z-up tool, or one whose
         figure faces -Z or +X); the identity for CMU skeletons and most BVH, and with
         ``--align none``. The bind pose is turned by it before anything is measured.
     """
@@ -209,21 +209,47 @@ def body(skeleton: Skeleton) -> np.ndarray:
     return subtree(skeleton, top)
 
 
-#: Degrees the rest pose's head-over-ankles and left-of-right may lean off the axes they are
-#: taken for (:func:`skeleton_turn`); past it the rest pose does not stand (LaFAN1's, at all
-#: angles zero), and nothing is turned.
+#: Degrees the rest pose's body (hips to head) may bend off its legs' line (ankles to hips)
+#: before it does not stand (LaFAN1's, at all angles zero: spine and legs run the same way), and
+#: nothing is turned; up and left more than 45 deg off every axis do not stand either.
 STANDING_DEG = 35.0
 
 
-def skeleton_turn(skeleton: Skeleton) -> tuple:
-    """(turn, lean): the rotation (3, 3) from the skeleton's axes to the canonical frame (Y up,
-    facing +Z, left +X), by the roles in its rest pose: up from between the ankles (the shins'
-    ends) to the head (or neck, else between the shoulders), left from the right thigh's start to
-    the left's, each taken as the nearest axis, forward their cross product; and the largest of
-    the degrees by which the two lean off those axes and the body (hips to head) off the legs
-    (ankles to hips). The identity (with the lean) when a role is missing or the rest pose does
-    not stand: a lean past :data:`STANDING_DEG` (a figure whose legs and spine run the same way,
-    as LaFAN1's bones along their joints' X axes), or up and left along one axis (90).
+@dataclass(frozen=True)
+class Stance:
+    """How a skeleton's rest pose stands (:func:`stance`).
+
+    Attributes
+    ----------
+    turn : (3, 3) float
+        Rotation from the skeleton's axes to the canonical frame (the identity where it does not
+        stand, or a role is missing).
+    bent : float
+        Degrees the body (hips to head) runs off the legs' line (ankles to hips); 90 where they
+        cannot be measured (head on the ankles, hip on hip).
+    lean : float
+        Degrees up (ankles to head) and left (right hip to left) lie off the axes taken for them.
+    mirrored : bool
+        The toes point back for the up and left its names give (a rig named mirror-wise).
+    """
+
+    turn: np.ndarray
+    bent: float = 0.0
+    lean: float = 0.0
+    mirrored: bool = False
+
+    @property
+    def stands(self) -> bool:
+        return self.bent <= STANDING_DEG and self.lean <= 45.0
+
+
+def stance(skeleton: Skeleton) -> Stance:
+    """How the skeleton's rest pose stands, by its roles: up from between the ankles (the shins'
+    ends) to the head (or neck, else between the shoulders), left from the right thigh's start
+    to the left's, each taken as the nearest axis, forward their cross product (:attr:`Stance.turn`,
+    from the skeleton's axes to Y up, facing +Z, left +X); how far the body bends off the legs
+    and the two lean off those axes; and whether the toes (else the feet) point the way the
+    names' left and up say is forward.
 
     CMU skeletons and most BVH releases are in the canonical frame; a BVH written Z-up (turned
     about X) or with its figure facing -Z or +X bound with legs 180 deg from vertical, or crossed."""
@@ -231,7 +257,7 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     needs = [skeleton.role(r) for r in ("left_shin", "right_shin", "left_thigh", "right_thigh",
                                          "left_upper_arm", "right_upper_arm")]
     if any(j is None for j in needs):
-        return np.eye(3), 0.0
+        return Stance(np.eye(3))
     world, ends = bind_pose(skeleton)
     ankles = 0.5 * (ends[needs[0]] + ends[needs[1]])
     # the head (or neck), else between the shoulders (the upper arms' starts: roles bind needs)
@@ -241,24 +267,57 @@ def skeleton_turn(skeleton: Skeleton) -> tuple:
     pelvis = 0.5 * (world[needs[2], :3, 3] + world[needs[3], :3, 3])
     body, legs = top - pelvis, pelvis - ankles                 # both up, in a standing figure
     if not (np.linalg.norm(body) > 0 and np.linalg.norm(legs) > 0):
-        return np.eye(3), 90.0
+        return Stance(np.eye(3), bent=90.0)
     bent = float(np.degrees(np.arccos(np.clip(body @ legs / (np.linalg.norm(body) * np.linalg.norm(legs)), -1, 1))))
-    axes, lean = [], bent
+    axes, lean = [], 0.0
     for vector in (up, left):
         size = float(np.linalg.norm(vector))
         if not size > 0:                          # head on the ankles, or hip on hip
-            return np.eye(3), 90.0
+            return Stance(np.eye(3), bent=90.0)
         k = int(np.argmax(np.abs(vector)))
         axis = np.zeros(3)
         axis[k] = np.sign(vector[k])
         lean = max(lean, float(np.degrees(np.arccos(np.clip(abs(vector[k]) / size, -1.0, 1.0)))))
         axes.append(axis)
     if abs(axes[0] @ axes[1]) > 0.5:              # up and left along one axis: no standing figure
-        return np.eye(3), 90.0
-    if lean > STANDING_DEG:
-        return np.eye(3), lean
+        return Stance(np.eye(3), bent=max(bent, 90.0), lean=lean)
     up_axis, left_axis = axes
-    return np.array([left_axis, up_axis, np.cross(left_axis, up_axis)]), lean
+    forward = np.cross(left_axis, up_axis)
+    pointing = []
+    for side in SIDES:
+        toes, foot = skeleton.role(f"{side}_toes"), skeleton.role(f"{side}_foot")
+        if toes is not None:
+            pointing.append(ends[toes] - world[toes, :3, 3])
+        elif foot is not None:
+            pointing.append(ends[foot] - world[foot, :3, 3])
+    mirrored = bool(pointing) and float(np.mean(pointing, axis=0) @ forward) < 0
+    result = Stance(np.array([left_axis, up_axis, forward]), bent=bent, lean=lean, mirrored=mirrored)
+    return result if result.stands else replace(result, turn=np.eye(3))
+
+
+#: Degrees a standing rest pose may lean off its axes before bind says it is not aligned right
+#: (the CMU subjects' lean 3-7: head over ankles is not quite vertical).
+LEAN_WARN_DEG = 12.0
+
+
+def stance_notes(found: Stance) -> tuple:
+    """What a user should hear of a rest pose's :class:`Stance`, one line each (bind warns, info
+    lists): that it does not stand, leans off its axes, or is named mirror-wise."""
+    if not found.stands:
+        how = f"its spine runs {found.bent:.0f} deg off its legs' line" if found.bent > STANDING_DEG \
+            else f"its head-over-ankles or hip-beside-hip lie {found.lean:.0f} deg off every axis"
+        return (f"its rest pose (all angles zero) does not stand: {how} (bones along their joints' own axes, as "
+                "LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh does not fit; "
+                "give the motion a standing rest pose (a T- or A-pose)",)
+    notes = ()
+    if found.lean > LEAN_WARN_DEG:
+        notes += (f"its rest pose stands {found.lean:.0f} deg off its axes (turned or tilted by other than a "
+                  "quarter turn): bind turns a skeleton by quarter turns only, so this one is not aligned right",)
+    if found.mirrored:
+        notes += ("its left and right joints are named mirror-wise: for the up and left its names give, its toes "
+                  "point back (the mesh is bound as named, the figure walking backwards); name them the other "
+                  "way with --joint-map",)
+    return notes
 
 
 def adapted_bind_pose(skeleton: Skeleton, arm_angle: float | None = None, leg_angle: float | None = None,
@@ -385,7 +444,7 @@ def estimate_alignment(skeleton: Skeleton, vertices: np.ndarray, up: str | None 
     auto_arm, auto_leg = arm_angle is None and has_limbs, leg_angle is None and has_limbs
     arm = arm_angle if arm_angle is not None else (0.0 if has_limbs else None)
     leg = leg_angle if leg_angle is not None else (5.0 if has_limbs else None)
-    turn, _ = skeleton_turn(skeleton)
+    turn = stance(skeleton).turn
     figure = body(skeleton)
     for _ in range(3):                                   # scale <-> limb angles settle in 2-3 rounds
         world = adapted_bind_pose(skeleton, arm, leg, 0.0, turn)

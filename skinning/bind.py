@@ -9,7 +9,6 @@ import numpy as np
 from skinning import weights as skin_weights
 from skinning.align import (
     INSIDE_WARN,
-    STANDING_DEG,
     TURN_WARN_DEG,
     Alignment,
     aligned_bind_pose,
@@ -18,7 +17,8 @@ from skinning.align import (
     fitted_skeleton,
     ground_parts,
     shoulder_turn,
-    skeleton_turn,
+    stance,
+    stance_notes,
     turn_residual,
     up_axis,
 )
@@ -141,12 +141,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
             warnings += (f"{source}: its shoulders run {turn:.0f} deg from the left-right axis (X; up "
                          f"{alignment.up.upper()}): bind turns a mesh by quarter turns only, so this one is not "
                          "aligned right; turn it to face +Z, -Z, +X or -X",)
-        _, lean = skeleton_turn(skeleton)
-        if lean > STANDING_DEG:
-            warnings += (f"{skeleton.source}: its rest pose (all angles zero) does not stand: its spine, legs or "
-                         f"hips lie {lean:.0f} deg off a standing figure's (bones along their joints' own axes, as "
-                         "LaFAN1 writes them?): the mesh is bound to that pose as it is, which a standing mesh does "
-                         "not fit; give the motion a standing rest pose (a T- or A-pose)",)
+        warnings += tuple(f"{skeleton.source}: {note}" for note in stance_notes(stance(skeleton)))
     if align == "auto":
         canonical = surface @ CANONICAL_FROM_MESH[alignment.up].T
         tall, wide = np.ptp(canonical[:, 1]), max(np.ptp(canonical[:, 0]), np.ptp(canonical[:, 2]))

@@ -210,7 +210,7 @@ def test_a_rest_pose_that_does_not_stand_still_reads_centimetres():
     mesh = load_mesh(SAMPLES / "body.obj")
     for rest in (folded, parse_bvh(_humanoid_cm(folded="x"), units="cm")[0]):
         said = [w for w in bind(rest, mesh).warnings if "rest pose (all angles zero) does not stand" in w]
-        assert len(said) == 1 and "deg off a standing figure's" in said[0], bind(rest, mesh).warnings
+        assert len(said) == 1 and "deg off its legs' line" in said[0], bind(rest, mesh).warnings
     assert not [w for w in bind(standing, mesh).warnings if "does not stand" in w]
 
 
@@ -316,6 +316,32 @@ def test_a_skeleton_in_other_axes_binds_and_skins_as_the_canonical_one(label, tu
     np.testing.assert_allclose(other.weights.weights, ref.weights.weights, atol=1e-9)
 
 
+def test_a_skeleton_turned_by_other_than_a_quarter_or_named_mirror_wise_is_said_to_be(tmp_path):
+    """A rest pose turned 30 deg about its up axis, or tilted 20 deg, was bound unturned without a
+    word (the hinges 30 deg off the mesh's); one whose Left and Right names are swapped against its
+    shape bound walking backwards. bind and info say so; the standing figure is quiet."""
+    from skinning.bind import bind
+    from skinning.exchange.meshes import load_mesh
+
+    mesh = load_mesh(SAMPLES / "body.obj")
+    standing = _humanoid_cm(folded=False)
+    a = np.radians(30.0)
+    yaw = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    b = np.radians(20.0)
+    tilt = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    swapped = standing.replace("Left", "@").replace("Right", "Left").replace("@", "Right")
+    cases = {"yaw": (_turned_bvh(standing, yaw), "stands 30 deg off its axes"),
+             "tilt": (_turned_bvh(standing, tilt), "deg off its axes (turned or tilted"),
+             "mirrored": (swapped, "named mirror-wise"), "standing": (standing, None)}
+    for name, (text, said) in cases.items():
+        sk = parse_bvh(text, units="cm")[0]
+        heard = [w for w in bind(sk, mesh).warnings if "off its axes" in w or "mirror-wise" in w]
+        assert (len(heard) == 1 and said in heard[0]) if said else not heard, (name, heard)
+        (tmp_path / f"{name}.bvh").write_text(text)
+        shown = run("info", tmp_path / f"{name}.bvh", "--units", "cm").output
+        assert ("  rest    its " in shown and said in shown) if said else "  rest  " not in shown, (name, shown)
+
+
 def test_info_says_which_way_a_skeleton_stands(tmp_path):
     """info measured the height along Y whatever the skeleton's axes ("1.76 m tall" beside
     "height 0.180 m ... along Y" for a Z-up file) and said nothing of a rest pose that does not
@@ -323,7 +349,8 @@ def test_info_says_which_way_a_skeleton_stands(tmp_path):
     standing = _humanoid_cm(folded=False)
     cases = {"zup.bvh": (_turned_bvh(standing, np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])),
                          "axes    up +Z, facing -Y (bind turns it to Y up, facing +Z)", "along Z"),
-             "folded.bvh": (_humanoid_cm(folded=True), "rest    does not stand", "along Y"),
+             "folded.bvh": (_humanoid_cm(folded=True), "rest    its rest pose (all angles zero) does not stand",
+                            "along Y"),
              "standing.bvh": (standing, None, "along Y")}
     for name, (text, line, axis) in cases.items():
         (tmp_path / name).write_text(text)
