@@ -346,6 +346,10 @@ def parse_cmd(files, frames, fps, units, rest, joint_map, extreme_deg):
         if sk.unit_note and not state.quiet:        # BVH: say which unit its lengths were read in
             click.echo(f"parsed {files[0]}: {sk.n_joints} joints, {motion.n_frames} frames at {motion.fps:g} fps, "
                        f"length unit {sk.unit_note}", err=True)
+        from skinning.clips import floor_warnings
+
+        for warning in floor_warnings(sk, motion, motion_file):
+            click.echo(f"warning: {warning}", err=True)
         if not state.quiet:
             from skinning.extremes import find_extremes
 

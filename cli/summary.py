@@ -13,6 +13,7 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
     import numpy as np
 
     from skinning.align import axis_name, stance, stance_notes
+    from skinning.extremes import floor_height
     from skinning.kinematics import rest_height
     from skinning.roles import REQUIRED, ROLES
 
@@ -57,6 +58,8 @@ def describe(skeleton, asf_path: str, motion=None, amc_path: str | None = None, 
             f"  frames  {motion.n_frames} (numbers {first}..{last}{f', {gaps} missing' if gaps else ''}) at "
             f"{motion.fps:g} fps = "
             f"{motion.duration:.2f} s" + (f" (Frame Time {motion.frame_time:.9g} s)" if motion.frame_time else ""),
+            f"  floor   the lowest joint {floor_height(skeleton, motion, turn[1]):+.3f} m from height 0 along "
+            f"{axis_name(turn[1])} (median over frames; bind stands the mesh's floor at 0)",
         ]
     width = max(len(n) for n in skeleton.names)
     lines.append("  joint".ljust(width + 4) + "  parent".ljust(width + 3) + "  dof")

@@ -118,3 +118,23 @@ def clip_subject(motion_path: str | os.PathLike, skeleton_path: str | os.PathLik
     stem = clip_stem(motion_path)
     head, _, tail = stem.rpartition("_")
     return head if head and tail.isdigit() else stem
+
+
+def floor_warnings(skeleton, motion, source: str) -> tuple:
+    """One line when the capture's feet stand off its floor (height 0) by more than
+    :data:`skinning.extremes.FLOOR_WARN`: bind puts that floor on the mesh's, so the skinned frames
+    stand as far off it; else ()."""
+    from skinning.align import axis_name, stance
+    from skinning.extremes import FLOOR_WARN, floor_height
+
+    if not motion.n_frames:
+        return ()
+    up = stance(skeleton).turn[1]
+    height = floor_height(skeleton, motion, up)
+    if abs(height) <= FLOOR_WARN:
+        return ()
+    where = "above" if height > 0 else "below"
+    return (f"{source}: its feet are {abs(height):.2f} m {where} its floor (height 0 along {axis_name(up)}) in most "
+            f"frames, and the skinned frames stand as far {where} the mesh's floor (the root's height taken out "
+            "of the motion? a capture on a stage?)",)
+

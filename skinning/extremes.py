@@ -162,3 +162,23 @@ def find_extremes(skeleton: Skeleton, motion: Motion, threshold_deg: float = THR
             if over.any():
                 add(name, dof, (float(np.degrees(low)), float(np.degrees(high))), over, values, outside)
     return Extremes(threshold_deg=float(threshold_deg), found=tuple(found), flagged=flagged, frame_numbers=numbers)
+
+
+#: Metres the feet of a capture may stand off its floor (height 0) before the chain says so:
+#: capture toes are 2-6 cm up (CMU's 5 cm); a motion with its root height taken out stood 0.93 m
+#: below it, one on a stage 0.5 m above.
+FLOOR_WARN = 0.25
+
+
+def floor_height(skeleton: Skeleton, motion: Motion, up=(0.0, 1.0, 0.0), block: int = BLOCK_FRAMES) -> float:
+    """Metres above height 0 (along ``up``, the skeleton's up axis in its own coordinates) of the
+    capture's lowest joint or bone end, the median over frames: where its feet meet its floor,
+    a few cm for a capture whose floor is at 0 (what bind assumes, :attr:`Alignment.lift`)."""
+    up = np.asarray(up, dtype=np.float64)
+    lowest = []
+    for start in range(0, motion.n_frames, block):
+        world, ends = motion_world(skeleton, motion.select(np.arange(start, min(motion.n_frames, start + block))))
+        lowest.append(np.minimum((world[..., :3, 3] @ up).min(axis=1), (ends @ up).min(axis=1)))
+    if not lowest:
+        return 0.0
+    return float(np.median(np.concatenate(lowest))) * float(skeleton.metres_per_unit)

@@ -342,6 +342,34 @@ def test_a_skeleton_turned_by_other_than_a_quarter_or_named_mirror_wise_is_said_
         assert ("  rest    its " in shown and said in shown) if said else "  rest  " not in shown, (name, shown)
 
 
+def test_a_motion_whose_feet_are_off_its_floor_is_said_to_be(tmp_path):
+    """bind stands the motion's floor (height 0) on the mesh's; a motion with its root height
+    taken out (feet 0.95 m below 0) or captured on a stage put every frame that far off the mesh's
+    floor without a word. parse and batch warn; info shows the floor; a capture standing on 0 is
+    quiet."""
+    from skinning.extremes import floor_height
+
+    standing = _humanoid_cm(folded=False)
+    head, values = standing.rsplit("\n", 2)[0], standing.rsplit("\n", 2)[1].split()
+    on_floor = values.copy()
+    on_floor[1] = "96"                               # the root 96 cm up: the toes at 0
+    texts = {"sunk.bvh": (standing, "0.96 m below its floor"),
+             "floor.bvh": (head + "\n" + " ".join(on_floor) + "\n", None)}
+    for name, (text, said) in texts.items():
+        (tmp_path / name).write_text(text)
+        sk, motion = parse_bvh(text, units="cm")
+        assert floor_height(sk, motion) == pytest.approx(-0.96 if said else 0.0, abs=0.02)
+        result = run("parse", tmp_path / name, "--units", "cm", "export", "npz", tmp_path / f"{name}.npz")
+        assert result.exit_code == 0, result.output
+        warned = [line for line in result.output.splitlines() if "its floor (height 0 along +Y)" in line]
+        assert (len(warned) == 1 and said in warned[0]) if said else not warned, result.output
+        shown = run("info", tmp_path / name, "--units", "cm").output
+        assert "  floor   the lowest joint " in shown
+    result = run("batch", tmp_path / "sunk.bvh", tmp_path / "floor.bvh", "--units", "cm", "--workers", "1",
+                 "export", "npz", tmp_path / "b_{stem}.npz")
+    assert result.exit_code == 0 and result.output.count("0.96 m below its floor") == 1, result.output
+
+
 def test_info_says_which_way_a_skeleton_stands(tmp_path):
     """info measured the height along Y whatever the skeleton's axes ("1.76 m tall" beside
     "height 0.180 m ... along Y" for a Z-up file) and said nothing of a rest pose that does not

@@ -142,7 +142,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     from skinning import sinks as sinkmod
     from skinning.batch.cache import cached_binding
     from skinning.batch.plan import record_path, targets, write_record
-    from skinning.clips import load_clip
+    from skinning.clips import floor_warnings, load_clip
 
     clip, recipe = task.clip, task.recipe
     if clip.problem:
@@ -150,6 +150,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     skeleton, motion = load_clip(clip.motion, clip.skeleton, recipe.clip_options)
     sinkmod.check_cancelled()
     result.frames = motion.n_frames
+    result.warnings += list(floor_warnings(skeleton, motion, clip.motion))
     sinks = [s.make(clip, resume=not task.force, force=task.force) for s in recipe.sinks]
     for sink in sinks:
         sink.check()
