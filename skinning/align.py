@@ -280,7 +280,7 @@ def stance(skeleton: Skeleton) -> Stance:
         lean = max(lean, float(np.degrees(np.arccos(np.clip(abs(vector[k]) / size, -1.0, 1.0)))))
         axes.append(axis)
     if abs(axes[0] @ axes[1]) > 0.5:              # up and left along one axis: no standing figure
-        return Stance(np.eye(3), bent=max(bent, 90.0), lean=lean)
+        return Stance(np.eye(3), bent=bent, lean=90.0)
     up_axis, left_axis = axes
     forward = np.cross(left_axis, up_axis)
     pointing = []
@@ -917,18 +917,15 @@ def ground_parts(vertices: np.ndarray, triangles: np.ndarray, up: str) -> np.nda
     band = used[used[:, 1] <= used[:, 1].min() + GROUND_FLAT * height]
     if not (height > 0 and max(np.ptp(band[:, 0]), np.ptp(band[:, 2])) >= GROUND_WIDE * height):
         return out                          # (feet: nothing wide at the bottom; no pieces to look at)
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
+    from skinning.geometry import pieces
     from skinning.heat import welded
 
     positions, tris, inverse = welded(P, triangles)
     if len(tris) == 0:
         return out
     n = len(positions)
-    rows = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
-    cols = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
-    count, piece = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
+    piece = pieces(n, np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]]]))
+    count = int(piece.max()) + 1
     if count < 2:
         return out
     used = np.zeros(n, dtype=bool)

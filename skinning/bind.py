@@ -57,6 +57,23 @@ def surface_points(mesh, leave_out: np.ndarray | None = None) -> np.ndarray:
     return vertices[rows[np.sort(first)]]
 
 
+def _ground(mesh, triangles, surface, up) -> np.ndarray:
+    """(V,) bool: the mesh's ground parts (:func:`skinning.align.ground_parts`) along ``up``, else
+    along the up axis measured on ``surface``, else along the other one where, without them, the
+    mesh measures up that way: a floor wider than the figure is tall made it lie along Z."""
+    if up is not None:
+        return ground_parts(mesh.vertices, triangles, up)
+    measured = up_axis(surface)
+    found = ground_parts(mesh.vertices, triangles, measured)
+    if found.any():
+        return found
+    other = "z" if measured == "y" else "y"
+    found = ground_parts(mesh.vertices, triangles, other)
+    if found.any() and up_axis(surface_points(mesh, leave_out=found)) == other:
+        return found
+    return np.zeros(len(mesh.vertices), dtype=bool)
+
+
 def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = None, scale: float | None = None,
          offset=None, arm_angle: float | None = None, leg_angle: float | None = None,
          weights: str = "projection", smooth: int = 2, max_influences: int = skin_weights.MAX_INFLUENCES,
@@ -115,7 +132,7 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
     with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
         surface = surface_points(mesh)
         if align == "auto":
-            grounded = ground_parts(mesh.vertices, triangles, up or up_axis(surface))
+            grounded = _ground(mesh, triangles, surface, up)
             if grounded.any():
                 surface = surface_points(mesh, leave_out=grounded)
             alignment = estimate_alignment(skeleton, surface, up=up, scale=scale, offset=offset,

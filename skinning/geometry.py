@@ -45,6 +45,29 @@ def signed_volume(vertices: np.ndarray, triangles: np.ndarray) -> float | np.nda
     return det.sum(axis=-1) / 6.0
 
 
+def pieces(n: int, pairs: np.ndarray) -> np.ndarray:
+    """(n,) int64: the connected piece of each of ``n`` points joined by (E, 2) ``pairs`` (the
+    edges of a mesh), numbered 0, 1, ... by their smallest point. Union by hooking each root to
+    the smaller, then halving paths until every point names its root: a few rounds of vectorised
+    passes, with no sparse-graph library (scipy's import alone cost 0.19 s of a bind)."""
+    parent = np.arange(n)
+    a, b = np.asarray(pairs, dtype=np.int64).reshape(-1, 2).T
+    while True:
+        ra, rb = parent[a], parent[b]
+        differ = ra != rb
+        if not differ.any():
+            break
+        low = np.minimum(ra[differ], rb[differ])
+        np.minimum.at(parent, ra[differ], low)
+        np.minimum.at(parent, rb[differ], low)
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
+    return np.unique(parent, return_inverse=True)[1].astype(np.int64)
+
+
 def coincident(vertices: np.ndarray) -> tuple | None:
     """Vertices at exactly the same position (a glTF's UV seams, an STL's unshared corners):
     (first (U,) int: the first vertex at each distinct position, inverse (V,) int: each vertex's

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from skinning.align import aligned_bind_pose, estimate_alignment, fitted_skeleton
 from skinning.asfamc import load_amc, load_asf
@@ -496,11 +498,11 @@ def test_a_mesh_turned_by_quarters_binds_as_the_unturned_one(mesh, degrees, up, 
 
 
 @pytest.mark.parametrize("case,warned", [("as it is", False), ("mirrored", False), ("upside down", True),
-                                         ("lying", True), ("with a floor", True)])
+                                         ("lying", True), ("with a floor", False)])
 def test_a_binding_whose_bones_leave_the_mesh_is_warned_about(case, warned):
-    """Bound upside down, lying down, or scaled by a floor plane in the file, the limb and spine
-    bones leave the mesh: one warning saying so (bind exited 0 with a wrong binding and nothing
-    said). A mirrored mesh (inside out) is bound right and counts its bones as inside."""
+    """Bound upside down or lying down, the limb and spine bones leave the mesh: one warning
+    saying so (bind exited 0 with a wrong binding and nothing said). A mirrored mesh (inside out)
+    is bound right and counts its bones as inside."""
     from dataclasses import replace
 
     from skinning.types import Mesh
@@ -521,8 +523,12 @@ def test_a_binding_whose_bones_leave_the_mesh_is_warned_about(case, warned):
         body = Mesh(vertices=np.concatenate([v, floor]),
                     face_offsets=np.concatenate([body.face_offsets, body.face_offsets[-1] + [4]]),
                     face_vertices=np.concatenate([body.face_vertices, n + np.arange(4)]), source="floor.obj")
-    said = [w for w in bind(skeleton, body, smooth=0).warnings if "lie inside the mesh" in w]
+    warnings = bind(skeleton, body, smooth=0).warnings
+    said = [w for w in warnings if "lie inside the mesh" in w]
     assert bool(said) == warned, said
+    # A floor plane in the file is left out of the measuring now (it scaled the body down, the
+    # bones out of it): said once, and the bones are inside.
+    assert len([w for w in warnings if "a floor or base the figure stands on" in w]) == (case == "with a floor")
     if warned:
         assert "the alignment is likely wrong" in said[0] and "\n" not in said[0]
 
@@ -569,7 +575,10 @@ def test_a_floor_or_plinth_under_the_figure_is_left_out_of_the_alignment(name):
     floor = ([(centre[0] - 0.5 * h, low[1], centre[2] - 0.5 * h), (centre[0] + 0.5 * h, low[1], centre[2] - 0.5 * h),
               (centre[0] + 0.5 * h, low[1], centre[2] + 0.5 * h), (centre[0] - 0.5 * h, low[1], centre[2] + 0.5 * h)],
              [(0, 3, 2, 1)])
-    for extra in (plinth, floor):
+    wide = ([(centre[0] - 0.7 * h, low[1], centre[2] - 0.7 * h), (centre[0] + 0.7 * h, low[1], centre[2] - 0.7 * h),
+             (centre[0] + 0.7 * h, low[1], centre[2] + 0.7 * h), (centre[0] - 0.7 * h, low[1], centre[2] + 0.7 * h)],
+            [(0, 3, 2, 1)])                     # wider than the figure is tall: it measured up along Z
+    for extra in (plinth, floor, wide):
         b = bind(sk, _with_parts(mesh, [extra]))
         said = [w for w in b.warnings if "a floor or base the figure stands on" in w]
         assert len(said) == 1, b.warnings
@@ -595,3 +604,22 @@ def test_an_upper_body_alone_is_said_to_be_no_whole_figure():
     said = [w for w in bind(sk, upper).warnings if "times as wide as it is tall" in w]
     assert len(said) == 1
     assert not [w for w in bind(sk, mesh).warnings if "times as wide as it is tall" in w]
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.integers(1, 300), st.integers(0, 600), st.integers(0, 2 ** 31 - 1))
+def test_pieces_partition_as_scipys_connected_components(n, e, seed):
+    """The mesh pieces ground_parts counts (union by hooking, path halving) against scipy's graph
+    search on random graphs: the same partition, numbered by smallest point."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from skinning.geometry import pieces
+
+    pairs = np.random.default_rng(seed).integers(0, n, (e, 2))
+    mine = pieces(n, pairs)
+    count, ref = connected_components(coo_matrix((np.ones(e), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                      directed=False)
+    assert mine.max() + 1 == count and len(set(zip(mine.tolist(), ref.tolist()))) == count
+    firsts = [int(np.flatnonzero(mine == k)[0]) for k in range(count)]
+    assert firsts == sorted(firsts)

@@ -464,7 +464,7 @@ def test_the_binding_cache_key_covers_the_joint_map_and_the_role_and_mesh_code()
     mapped = replace(skeleton, joint_map=(("rhumerus", "left_upper_arm"),))
     assert bcache.skeleton_digest(mapped) != bcache.skeleton_digest(skeleton)
     assert bcache.skeleton_digest(asfamc.load_asf(ASF)) == bcache.skeleton_digest(skeleton)
-    assert {"skinning.roles", "skinning.exchange.meshes"} <= set(bcache._CODE)
+    assert {"skinning.roles", "skinning.exchange.meshes", "skinning.exchange.gltf_scene"} <= set(bcache._CODE)
 
 
 def test_the_binding_cache_sweeps_the_temporaries_of_a_worker_killed_while_it_wrote_the_entry(tmp_path, monkeypatch):

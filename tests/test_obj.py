@@ -894,3 +894,32 @@ def test_a_gltf_whose_buffer_is_cut_short_says_so(tmp_path):
     (tmp_path / "cut.glb").write_bytes(glb[:-8])
     with pytest.raises(MocapskinError, match=r"cut\.glb: cannot read mesh: buffer 0 \(its BIN chunk\) holds"):
         load_mesh(tmp_path / "cut.glb")
+
+
+def test_a_skinned_gltf_whose_buffer_ends_off_a_float_reads(tmp_path):
+    """A data URI that ends with a byte index after the inverse bind matrices (valid glTF: the
+    validator says nothing) made the matrices' reader raise "buffer size must be a multiple of
+    element size": an internal error. Its joint at the origin, its inverse bind the identity: the
+    stored positions."""
+    import base64
+    import json
+
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]], dtype="<f4")
+    matrices = np.eye(4, dtype="<f4").T.reshape(1, 16)
+    indices = np.array([0, 1, 2, 0, 2, 3, 0, 3, 1], dtype=np.uint8)
+    data = positions.tobytes() + matrices.tobytes() + indices.tobytes()        # 48 + 64 + 9: not a multiple of 4
+    document = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0, 1]}],
+                "nodes": [{"mesh": 0, "skin": 0}, {"name": "joint"}],
+                "skins": [{"joints": [1], "inverseBindMatrices": 1}],
+                "buffers": [{"byteLength": len(data),
+                             "uri": "data:application/octet-stream;base64," + base64.b64encode(data).decode()}],
+                "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                                {"buffer": 0, "byteOffset": 48, "byteLength": 64},
+                                {"buffer": 0, "byteOffset": 112, "byteLength": 9}],
+                "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                               "min": [0, 0, 0], "max": [1, 2, 3]},
+                              {"bufferView": 1, "componentType": 5126, "count": 1, "type": "MAT4"},
+                              {"bufferView": 2, "componentType": 5121, "count": 9, "type": "SCALAR"}],
+                "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 2}]}]}
+    (tmp_path / "odd.gltf").write_text(json.dumps(document))
+    np.testing.assert_allclose(load_mesh(tmp_path / "odd.gltf").vertices, positions, atol=1e-7)

@@ -28,7 +28,8 @@ VERSION = 1
 #: Modules whose code decides a binding's numbers (the roles the alignment asks for, the mesh as
 #: read, the weights, the bind pose).
 _CODE = ("skinning.bind", "skinning.align", "skinning.weights", "skinning.kinematics", "skinning.geometry",
-         "skinning.roles", "skinning.exchange.meshes", "skinning.exchange.obj", "skinning.heat", "skinning.cor")
+         "skinning.roles", "skinning.exchange.meshes", "skinning.exchange.gltf_scene", "skinning.exchange.obj",
+         "skinning.heat", "skinning.cor")
 #: Options of :func:`skinning.bind.bind` that the key covers (besides the mesh).
 BIND_KEYS = ("align", "up", "scale", "offset", "arm_angle", "leg_angle", "limbs", "weights", "smooth",
              "influences")

@@ -41,7 +41,7 @@ def gltf_skinned_frames(document: dict | None) -> dict:
     """{frame: node index}: the scene-graph frames (as trimesh names them: the node's name, or its
     index as text when it has none) of the glTF nodes that instance a skinned mesh, where that
     name is the node's alone. glTF 2.0 ("Skins"): such a node's transform, and its parents', MUST
-    be ignored (only the joints move a skinned mesh): :func:`skin_transform` says what does."""
+    be ignored (only the joints move a skinned mesh): :func:`skin_transforms` says what does."""
     from collections import Counter
 
     nodes = _list((document or {}).get("nodes"))
@@ -73,15 +73,23 @@ def _globals(nodes: list) -> list:
         for child in _list(node.get("children")) if isinstance(node, dict) else []:
             if isinstance(child, int) and 0 <= child < len(nodes) and child not in parent:
                 parent[child] = k
-    out = []
-    for k in range(len(nodes)):
-        M, seen, j = np.eye(4), set(), k
-        while j is not None and j not in seen:
-            seen.add(j)
-            M = (_local(nodes[j]) if isinstance(nodes[j], dict) else np.eye(4)) @ M
-            j = parent.get(j)
-        out.append(M)
-    return out
+    out: dict = {}
+
+    def world(k, seen=()):
+        if k not in out:
+            local = _local(nodes[k]) if isinstance(nodes[k], dict) else np.eye(4)
+            up = parent.get(k)
+            out[k] = local if up is None or up in seen else world(up, seen + (k,)) @ local
+        return out[k]
+
+    import sys
+
+    depth = sys.getrecursionlimit()
+    try:
+        sys.setrecursionlimit(max(depth, 4 * len(nodes) + 100))
+        return [world(k) for k in range(len(nodes))]
+    finally:
+        sys.setrecursionlimit(depth)
 
 
 def _buffer(path: str, document: dict, index: int) -> bytes | None:
@@ -127,35 +135,42 @@ def _matrices(path: str, document: dict, index) -> np.ndarray | None:
     data = _buffer(path, document, view.get("buffer", -1))
     count, stride = int(accessor.get("count", 0)), int(view.get("byteStride") or 64)
     start = int(view.get("byteOffset", 0)) + int(accessor.get("byteOffset", 0))
-    if data is None or count < 1 or stride < 64 or start + stride * (count - 1) + 64 > len(data):
+    span = stride * (count - 1) + 64                     # the bytes the accessor covers
+    if data is None or count < 1 or stride < 64 or stride % 4 or start + span > len(data):
         return None
-    rows = np.lib.stride_tricks.as_strided(np.frombuffer(data, dtype="<f4", offset=start), (count, 16), (stride, 4))
+    floats = np.frombuffer(data, dtype="<f4", count=span // 4, offset=start)
+    rows = np.lib.stride_tricks.as_strided(floats, (count, 16), (stride, 4))
     return np.asarray(rows, dtype=np.float64).reshape(count, 4, 4).transpose(0, 2, 1)     # column-major
 
 
-def skin_transform(path: str, document: dict, node: int) -> np.ndarray:
-    """(4, 4) where a viewer shows the stored vertices of skinned mesh node ``node`` at rest: the
-    joints' world transform times their inverse bind matrix, when that is one transform for all
-    the skin's joints (the scene is in its bind pose: the identity as most exporters write it, or
-    a uniform one such as an armature's scale its inverse bind matrices include); the identity
-    otherwise (the vertices as stored: the bind pose's space), or where the skin cannot be read."""
-    nodes = _list(document.get("nodes"))
-    skins = _list(document.get("skins"))
-    skin = skins[nodes[node]["skin"]] if isinstance(nodes[node].get("skin"), int) \
-        and 0 <= nodes[node]["skin"] < len(skins) else None
-    joints = [j for j in _list(skin.get("joints")) if isinstance(j, int) and 0 <= j < len(nodes)] \
-        if isinstance(skin, dict) else []
-    if not joints:
-        return np.eye(4)
-    inverse = _matrices(path, document, skin.get("inverseBindMatrices")) if "inverseBindMatrices" in skin \
-        else np.broadcast_to(np.eye(4), (len(joints), 4, 4))
-    if inverse is None or len(inverse) < len(joints) or not np.isfinite(inverse).all():
-        return np.eye(4)
-    world = _globals(nodes)
-    shown = np.array([world[j] @ inverse[k] for k, j in enumerate(joints)])
-    if not np.isfinite(shown).all() or np.abs(shown - shown[0]).max() > 1e-4 * max(1.0, np.abs(shown[0]).max()):
-        return np.eye(4)
-    return shown[0]
+def skin_transforms(path: str, document: dict, nodes_wanted) -> dict:
+    """{node: (4, 4)} where a viewer shows the stored vertices of each skinned mesh node at rest:
+    the joints' world transform times their inverse bind matrix, when that is one transform for
+    all of the skin's joints (the scene in its bind pose: the identity as most exporters write it,
+    or a uniform one such as an armature's scale that its inverse bind matrices include); the
+    identity otherwise (the vertices as stored: the bind pose's space), or where the skin cannot
+    be read. The scene's world transforms and each skin's matrices are read once."""
+    nodes, skins = _list(document.get("nodes")), _list(document.get("skins"))
+    world, shown_by_skin, out = None, {}, {}
+    for node in nodes_wanted:
+        index = nodes[node].get("skin") if isinstance(nodes[node], dict) else None
+        if not isinstance(index, int) or not 0 <= index < len(skins) or not isinstance(skins[index], dict):
+            out[node] = np.eye(4)
+            continue
+        if index not in shown_by_skin:
+            skin = skins[index]
+            joints = [j for j in _list(skin.get("joints")) if isinstance(j, int) and 0 <= j < len(nodes)]
+            inverse = (_matrices(path, document, skin.get("inverseBindMatrices")) if "inverseBindMatrices" in skin
+                       else np.broadcast_to(np.eye(4), (len(joints), 4, 4)))
+            shown = np.eye(4)
+            if joints and inverse is not None and len(inverse) >= len(joints) and np.isfinite(inverse).all():
+                world = _globals(nodes) if world is None else world
+                each = np.array([world[j] @ inverse[k] for k, j in enumerate(joints)])
+                if np.isfinite(each).all() and np.abs(each - each[0]).max() <= 1e-4 * max(1.0, np.abs(each[0]).max()):
+                    shown = each[0]
+            shown_by_skin[index] = shown
+        out[node] = shown_by_skin[index]
+    return out
 
 
 #: glTF extensions whose geometry trimesh cannot decode (it read zeros in their place).
@@ -181,6 +196,18 @@ def _buffer_size(path: str, document: dict, index: int) -> int | None:
         try:
             return os.path.getsize(os.path.join(os.path.dirname(path), unquote(uri)))
         except OSError:
+            return None
+    if uri is None and path.lower().endswith(".glb"):
+        try:                                        # (the BIN chunk's bytes on disk, unread)
+            with open(path, "rb") as handle:
+                header = handle.read(20)
+                (length,) = struct.unpack("<I", header[12:16])
+                handle.seek(20 + length)
+                chunk = handle.read(8)
+                if len(chunk) < 8 or chunk[4:8] != b"BIN\0":
+                    return None
+                return min(struct.unpack("<I", chunk[:4])[0], os.path.getsize(path) - 28 - length)
+        except (OSError, struct.error):
             return None
     data = _buffer(path, document, index)
     return None if data is None else len(data)

@@ -26,7 +26,7 @@ from skinning.exchange.gltf_scene import (
     gltf_document,
     gltf_skin_joints,
     gltf_skinned_frames,
-    skin_transform,
+    skin_transforms,
 )
 from skinning.exchange.obj import read_obj
 from skinning.types import Mesh
@@ -222,11 +222,12 @@ def read_trimesh(path: str) -> Mesh:
 
     parts = []
     skinned = gltf_skinned_frames(document)
+    shown = skin_transforms(path, document, sorted(set(skinned.values()))) if skinned else {}
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
         frame = node if node in skinned else scene.graph.transforms.parents.get(node)   # (a primitive's frame)
         if frame in skinned:
-            transform = skin_transform(path, document, skinned[frame])
+            transform = shown[skinned[frame]]
         geometry = scene.geometry[name]
         if isinstance(geometry, trimesh.Trimesh) and len(geometry.faces):
             parts.append((np.asarray(transform, dtype=np.float64), geometry))
