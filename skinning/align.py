@@ -281,8 +281,8 @@ def stance(skeleton: Skeleton) -> Stance:
         axes.append(axis)
     if abs(axes[0] @ axes[1]) > 0.5:              # up and left along one axis: no standing figure
         return Stance(np.eye(3), bent=bent, lean=90.0)
-    up_axis, left_axis = axes
-    forward = np.cross(left_axis, up_axis)
+    up_unit, left_unit = axes
+    forward = np.cross(left_unit, up_unit)
     pointing = []
     for side in SIDES:
         toes, foot = skeleton.role(f"{side}_toes"), skeleton.role(f"{side}_foot")
@@ -291,7 +291,7 @@ def stance(skeleton: Skeleton) -> Stance:
         elif foot is not None:
             pointing.append(ends[foot] - world[foot, :3, 3])
     mirrored = bool(pointing) and float(np.mean(pointing, axis=0) @ forward) < 0
-    result = Stance(np.array([left_axis, up_axis, forward]), bent=bent, lean=lean, mirrored=mirrored)
+    result = Stance(np.array([left_unit, up_unit, forward]), bent=bent, lean=lean, mirrored=mirrored)
     return result if result.stands else replace(result, turn=np.eye(3))
 
 
