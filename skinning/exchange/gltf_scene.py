@@ -150,6 +150,11 @@ def skin_transforms(path: str, document: dict, nodes_wanted) -> dict:
     or a uniform one such as an armature's scale that its inverse bind matrices include); the
     identity otherwise (the vertices as stored: the bind pose's space), or where the skin cannot
     be read. The scene's world transforms and each skin's matrices are read once."""
+    with np.errstate(all="ignore"):      # (a damaged file's NaN and huge values: refused below as not finite)
+        return _skin_transforms(path, document, nodes_wanted)
+
+
+def _skin_transforms(path: str, document: dict, nodes_wanted) -> dict:
     nodes, skins = _list(document.get("nodes")), _list(document.get("skins"))
     world, shown_by_skin, out = None, {}, {}
     for node in nodes_wanted:
