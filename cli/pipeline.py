@@ -136,7 +136,8 @@ def run(stages, state: State) -> State:
 
     binding = state.binding
     skeleton = binding.rig(state.skeleton) if binding is not None else state.skeleton
-    context = sinkmod.Context(job=_job(state, stages), skeleton=skeleton, motion=state.motion, binding=binding)
+    context = sinkmod.Context(job=_job(state, stages), skeleton=skeleton, motion=state.motion, binding=binding,
+                              parsed=state.skeleton)
     label = " + ".join(dict.fromkeys(s.sink.label.split(" ")[0] for s in sinks))
     started = time.perf_counter()
     with progress_bar(state.motion.n_frames, label, state.progress) as bar:

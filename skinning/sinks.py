@@ -150,12 +150,16 @@ class Context:
         The skeleton the frames are played on (the binding's, arms fitted, when bound).
     motion : Motion
     binding : Binding or None
+    parsed : Skeleton or None
+        The skeleton as parsed, before a binding fitted its bone lengths (``export bvh`` writes
+        the motion as parsed); None: ``skeleton``.
     """
 
     job: Job
     skeleton: object
     motion: object
     binding: object = None
+    parsed: object = None
 
     @property
     def methods(self) -> tuple:

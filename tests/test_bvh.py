@@ -962,3 +962,19 @@ def test_export_bvh_of_a_skeleton_nested_deeper_than_bvh_reads_is_one_line(tmp_p
     result = run("parse", asf, amc, "export", "bvh", tmp_path / "out.bvh")
     assert result.exit_code == 1 and "joints nest 250 deep: export bvh writes at most 200 levels" in result.output
     assert "internal error" not in result.output and not (tmp_path / "out.bvh").exists()
+
+
+def test_export_bvh_after_bind_writes_the_motion_as_parsed(tmp_path):
+    """export bvh writes the motion as parsed 'whatever a binding fitted', but after bind it wrote
+    the binding's fitted arm lengths (elbows 3.6-4.7 cm, wrists 7.5-8 cm off the file's): the same
+    bytes with and without bind, in a single command and in a batch."""
+    line = ("parse", SAMPLES / "sample.asf", SAMPLES / "walk.amc", "--frames", "1:20")
+    bound = ("bind", SAMPLES / "body.obj", "skin", "--method", "lbs")
+    assert run(*line, "export", "bvh", tmp_path / "plain.bvh").exit_code == 0
+    result = run(*line, *bound, "export", "bvh", tmp_path / "bound.bvh")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "bound.bvh").read_bytes() == (tmp_path / "plain.bvh").read_bytes()
+    result = run("batch", SAMPLES / "walk.amc", "--asf", SAMPLES / "sample.asf", "--frames", "1:20", "--workers", "1",
+                 *bound, "export", "bvh", tmp_path / "batch_{stem}.bvh")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "batch_walk.bvh").read_bytes() == (tmp_path / "plain.bvh").read_bytes()

@@ -169,7 +169,7 @@ def _run(task: ClipTask, result: ClipResult) -> None:
     if not sinks:
         return
     rig = binding.rig(skeleton) if binding is not None else skeleton
-    context = sinkmod.Context(job=job, skeleton=rig, motion=motion, binding=binding)
+    context = sinkmod.Context(job=job, skeleton=rig, motion=motion, binding=binding, parsed=skeleton)
     summaries = sinkmod.run(sinks, context, skin.get("chunk_frames"), buffers=worker_buffers())
     for summary in summaries:
         result.warnings += list(summary.warnings)

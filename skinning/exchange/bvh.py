@@ -61,7 +61,8 @@ class BvhSink(FileSink):
         if self.skipped:
             self.wanted = np.zeros(len(numbers), dtype=bool)
             return
-        self.skeleton, self.motion = context.skeleton, context.motion
+        self.skeleton = context.parsed if context.parsed is not None else context.skeleton    # (not the fitted rig)
+        self.motion = context.motion
         self.moved = moved_joints(self.skeleton, self.motion)
         step = int(numbers[1] - numbers[0]) if len(numbers) > 1 else 1
         self.warnings = uneven_steps(numbers, self.label, "BVH")
