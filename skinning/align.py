@@ -296,7 +296,7 @@ def stance(skeleton: Skeleton) -> Stance:
 
 
 #: Degrees a standing rest pose may lean off its axes before bind says it is not aligned right
-#: (the CMU subjects' lean 3-7: head over ankles is not quite vertical).
+#: (the shared CMU subjects and BVH: 1.4-3.0; their spines run 3-7 deg off their legs' line).
 LEAN_WARN_DEG = 12.0
 
 
