@@ -159,7 +159,6 @@ def bind(skeleton: Skeleton, mesh: Mesh, align: str = "auto", up: str | None = N
                          f"{alignment.up.upper()}): bind turns a mesh by quarter turns only, so this one is not "
                          "aligned right; turn it to face +Z, -Z, +X or -X",)
         warnings += tuple(f"{skeleton.source}: {note}" for note in stance_notes(stance(skeleton)))
-    if align == "auto":
         canonical = surface @ CANONICAL_FROM_MESH[alignment.up].T
         tall, wide = np.ptp(canonical[:, 1]), max(np.ptp(canonical[:, 0]), np.ptp(canonical[:, 2]))
         if tall < FIGURE_ASPECT * wide:

@@ -92,6 +92,26 @@ def _globals(nodes: list) -> list:
         sys.setrecursionlimit(depth)
 
 
+def _bin_chunk(path: str) -> tuple:
+    """(where its data starts, the length its header declares) of a GLB's BIN chunk; raises
+    OSError or struct.error, ValueError where there is none."""
+    with open(path, "rb") as handle:
+        header = handle.read(20)
+        (length,) = struct.unpack("<I", header[12:16])
+        handle.seek(20 + length)
+        chunk = handle.read(8)
+    if len(chunk) < 8 or chunk[4:8] != b"BIN\0":
+        raise ValueError("no BIN chunk")
+    return 28 + length, struct.unpack("<I", chunk[:4])[0]
+
+
+def _beside(path: str, uri: str) -> str:
+    """The file a glTF's relative ``uri`` names."""
+    from urllib.parse import unquote
+
+    return os.path.join(os.path.dirname(path), unquote(uri))
+
+
 def _buffer(path: str, document: dict, index: int) -> bytes | None:
     """The bytes of buffer ``index``: a GLB's BIN chunk, a data URI, or a file beside ``path``."""
     import base64
@@ -103,20 +123,14 @@ def _buffer(path: str, document: dict, index: int) -> bytes | None:
     uri = entry.get("uri")
     try:
         if uri is None and path.lower().endswith(".glb"):
+            start, length = _bin_chunk(path)
             with open(path, "rb") as handle:
-                header = handle.read(20)
-                (length,) = struct.unpack("<I", header[12:16])
-                handle.seek(20 + length)
-                chunk = handle.read(8)
-                if len(chunk) < 8 or chunk[4:8] != b"BIN\0":
-                    return None
-                return handle.read(struct.unpack("<I", chunk[:4])[0])
+                handle.seek(start)
+                return handle.read(length)
         if isinstance(uri, str) and uri.startswith("data:"):
             return base64.b64decode(uri.split(",", 1)[1])
         if isinstance(uri, str):
-            from urllib.parse import unquote
-
-            with open(os.path.join(os.path.dirname(path), unquote(uri)), "rb") as handle:
+            with open(_beside(path, uri), "rb") as handle:
                 return handle.read()
     except (OSError, ValueError, IndexError, struct.error):
         return None
@@ -195,25 +209,14 @@ def _buffer_size(path: str, document: dict, index: int) -> int | None:
     not there (a missing file is the reader's to name)."""
     entry = _list(document.get("buffers"))[index]
     uri = entry.get("uri") if isinstance(entry, dict) else None
-    if isinstance(uri, str) and not uri.startswith("data:"):
-        from urllib.parse import unquote
-
-        try:
-            return os.path.getsize(os.path.join(os.path.dirname(path), unquote(uri)))
-        except OSError:
-            return None
-    if uri is None and path.lower().endswith(".glb"):
-        try:                                        # (the BIN chunk's bytes on disk, unread)
-            with open(path, "rb") as handle:
-                header = handle.read(20)
-                (length,) = struct.unpack("<I", header[12:16])
-                handle.seek(20 + length)
-                chunk = handle.read(8)
-                if len(chunk) < 8 or chunk[4:8] != b"BIN\0":
-                    return None
-                return min(struct.unpack("<I", chunk[:4])[0], os.path.getsize(path) - 28 - length)
-        except (OSError, struct.error):
-            return None
+    try:                                            # (a file's or the BIN chunk's bytes on disk, unread)
+        if isinstance(uri, str) and not uri.startswith("data:"):
+            return os.path.getsize(_beside(path, uri))
+        if uri is None and path.lower().endswith(".glb"):
+            start, length = _bin_chunk(path)
+            return min(length, os.path.getsize(path) - start)
+    except (OSError, ValueError, struct.error):
+        return None
     data = _buffer(path, document, index)
     return None if data is None else len(data)
 
