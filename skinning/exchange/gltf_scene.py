@@ -92,16 +92,16 @@ def _globals(nodes: list) -> list:
         sys.setrecursionlimit(depth)
 
 
-def _bin_chunk(path: str) -> tuple:
-    """(where its data starts, the length its header declares) of a GLB's BIN chunk; raises
-    OSError or struct.error, ValueError where there is none."""
+def _bin_chunk(path: str) -> tuple | None:
+    """(where its data starts, the length its header declares) of a GLB's BIN chunk, None where
+    there is none; raises OSError or struct.error for a file cut short."""
     with open(path, "rb") as handle:
         header = handle.read(20)
         (length,) = struct.unpack("<I", header[12:16])
         handle.seek(20 + length)
         chunk = handle.read(8)
     if len(chunk) < 8 or chunk[4:8] != b"BIN\0":
-        raise ValueError("no BIN chunk")
+        return None
     return 28 + length, struct.unpack("<I", chunk[:4])[0]
 
 
@@ -123,7 +123,10 @@ def _buffer(path: str, document: dict, index: int) -> bytes | None:
     uri = entry.get("uri")
     try:
         if uri is None and path.lower().endswith(".glb"):
-            start, length = _bin_chunk(path)
+            found = _bin_chunk(path)
+            if found is None:
+                return None
+            start, length = found
             with open(path, "rb") as handle:
                 handle.seek(start)
                 return handle.read(length)
@@ -213,8 +216,8 @@ def _buffer_size(path: str, document: dict, index: int) -> int | None:
         if isinstance(uri, str) and not uri.startswith("data:"):
             return os.path.getsize(_beside(path, uri))
         if uri is None and path.lower().endswith(".glb"):
-            start, length = _bin_chunk(path)
-            return min(length, os.path.getsize(path) - start)
+            found = _bin_chunk(path)
+            return None if found is None else min(found[1], os.path.getsize(path) - found[0])
     except (OSError, ValueError, struct.error):
         return None
     data = _buffer(path, document, index)
